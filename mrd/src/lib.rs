@@ -1,0 +1,8 @@
+//! Manifold Relevance Determination (Damianou et al. 2012) as GPy computes it.
+//!
+//! The module split mirrors GPy so each piece can be checked against its GPy counterpart:
+//! `kern` (RBF-ARD), `psi` (psi statistics of q(X)), `vardtc` (the collapsed bound of one view
+//! and its partial derivatives), `model` (the MRD: views sharing q(X) and Z, parameters,
+//! transforms, fixing), `inference` (prediction, infer_newX, cross-view predictors),
+//! `optimize` (L-BFGS-B as scipy runs it), `init` (GPy's initialisation), `train` (the
+//! phased recipe), `file` (the model file).

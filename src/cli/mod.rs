@@ -1,0 +1,52 @@
+//! Sub-commands of the `dressflow` binary. Each file owns one family of commands.
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+pub mod mrd;
+
+#[derive(Parser)]
+#[command(name = "dressflow", version, about = "Robot + wheelchair dressing assistance over zenoh")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Train an MRD model from a demonstration (CSV pair) or recordings.
+    Train(mrd::TrainArgs),
+    /// Predict the wheelchair tilt for every row of a joint-angle CSV.
+    Infer(mrd::InferArgs),
+    /// Inspect a model file.
+    Model(mrd::ModelArgs),
+    /// Benchmarks that print ratios against a baseline measured in the same run.
+    Bench(mrd::BenchArgs),
+}
+
+pub fn main() -> ExitCode {
+    let cli = Cli::parse();
+    init_tracing();
+    let result = match cli.command {
+        Command::Train(a) => mrd::train(a),
+        Command::Infer(a) => mrd::infer(a),
+        Command::Model(a) => mrd::model(a),
+        Command::Bench(a) => mrd::bench(a),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// Logs go to stderr so that stdout stays machine-readable (CSV, JSON lines).
+pub fn init_tracing() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .try_init();
+}

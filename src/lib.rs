@@ -1,0 +1,7 @@
+//! dressflow: a wheelchair and a dual-arm robot dress a person together, as a zenoh dataflow.
+//!
+//! The framework lives here: typed messages (`msg`), the graph file (`graph`), the operator
+//! runtime (`runtime`), the launcher (`launch`), recording and replay (`record`, `replay`).
+//! The MRD math is its own crate (`dressflow-mrd`, imported as `mrd`); each operator is its own
+//! crate under `operators/`.
+pub mod cli;
