@@ -6,3 +6,8 @@
 //! transforms, fixing), `inference` (prediction, infer_newX, cross-view predictors),
 //! `optimize` (L-BFGS-B as scipy runs it), `init` (GPy's initialisation), `train` (the
 //! phased recipe), `file` (the model file).
+
+pub mod error;
+pub mod optimize;
+
+pub use error::Error;

@@ -1,0 +1,210 @@
+//! The L-BFGS-B port on standard problems, and scipy's stopping rules.
+use mrd::optimize::{minimize, minimize_observed, LbfgsbOptions, Objective, StopReason};
+
+/// Counts evaluations independently of the optimiser's own count.
+struct Counted<F> {
+    n: usize,
+    calls: usize,
+    f: F,
+}
+
+impl<F: FnMut(&[f64], &mut [f64]) -> f64> Objective for Counted<F> {
+    fn dim(&self) -> usize {
+        self.n
+    }
+    fn evaluate(&mut self, x: &[f64], g: &mut [f64]) -> Result<f64, mrd::Error> {
+        self.calls += 1;
+        Ok((self.f)(x, g))
+    }
+}
+
+fn counted<F: FnMut(&[f64], &mut [f64]) -> f64>(n: usize, f: F) -> Counted<F> {
+    Counted { n, calls: 0, f }
+}
+
+/// The extended Rosenbrock function sum_i 100 (x_{i+1} - x_i^2)^2 + (1 - x_i)^2.
+fn rosenbrock(x: &[f64], g: &mut [f64]) -> f64 {
+    g.iter_mut().for_each(|v| *v = 0.0);
+    let mut f = 0.0;
+    for i in 0..x.len() - 1 {
+        let a = x[i + 1] - x[i] * x[i];
+        let b = 1.0 - x[i];
+        f += 100.0 * a * a + b * b;
+        g[i] += -400.0 * a * x[i] - 2.0 * b;
+        g[i + 1] += 200.0 * a;
+    }
+    f
+}
+
+fn tight() -> LbfgsbOptions {
+    LbfgsbOptions {
+        factr: 10.0,
+        pgtol: 1e-10,
+        ..LbfgsbOptions::default()
+    }
+}
+
+#[test]
+fn rosenbrock_2d_from_the_classic_start() {
+    let mut obj = counted(2, rosenbrock);
+    let m = minimize(&mut obj, &[-1.2, 1.0], &tight()).unwrap();
+    assert!(m.converged, "{:?}", m.stop);
+    assert!(
+        (m.x[0] - 1.0).abs() < 1e-6 && (m.x[1] - 1.0).abs() < 1e-6,
+        "{:?}",
+        m.x
+    );
+    assert_eq!(m.evaluations, obj.calls);
+    // scipy needs about 40-50 evaluations here; a broken line search needs hundreds.
+    assert!(m.evaluations < 80, "{} evaluations", m.evaluations);
+}
+
+#[test]
+fn rosenbrock_nd() {
+    for n in [5, 10, 30] {
+        let mut obj = counted(n, rosenbrock);
+        let x0: Vec<f64> = (0..n)
+            .map(|i| if i % 2 == 0 { -1.2 } else { 1.0 })
+            .collect();
+        let m = minimize(&mut obj, &x0, &tight()).unwrap();
+        assert!(m.converged, "n = {n}: {:?}", m.stop);
+        assert!(m.f < 1e-10, "n = {n}: f = {}", m.f);
+        assert!(
+            m.x.iter().all(|v| (v - 1.0).abs() < 1e-4),
+            "n = {n}: {:?}",
+            m.x
+        );
+    }
+}
+
+#[test]
+fn ill_conditioned_quadratic_reaches_its_known_minimum() {
+    // f = 0.5 sum_i a_i (x_i - c_i)^2 with a_i from 1 to 1e4.
+    let n = 20;
+    let a: Vec<f64> = (0..n)
+        .map(|i| 10f64.powf(4.0 * i as f64 / (n - 1) as f64))
+        .collect();
+    let c: Vec<f64> = (0..n).map(|i| (i as f64).sin()).collect();
+    let mut obj = counted(n, |x: &[f64], g: &mut [f64]| {
+        let mut f = 0.0;
+        for i in 0..n {
+            let r = x[i] - c[i];
+            f += 0.5 * a[i] * r * r;
+            g[i] = a[i] * r;
+        }
+        f
+    });
+    let m = minimize(&mut obj, &vec![0.0; n], &tight()).unwrap();
+    assert!(m.converged);
+    for i in 0..n {
+        assert!(
+            (m.x[i] - c[i]).abs() < 1e-6,
+            "x[{i}] = {} vs {}",
+            m.x[i],
+            c[i]
+        );
+    }
+}
+
+#[test]
+fn evaluation_budget_is_checked_between_iterations_like_scipy() {
+    for budget in [1, 6, 25] {
+        let mut obj = counted(10, rosenbrock);
+        let opts = LbfgsbOptions {
+            max_evaluations: budget,
+            ..LbfgsbOptions::default()
+        };
+        let m = minimize(&mut obj, &vec![-1.0; 10], &opts).unwrap();
+        assert_eq!(m.stop, StopReason::MaxEvaluations, "budget {budget}");
+        assert!(!m.converged);
+        assert_eq!(m.evaluations, obj.calls);
+        // scipy stops at the first iterate after the count exceeds the budget: at least one
+        // over, and never more than one line search (20 evaluations) over.
+        assert!(
+            m.evaluations > budget && m.evaluations <= budget + 20,
+            "{}",
+            m.evaluations
+        );
+    }
+}
+
+#[test]
+fn iteration_budget_counts_accepted_iterates() {
+    let mut obj = counted(2, rosenbrock);
+    let opts = LbfgsbOptions {
+        max_iterations: 3,
+        ..LbfgsbOptions::default()
+    };
+    let mut seen = Vec::new();
+    let m = minimize_observed(&mut obj, &[-1.2, 1.0], &opts, &mut |it| {
+        seen.push(it.iteration)
+    })
+    .unwrap();
+    assert_eq!(m.stop, StopReason::MaxIterations);
+    assert_eq!(m.iterations, 3);
+    assert_eq!(seen, vec![1, 2, 3]);
+}
+
+#[test]
+fn pgtol_stops_at_a_stationary_start_without_iterating() {
+    let mut obj = counted(3, |x: &[f64], g: &mut [f64]| {
+        g.copy_from_slice(x);
+        0.5 * x.iter().map(|v| v * v).sum::<f64>()
+    });
+    let m = minimize(&mut obj, &[0.0, 0.0, 1e-7], &LbfgsbOptions::default()).unwrap();
+    assert_eq!(m.stop, StopReason::ProjectedGradient);
+    assert_eq!((m.evaluations, m.iterations), (1, 0));
+}
+
+#[test]
+fn factr_stops_on_small_relative_reduction() {
+    // A loose factr stops Rosenbrock early on the relative-reduction rule, a tight one does not.
+    let loose = LbfgsbOptions {
+        factr: 1e12,
+        pgtol: 0.0,
+        ..LbfgsbOptions::default()
+    };
+    let mut obj = counted(2, rosenbrock);
+    let m = minimize(&mut obj, &[-1.2, 1.0], &loose).unwrap();
+    assert_eq!(m.stop, StopReason::RelativeReduction);
+    let mut obj = counted(2, rosenbrock);
+    let full = minimize(&mut obj, &[-1.2, 1.0], &tight()).unwrap();
+    assert!(full.evaluations > m.evaluations);
+}
+
+#[test]
+fn first_step_has_length_one_over_gradient_norm() {
+    // On f = 0.5 ||x||^2 from x0 the first trial is x0 - g/||g||, at distance 1 from x0.
+    let mut trials: Vec<Vec<f64>> = Vec::new();
+    let mut obj = counted(2, |x: &[f64], g: &mut [f64]| {
+        trials.push(x.to_vec());
+        g.copy_from_slice(x);
+        0.5 * (x[0] * x[0] + x[1] * x[1])
+    });
+    minimize(&mut obj, &[30.0, 40.0], &LbfgsbOptions::default()).unwrap();
+    let step = ((trials[1][0] - 30.0).powi(2) + (trials[1][1] - 40.0).powi(2)).sqrt();
+    assert!((step - 1.0).abs() < 1e-12, "first step {step}");
+}
+
+#[test]
+fn non_finite_trials_are_stepped_back_from() {
+    // f = -log(1 - x^2)-like barrier: NaN outside (-1, 1); the minimum is at 0.
+    let mut obj = counted(1, |x: &[f64], g: &mut [f64]| {
+        let t = 1.0 - x[0] * x[0];
+        g[0] = 2.0 * x[0] / t;
+        if t > 0.0 {
+            -t.ln()
+        } else {
+            f64::NAN
+        }
+    });
+    let m = minimize(&mut obj, &[0.9], &tight()).unwrap();
+    assert!(m.x[0].abs() < 1e-6, "{:?} {:?}", m.x, m.stop);
+}
+
+#[test]
+fn wrong_dimension_is_refused() {
+    let mut obj = counted(2, rosenbrock);
+    let err = minimize(&mut obj, &[1.0], &LbfgsbOptions::default()).unwrap_err();
+    assert!(err.to_string().contains("2 variables"), "{err}");
+}
