@@ -1,0 +1,673 @@
+//! One node process: zenoh in, operator steps, zenoh out.
+//!
+//! All events go through one channel into one loop thread, so an operator sees a single
+//! ordered stream and never needs locks. Zenoh callbacks block when the channel is full, which
+//! with `CongestionControl::Block` publishers pushes back to the producer instead of dropping.
+use super::session::{self, keys, Role};
+use super::status::NodeStatus;
+use super::{Context, Event, Operator, StepError};
+use crate::catalog::{ParamError, Params};
+use crate::graph::{ClockSource, Graph, LoadedGraph, NodeSpec, EXTERNAL};
+use crate::msg::{Barrier, Body, DecodeError, Header, MsgType, Sample};
+use std::collections::{BTreeMap, HashMap, HashSet};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::sync::mpsc::{self, RecvTimeoutError, SyncSender};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use tracing::{error, info, info_span, warn};
+use zenoh::qos::CongestionControl;
+use zenoh::Wait;
+
+/// Command line of every operator binary (the launcher fills it in).
+#[derive(clap::Parser, Debug, Clone)]
+#[command(about = "A dressflow operator node (normally started by `dressflow launch`)")]
+pub struct NodeArgs {
+    /// Graph file; default ./dataflow.yaml, else the embedded default graph.
+    #[arg(long)]
+    pub graph: Option<PathBuf>,
+    /// This node's id in the graph.
+    #[arg(long)]
+    pub node: String,
+    /// Hot-swap generation of this instance.
+    #[arg(long, default_value_t = 0)]
+    pub generation: u32,
+    /// Directory that relative paths in params are resolved against (default: the graph's).
+    #[arg(long)]
+    pub base_dir: Option<PathBuf>,
+    /// Follow the graph clock key even when the graph says `clock: wall` (replay).
+    #[arg(long)]
+    pub follow_clock: bool,
+    /// Lockstep replay: process inputs epoch by epoch, in stamp order, and acknowledge.
+    #[arg(long)]
+    pub lockstep: bool,
+    /// Extra zenoh endpoints to connect to.
+    #[arg(long)]
+    pub connect: Vec<String>,
+    /// Machine name reported in status.
+    #[arg(long)]
+    pub machine: Option<String>,
+}
+
+/// What an operator constructor gets.
+pub struct NodeInit<'a> {
+    pub graph: &'a Graph,
+    pub node: &'a NodeSpec,
+    pub base_dir: PathBuf,
+}
+
+impl NodeInit<'_> {
+    /// This node's typed params.
+    pub fn params<P: Params>(&self) -> Result<P, StepError> {
+        self.node.params::<P>().map_err(|ParamError { path, message }| {
+            format!("bad param `{path}` of node `{}`: {message}", self.node.id).into()
+        })
+    }
+    /// A param path made absolute against the graph file's directory.
+    pub fn resolve(&self, p: &Path) -> PathBuf {
+        if p.is_absolute() {
+            p.to_path_buf()
+        } else {
+            self.base_dir.join(p)
+        }
+    }
+}
+
+/// Runs an operator binary's whole life. `make` builds the operator from its params.
+pub fn run_node<O, F>(make: F) -> ExitCode
+where
+    O: Operator,
+    F: FnOnce(&NodeInit) -> Result<O, StepError>,
+{
+    use clap::Parser;
+    let args = NodeArgs::parse();
+    crate::cli::init_tracing();
+    match run(args, make) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+enum Msg {
+    Data { port: usize, bytes: Vec<u8> },
+    Observed { key: String, bytes: Vec<u8> },
+    Clock(Vec<u8>),
+    Live { node: String, instance: u64, alive: bool },
+    Shutdown,
+}
+
+struct InputPort {
+    name: String,
+    want: MsgType,
+    /// Lockstep: the last barrier epoch seen on this port.
+    reached: Option<u64>,
+    /// External keys carry no barriers, so lockstep does not wait for them.
+    external: bool,
+}
+
+fn run<O, F>(args: NodeArgs, make: F) -> Result<(), StepError>
+where
+    O: Operator,
+    F: FnOnce(&NodeInit) -> Result<O, StepError>,
+{
+    let loaded = LoadedGraph::load_default(args.graph.as_deref())?;
+    let graph = &loaded.graph;
+    let spec = graph.node(&args.node).ok_or_else(|| {
+        format!(
+            "node `{}` is not in {}; nodes: {}",
+            args.node,
+            loaded.path.display(),
+            graph.nodes.iter().map(|n| n.id.as_str()).collect::<Vec<_>>().join(", ")
+        )
+    })?;
+    let span = info_span!("node", id = %spec.id);
+    let _enter = span.enter();
+    let base_dir = args.base_dir.clone().unwrap_or_else(|| {
+        loaded
+            .path
+            .parent()
+            .filter(|p| !p.as_os_str().is_empty() && loaded.path.exists())
+            .map(Path::to_path_buf)
+            .unwrap_or_else(|| PathBuf::from("."))
+    });
+    let init = NodeInit {
+        graph,
+        node: spec,
+        base_dir,
+    };
+    let mut op = make(&init).map_err(|e| format!("node `{}` failed to start: {e}", spec.id))?;
+    let instance: u64 = rand_instance();
+    let kind = spec.kind();
+
+    let session = session::open(graph, Role::Peer, &args.connect)?;
+    let (tx, rx) = mpsc::sync_channel::<Msg>(4096);
+
+    // Inputs.
+    let mut ports: Vec<InputPort> = Vec::new();
+    let mut subscribers = Vec::new();
+    for (port, source) in &spec.inputs {
+        let (up, _) = source.split_once('/').unwrap_or((source, ""));
+        let key = format!("{}/{source}", graph.prefix());
+        let index = ports.len();
+        ports.push(InputPort {
+            name: port.clone(),
+            want: kind.input(port).unwrap_or(MsgType::Control),
+            reached: None,
+            external: up == EXTERNAL,
+        });
+        let tx = tx.clone();
+        subscribers.push(
+            session
+                .declare_subscriber(key)
+                .callback(move |s| {
+                    let _ = tx.send(Msg::Data {
+                        port: index,
+                        bytes: s.payload().to_bytes().into_owned(),
+                    });
+                })
+                .wait()?,
+        );
+    }
+    if kind.records_all {
+        let tx = tx.clone();
+        subscribers.push(
+            session
+                .declare_subscriber(format!("{}/**", graph.prefix()))
+                .callback(move |s| {
+                    let key = s.key_expr().as_str();
+                    if keys::is_data_key(key) {
+                        let _ = tx.send(Msg::Observed {
+                            key: key.to_string(),
+                            bytes: s.payload().to_bytes().into_owned(),
+                        });
+                    }
+                })
+                .wait()?,
+        );
+    }
+    let follows_clock = args.lockstep || args.follow_clock || graph.clock == ClockSource::Sim;
+    if follows_clock {
+        let tx = tx.clone();
+        subscribers.push(
+            session
+                .declare_subscriber(keys::clock(graph))
+                .callback(move |s| {
+                    let _ = tx.send(Msg::Clock(s.payload().to_bytes().into_owned()));
+                })
+                .wait()?,
+        );
+    }
+    // Upstream liveliness, so operators (the safety gate) can react to a node vanishing.
+    let upstream: HashSet<String> = spec
+        .inputs
+        .values()
+        .filter_map(|s| s.split_once('/').map(|(n, _)| n.to_string()))
+        .filter(|n| n != EXTERNAL)
+        .collect();
+    let mut live_subs = Vec::new();
+    if !args.lockstep {
+        for up in &upstream {
+            let tx = tx.clone();
+            live_subs.push(
+                session
+                    .liveliness()
+                    .declare_subscriber(format!("{}/{up}/_live/*", graph.prefix()))
+                    .history(true)
+                    .callback(move |s| {
+                        if let Some((node, instance)) = keys::parse_live(s.key_expr().as_str()) {
+                            let alive = s.kind() == zenoh::sample::SampleKind::Put;
+                            let _ = tx.send(Msg::Live {
+                                node,
+                                instance,
+                                alive,
+                            });
+                        }
+                    })
+                    .wait()?,
+            );
+        }
+    }
+
+    // Outputs.
+    let outputs: Vec<(&str, MsgType)> = kind.outputs.to_vec();
+    let mut publishers = Vec::new();
+    for (name, _) in &outputs {
+        publishers.push(
+            session
+                .declare_publisher(graph.key(&spec.id, name))
+                .congestion_control(CongestionControl::Block)
+                .express(true)
+                .wait()?,
+        );
+    }
+    let ack_pub = if args.lockstep {
+        Some(
+            session
+                .declare_publisher(keys::ack(graph, &spec.id))
+                .congestion_control(CongestionControl::Block)
+                .express(true)
+                .wait()?,
+        )
+    } else {
+        None
+    };
+
+    // Status.
+    let started = Instant::now();
+    let status = Arc::new(Mutex::new(NodeStatus {
+        graph: graph.graph.clone(),
+        node: spec.id.clone(),
+        operator: spec.operator.clone(),
+        instance,
+        generation: args.generation,
+        machine: args.machine.clone().or_else(|| spec.machine.clone()),
+        pid: std::process::id(),
+        inputs: ports
+            .iter()
+            .map(|p| (p.name.clone(), Default::default()))
+            .collect(),
+        outputs: outputs
+            .iter()
+            .map(|(n, _)| (n.to_string(), Default::default()))
+            .collect(),
+        ..Default::default()
+    }));
+    let status_q = {
+        let status = status.clone();
+        session
+            .declare_queryable(keys::status(graph, &spec.id, instance))
+            .callback(move |q| {
+                let doc = {
+                    let mut s = status.lock().unwrap_or_else(|e| e.into_inner());
+                    s.uptime_s = started.elapsed().as_secs_f64();
+                    let up = s.uptime_s.max(1e-9);
+                    for c in s.inputs.values_mut() {
+                        c.rate_hz = c.received as f64 / up;
+                    }
+                    for c in s.outputs.values_mut() {
+                        c.rate_hz = c.sent as f64 / up;
+                    }
+                    serde_json::to_vec(&*s).unwrap_or_default()
+                };
+                let _ = q.reply(q.key_expr().clone(), doc).wait();
+            })
+            .wait()?
+    };
+
+    // Signals: SIGTERM/SIGINT end the loop after the operator's stop().
+    {
+        let tx: SyncSender<Msg> = tx.clone();
+        let mut signals = signal_hook::iterator::Signals::new([
+            signal_hook::consts::SIGTERM,
+            signal_hook::consts::SIGINT,
+        ])?;
+        std::thread::spawn(move || {
+            if signals.forever().next().is_some() {
+                let _ = tx.send(Msg::Shutdown);
+            }
+        });
+    }
+    drop(tx);
+
+    let token = session
+        .liveliness()
+        .declare_token(keys::live(graph, &spec.id, instance))
+        .wait()?;
+    info!(instance = format!("{instance:016x}"), generation = args.generation, "live");
+
+    let mut state = Loop {
+        op: &mut op,
+        ctx: Context::new(&outputs),
+        header: Header {
+            seq: 0,
+            stamp_ns: 0,
+            source: spec.id.clone(),
+            instance,
+            generation: args.generation,
+        },
+        seqs: vec![0; outputs.len()],
+        publishers: &publishers,
+        status: &status,
+        output_names: outputs.iter().map(|(n, _)| n.to_string()).collect(),
+        input_names: ports.iter().map(|p| p.name.clone()).collect(),
+        generations: HashMap::new(),
+        live: BTreeMap::new(),
+        follows_clock,
+        clock_ns: 0,
+        next_tick: None,
+        last_snapshot: Instant::now(),
+        clock_barrier: None,
+    };
+    state.next_tick = state.op.tick_period_ns().map(|p| {
+        if follows_clock {
+            p
+        } else {
+            wall_ns() + p
+        }
+    });
+    let mut pending: Vec<(u64, usize, Sample)> = Vec::new();
+
+    loop {
+        let msg = if follows_clock {
+            rx.recv().map_err(|_| RecvTimeoutError::Disconnected)
+        } else {
+            match state.next_tick {
+                Some(t) => rx.recv_timeout(Duration::from_nanos(t.saturating_sub(wall_ns()))),
+                None => rx.recv().map_err(|_| RecvTimeoutError::Disconnected),
+            }
+        };
+        match msg {
+            Err(RecvTimeoutError::Timeout) => {
+                let now = wall_ns();
+                state.fire_ticks_until(now);
+            }
+            Err(RecvTimeoutError::Disconnected) | Ok(Msg::Shutdown) => break,
+            Ok(Msg::Data { port, bytes }) => {
+                let Some(sample) = state.decode(&ports[port], &bytes) else {
+                    continue;
+                };
+                if let Body::Barrier(b) = sample.body {
+                    if args.lockstep {
+                        ports[port].reached = Some(b.epoch);
+                        state.try_release(&mut pending, &ports, ack_pub.as_ref(), &spec.id);
+                    }
+                    continue;
+                }
+                if !state.fresh_generation(&sample) {
+                    state.count(port, |c| c.stale_generation += 1);
+                    continue;
+                }
+                if args.lockstep && !ports[port].external {
+                    pending.push((sample.header.stamp_ns, port, sample));
+                    continue;
+                }
+                if !follows_clock {
+                    state.fire_ticks_until(wall_ns());
+                }
+                let name = ports[port].name.clone();
+                state.step(Event::Input {
+                    port: &name,
+                    sample: &sample,
+                });
+            }
+            Ok(Msg::Observed { key, bytes }) => match Sample::decode(&bytes) {
+                Ok(sample) if !matches!(sample.body, Body::Barrier(_)) => {
+                    if !follows_clock {
+                        state.ctx.set_now_ns(wall_ns());
+                    }
+                    state.step(Event::Observed {
+                        key: &key,
+                        sample: &sample,
+                        bytes: &bytes,
+                    });
+                }
+                Ok(_) => {}
+                Err(e) => warn!(%key, "not recorded: {e}"),
+            },
+            Ok(Msg::Clock(bytes)) => match Sample::decode(&bytes) {
+                Ok(Sample {
+                    body: Body::Clock(c),
+                    ..
+                }) => state.fire_ticks_until(c.now_ns),
+                Ok(Sample {
+                    body: Body::Barrier(b),
+                    ..
+                }) if args.lockstep => {
+                    state.clock_barrier = Some(b);
+                    state.try_release(&mut pending, &ports, ack_pub.as_ref(), &spec.id);
+                }
+                Ok(_) => {}
+                Err(e) => warn!("bad clock sample: {e}"),
+            },
+            Ok(Msg::Live {
+                node,
+                instance,
+                alive,
+            }) => {
+                let set = state.live.entry(node.clone()).or_default();
+                let was = !set.is_empty();
+                if alive {
+                    set.insert(instance);
+                } else {
+                    set.remove(&instance);
+                }
+                let is = !set.is_empty();
+                if was != is {
+                    if !follows_clock {
+                        state.ctx.set_now_ns(wall_ns());
+                    }
+                    state.step(Event::Liveliness {
+                        node: &node,
+                        alive: is,
+                    });
+                }
+            }
+        }
+    }
+
+    info!("stopping");
+    if !follows_clock {
+        state.ctx.set_now_ns(wall_ns());
+    }
+    state.op.stop(&mut state.ctx);
+    state.publish_emitted();
+    drop(token);
+    drop(status_q);
+    drop(subscribers);
+    drop(live_subs);
+    drop(publishers);
+    session.close().wait()?;
+    Ok(())
+}
+
+struct Loop<'a, O: Operator> {
+    op: &'a mut O,
+    ctx: Context,
+    header: Header,
+    seqs: Vec<u64>,
+    publishers: &'a [zenoh::pubsub::Publisher<'static>],
+    status: &'a Mutex<NodeStatus>,
+    output_names: Vec<String>,
+    input_names: Vec<String>,
+    /// Highest generation seen per producing node.
+    generations: HashMap<String, u32>,
+    live: BTreeMap<String, HashSet<u64>>,
+    follows_clock: bool,
+    clock_ns: u64,
+    next_tick: Option<u64>,
+    last_snapshot: Instant,
+    /// Lockstep: the epoch announced on the clock key, waiting for all ports to align.
+    clock_barrier: Option<Barrier>,
+}
+
+impl<O: Operator> Loop<'_, O> {
+    fn status(&self) -> std::sync::MutexGuard<'_, NodeStatus> {
+        self.status.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    fn count(&self, port: usize, f: impl FnOnce(&mut super::status::InputCounts)) {
+        if let Some(c) = self.status().inputs.get_mut(&self.input_names[port]) {
+            f(c);
+        }
+    }
+
+    /// Decodes and type-checks one input sample; malformed ones are logged, counted, dropped.
+    fn decode(&self, port: &InputPort, bytes: &[u8]) -> Option<Sample> {
+        let index = self
+            .input_names
+            .iter()
+            .position(|n| *n == port.name)
+            .unwrap_or(0);
+        match Sample::decode(bytes) {
+            Ok(s) if s.body.msg_type() == port.want || s.body.msg_type() == MsgType::Barrier => {
+                self.count(index, |c| c.received += 1);
+                Some(s)
+            }
+            Ok(s) => {
+                warn!(port = %port.name, "dropped a {} sample: the port takes {}", s.body.msg_type(), port.want);
+                self.count(index, |c| c.wrong_type += 1);
+                None
+            }
+            Err(e @ DecodeError::Version { .. }) => {
+                warn!(port = %port.name, "dropped a sample: {e}");
+                self.count(index, |c| c.wrong_version += 1);
+                None
+            }
+            Err(e) => {
+                warn!(port = %port.name, "dropped a sample: {e}");
+                self.count(index, |c| c.malformed += 1);
+                None
+            }
+        }
+    }
+
+    /// Drops samples from an older generation of a node once a newer one has spoken.
+    fn fresh_generation(&mut self, s: &Sample) -> bool {
+        let g = self.generations.entry(s.header.source.clone()).or_insert(0);
+        if s.header.generation < *g {
+            return false;
+        }
+        *g = s.header.generation;
+        true
+    }
+
+    fn step(&mut self, event: Event<'_>) {
+        if let Err(e) = self.op.step(&mut self.ctx, event) {
+            error!("step failed: {e}");
+            let mut s = self.status();
+            s.step_errors += 1;
+            s.last_error = Some(e.to_string());
+        }
+        self.publish_emitted();
+        if self.last_snapshot.elapsed() > Duration::from_millis(100) {
+            self.last_snapshot = Instant::now();
+            let v = self.op.status();
+            self.status().operator_status = v;
+        }
+    }
+
+    fn publish_emitted(&mut self) {
+        let stamp = self.ctx.now_ns();
+        let emitted: Vec<(usize, Body)> = self.ctx.drain().collect();
+        for (i, body) in emitted {
+            self.header.seq = self.seqs[i];
+            self.header.stamp_ns = stamp;
+            self.seqs[i] += 1;
+            self.put(i, body);
+        }
+    }
+
+    fn put(&self, i: usize, body: Body) {
+        let header = self.header.clone();
+        let bytes = Sample { header, body }.encode();
+        match self.publishers[i].put(bytes).wait() {
+            Ok(()) => {
+                if let Some(c) = self.status().outputs.get_mut(&self.output_names[i]) {
+                    c.sent += 1;
+                }
+            }
+            Err(e) => error!(output = %self.output_names[i], "publish failed: {e}"),
+        }
+    }
+
+    /// Advances the clock to `now`, firing every tick that falls due on the way (at its own
+    /// deadline when following a clock, so ticks are the same in every run).
+    fn fire_ticks_until(&mut self, now: u64) {
+        if let (Some(period), Some(mut next)) = (self.op.tick_period_ns(), self.next_tick) {
+            while next <= now {
+                self.ctx
+                    .set_now_ns(if self.follows_clock { next } else { now });
+                self.step(Event::Tick);
+                next = if self.follows_clock {
+                    next + period
+                } else {
+                    // Live: skip ticks that were missed rather than bursting.
+                    (next + period).max(now + 1)
+                };
+            }
+            self.next_tick = Some(next);
+        }
+        self.clock_ns = self.clock_ns.max(now);
+        self.ctx.set_now_ns(self.clock_ns);
+    }
+}
+
+/// Lockstep state lives beside the loop: the clock key's barrier and the release step.
+impl<O: Operator> Loop<'_, O> {
+    fn try_release(
+        &mut self,
+        pending: &mut Vec<(u64, usize, Sample)>,
+        ports: &[InputPort],
+        ack: Option<&zenoh::pubsub::Publisher<'static>>,
+        node: &str,
+    ) {
+        let Some(clock) = self.clock_barrier else {
+            return;
+        };
+        let aligned = ports
+            .iter()
+            .filter(|p| !p.external)
+            .all(|p| p.reached.is_some_and(|e| e >= clock.epoch));
+        if !aligned {
+            return;
+        }
+        self.clock_barrier = None;
+        // Stable sort: equal stamps keep port order, then arrival order on that port.
+        pending.sort_by_key(|(stamp, port, _)| (*stamp, *port));
+        for (stamp, port, sample) in pending.drain(..) {
+            self.fire_ticks_until(stamp);
+            let name = &self.input_names[port].clone();
+            self.step(Event::Input {
+                port: name,
+                sample: &sample,
+            });
+        }
+        self.fire_ticks_until(clock.until_ns);
+        for i in 0..self.publishers.len() {
+            self.header.stamp_ns = clock.until_ns;
+            self.put_barrier(i, clock);
+        }
+        if let Some(ack) = ack {
+            let sent: BTreeMap<String, u64> = self
+                .output_names
+                .iter()
+                .cloned()
+                .zip(self.seqs.iter().copied())
+                .collect();
+            let doc = serde_json::json!({ "node": node, "epoch": clock.epoch, "sent": sent });
+            if let Err(e) = ack.put(doc.to_string()).wait() {
+                error!("ack failed: {e}");
+            }
+        }
+    }
+
+    fn put_barrier(&self, i: usize, b: Barrier) {
+        let bytes = Sample {
+            header: self.header.clone(),
+            body: Body::Barrier(b),
+        }
+        .encode();
+        if let Err(e) = self.publishers[i].put(bytes).wait() {
+            error!("barrier publish failed: {e}");
+        }
+    }
+}
+
+fn wall_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0)
+}
+
+/// Instance ids only need to differ between processes: time and pid mixed.
+fn rand_instance() -> u64 {
+    let mut x = wall_ns() ^ ((std::process::id() as u64) << 32);
+    // splitmix64 finaliser
+    x = (x ^ (x >> 30)).wrapping_mul(0xbf58476d1ce4e5b9);
+    x = (x ^ (x >> 27)).wrapping_mul(0x94d049bb133111eb);
+    x ^ (x >> 31)
+}

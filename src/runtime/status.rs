@@ -1,0 +1,43 @@
+//! What a node reports about itself on its status queryable (read by `dressflow ps`).
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+/// Counters of one input port.
+#[derive(Serialize, Deserialize, Clone, Debug, Default, PartialEq)]
+pub struct InputCounts {
+    pub received: u64,
+    /// Not a dressflow sample, or undecodable.
+    pub malformed: u64,
+    /// Another wire version.
+    pub wrong_version: u64,
+    /// A message type other than the port's.
+    pub wrong_type: u64,
+    /// From an older generation of the producer than one already seen (hot-swap).
+    pub stale_generation: u64,
+    pub rate_hz: f64,
+}
+
+#[derive(Serialize, Deserialize, Clone, Debug, Default, PartialEq)]
+pub struct OutputCounts {
+    pub sent: u64,
+    pub rate_hz: f64,
+}
+
+/// The status document of one node instance.
+#[derive(Serialize, Deserialize, Clone, Debug, Default, PartialEq)]
+pub struct NodeStatus {
+    pub graph: String,
+    pub node: String,
+    pub operator: String,
+    pub instance: u64,
+    pub generation: u32,
+    pub machine: Option<String>,
+    pub pid: u32,
+    pub uptime_s: f64,
+    pub inputs: BTreeMap<String, InputCounts>,
+    pub outputs: BTreeMap<String, OutputCounts>,
+    pub step_errors: u64,
+    pub last_error: Option<String>,
+    /// What the operator itself reports.
+    pub operator_status: serde_json::Value,
+}
