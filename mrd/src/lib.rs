@@ -8,6 +8,14 @@
 //! phased recipe), `file` (the model file).
 
 pub mod error;
+pub mod inference;
+pub mod kern;
+pub mod matrix;
+pub mod model;
 pub mod optimize;
+pub mod psi;
+pub mod vardtc;
 
-pub use error::Error;
+pub use error::{Error, Result};
+pub use matrix::Matrix;
+pub use model::{Mrd, MrdParams, Param, ViewParams};

@@ -1,0 +1,140 @@
+//! RBF-ARD kernel (GPy `kern.RBF(Q, ARD=True)`): values and the gradients VarDTC chains into.
+//!
+//! `k(x, x') = sf2 * exp(-0.5 * sum_q (x_q - x'_q)^2 / l_q^2)`. Distances are formed from the
+//! coordinate differences (GPy expands `|x|^2 + |x'|^2 - 2 x.x'` and clips at 0); the direct
+//! form is at least as accurate and agrees to rounding.
+use faer::{Mat, MatRef};
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+use crate::matrix::Matrix;
+
+/// Signal variance and one lengthscale per latent dimension.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Rbf {
+    pub variance: f64,
+    pub lengthscale: Vec<f64>,
+}
+
+/// Gradient of a scalar with respect to the kernel's parameters (natural space).
+#[derive(Clone, Debug, PartialEq, Default, Serialize, Deserialize)]
+pub struct RbfGradient {
+    pub variance: f64,
+    pub lengthscale: Vec<f64>,
+}
+
+impl RbfGradient {
+    pub fn zeros(q: usize) -> Self {
+        Self { variance: 0.0, lengthscale: vec![0.0; q] }
+    }
+
+    /// Adds another gradient (fixed order keeps sums reproducible).
+    pub fn add(&mut self, other: &RbfGradient) {
+        self.variance += other.variance;
+        for (a, b) in self.lengthscale.iter_mut().zip(&other.lengthscale) {
+            *a += b;
+        }
+    }
+}
+
+impl Rbf {
+    /// Checks that the variance and every lengthscale are positive and finite.
+    pub fn new(variance: f64, lengthscale: Vec<f64>) -> Result<Self> {
+        let k = Self { variance, lengthscale };
+        k.validate()?;
+        Ok(k)
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        if self.lengthscale.is_empty() {
+            return Err(Error::Empty("a kernel needs at least one lengthscale"));
+        }
+        let bad = |what: String, value: f64| Err(Error::NotPositive { what, value });
+        if !(self.variance > 0.0 && self.variance.is_finite()) {
+            return bad("kernel variance".into(), self.variance);
+        }
+        for (q, &l) in self.lengthscale.iter().enumerate() {
+            if !(l > 0.0 && l.is_finite()) {
+                return bad(format!("lengthscale {q}"), l);
+            }
+        }
+        Ok(())
+    }
+
+    /// Number of input dimensions Q.
+    pub fn input_dim(&self) -> usize {
+        self.lengthscale.len()
+    }
+
+    /// `1 / l_q^2`, the factor every formula uses.
+    pub fn inv_l2(&self) -> Vec<f64> {
+        self.lengthscale.iter().map(|l| 1.0 / (l * l)).collect()
+    }
+
+    /// GPy's `input_sensitivity()`: `sf2 / l_q^2` (the ARD weight including the variance).
+    pub fn input_sensitivity(&self) -> Vec<f64> {
+        self.inv_l2().iter().map(|w| self.variance * w).collect()
+    }
+
+    /// `k(x, x2)` for two points given as slices of length Q.
+    pub fn k_point(&self, inv_l2: &[f64], x: &[f64], x2: &[f64]) -> f64 {
+        let r2: f64 = x.iter().zip(x2).zip(inv_l2).map(|((a, b), w)| (a - b) * (a - b) * w).sum();
+        self.variance * (-0.5 * r2).exp()
+    }
+
+    /// Cross covariance `K(X, X2)` (`X.rows() x X2.rows()`).
+    pub fn k(&self, x: &Matrix, x2: &Matrix) -> Mat<f64> {
+        let w = self.inv_l2();
+        Mat::from_fn(x.rows(), x2.rows(), |i, j| self.k_point(&w, x.row(i), x2.row(j)))
+    }
+
+    /// `K(Z, Z)` without jitter, exactly symmetric with `sf2` on the diagonal.
+    pub fn k_sym(&self, z: &Matrix) -> Mat<f64> {
+        let w = self.inv_l2();
+        let m = z.rows();
+        let mut k = Mat::zeros(m, m);
+        for i in 0..m {
+            k[(i, i)] = self.variance;
+            for j in 0..i {
+                let v = self.k_point(&w, z.row(i), z.row(j));
+                k[(i, j)] = v;
+                k[(j, i)] = v;
+            }
+        }
+        k
+    }
+
+    /// Chain rule of `dL_dK` (symmetric, M x M) through `K = K(Z, Z)` (passed in, no jitter):
+    /// GPy's `update_gradients_full` + `gradients_X`. Adds into `grad` and `dz` (M x Q).
+    pub fn accumulate_kzz_gradients(
+        &self,
+        dl_dk: MatRef<'_, f64>,
+        k: MatRef<'_, f64>,
+        z: &Matrix,
+        grad: &mut RbfGradient,
+        dz: &mut [f64],
+    ) {
+        let w = self.inv_l2();
+        let (m, q) = (z.rows(), z.cols());
+        let mut sum_g = 0.0;
+        for i in 0..m {
+            let zi = z.row(i);
+            for j in 0..m {
+                let g = dl_dk[(i, j)] * k[(i, j)];
+                sum_g += g;
+                if i == j {
+                    continue;
+                }
+                // (G + G')[i, j] folded in by visiting both (i, j) and (j, i).
+                let gs = g + dl_dk[(j, i)] * k[(j, i)];
+                let zj = z.row(j);
+                for d in 0..q {
+                    let diff = zi[d] - zj[d];
+                    grad.lengthscale[d] += g * diff * diff * w[d] / self.lengthscale[d];
+                    dz[i * q + d] -= gs * diff * w[d];
+                }
+            }
+        }
+        grad.variance += sum_g / self.variance;
+    }
+}

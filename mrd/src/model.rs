@@ -1,0 +1,597 @@
+//! The MRD model (GPy `models/mrd.py`): V views sharing one q(X) and one Z, each view with its
+//! own RBF-ARD kernel and Gaussian noise; KL(q(X) || N(0, I)) counted once (spec 3.1).
+//! A single view is exactly GPy's BayesianGPLVM.
+//!
+//! Parameters are kept in natural form in [`MrdParams`] (plain data, serde). The optimiser sees
+//! them as paramz does: in GPy's order (spec 3.2), positive ones through Logexp (spec 5.2),
+//! fixed ones left out, and the objective is the negative bound.
+use faer::MatRef;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+use crate::inference::Posterior;
+use crate::kern::{Rbf, RbfGradient};
+use crate::matrix::Matrix;
+use crate::optimize::Objective;
+use crate::psi::{psi_gradients, psi_statistics, PsiPrep, PsiWorkspace};
+use crate::vardtc::{var_dtc, VarDtcInput};
+
+/// paramz's Logexp transform `theta = log(1 + e^x)`, the identity above 36.
+pub mod logexp {
+    const LIM: f64 = 36.0;
+
+    /// Optimiser value -> parameter.
+    pub fn forward(x: f64) -> f64 {
+        if x > LIM {
+            x
+        } else {
+            x.clamp(-f64::MAX.ln(), LIM).exp().ln_1p()
+        }
+    }
+
+    /// Parameter -> optimiser value.
+    pub fn inverse(theta: f64) -> f64 {
+        if theta > LIM {
+            theta
+        } else {
+            theta.exp_m1().ln()
+        }
+    }
+
+    /// `d theta / d x` written in terms of theta (paramz's `gradfactor`).
+    pub fn grad_factor(theta: f64) -> f64 {
+        if theta > LIM {
+            1.0
+        } else {
+            -(-theta).exp_m1()
+        }
+    }
+}
+
+/// One view: its data and its own kernel and noise.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ViewParams {
+    /// Data (N x D), used raw (GPy's MRD default has no normaliser).
+    pub y: Matrix,
+    pub kernel: Rbf,
+    pub noise_variance: f64,
+}
+
+/// Everything that defines a trained or initial MRD: the plain record a model file stores.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MrdParams {
+    /// Means of q(X) (N x Q).
+    pub mu: Matrix,
+    /// Variances of q(X) (N x Q), positive.
+    pub s: Matrix,
+    /// Inducing inputs (M x Q), shared by all views.
+    pub z: Matrix,
+    pub views: Vec<ViewParams>,
+}
+
+impl MrdParams {
+    /// Refuses what GPy would reject or silently mishandle: mismatched shapes, non-finite
+    /// values, non-positive variances, fewer points than inducing points.
+    pub fn validate(&self) -> Result<()> {
+        let first = self.views.first().ok_or(Error::Empty("an MRD needs at least one view"))?;
+        let n = first.y.rows();
+        let q = self.mu.cols();
+        if q == 0 {
+            return Err(Error::Empty("the latent space needs at least one dimension"));
+        }
+        for (v, view) in self.views.iter().enumerate() {
+            if view.y.rows() != n {
+                return Err(Error::RowMismatch { view: v, rows: view.y.rows(), expected: n });
+            }
+            if view.y.cols() == 0 {
+                return Err(Error::Empty("a view needs at least one column"));
+            }
+            view.y.check_finite(&format!("Y{v}"))?;
+            view.kernel.validate()?;
+            if view.kernel.input_dim() != q {
+                return Err(Error::Shape {
+                    what: format!("Y{v} lengthscales"),
+                    expected_rows: 1,
+                    expected_cols: q,
+                    rows: 1,
+                    cols: view.kernel.input_dim(),
+                });
+            }
+            positive(&format!("Y{v} noise variance"), view.noise_variance)?;
+        }
+        self.mu.check_shape("latent mean", n, q)?;
+        self.s.check_shape("latent variance", n, q)?;
+        let m = self.z.rows();
+        if m == 0 {
+            return Err(Error::Empty("at least one inducing point is needed"));
+        }
+        self.z.check_shape("inducing inputs", m, q)?;
+        if n < m {
+            return Err(Error::TooFewRows { rows: n, inducing: m });
+        }
+        self.mu.check_finite("latent mean")?;
+        self.z.check_finite("inducing inputs")?;
+        for (k, &v) in self.s.data().iter().enumerate() {
+            positive(&format!("latent variance [{}, {}]", k / q, k % q), v)?;
+        }
+        Ok(())
+    }
+
+    pub fn num_data(&self) -> usize {
+        self.mu.rows()
+    }
+
+    pub fn input_dim(&self) -> usize {
+        self.mu.cols()
+    }
+
+    pub fn num_inducing(&self) -> usize {
+        self.z.rows()
+    }
+}
+
+fn positive(what: &str, value: f64) -> Result<()> {
+    if value > 0.0 && value.is_finite() {
+        Ok(())
+    } else {
+        Err(Error::NotPositive { what: what.into(), value })
+    }
+}
+
+/// One parameter block, in GPy's order of `m.optimizer_array`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum Param {
+    LatentMean,
+    LatentVariance,
+    Inducing,
+    KernelVariance(usize),
+    Lengthscale(usize),
+    NoiseVariance(usize),
+}
+
+impl Param {
+    /// Constrained positive (Logexp) in GPy.
+    pub fn is_positive(self) -> bool {
+        !matches!(self, Param::LatentMean | Param::Inducing)
+    }
+
+    /// GPy's parameter name (`m.parameter_names()`), for messages and logs.
+    pub fn gpy_name(self) -> String {
+        match self {
+            Param::LatentMean => "latent space.mean".into(),
+            Param::LatentVariance => "latent space.variance".into(),
+            Param::Inducing => "inducing inputs".into(),
+            Param::KernelVariance(v) => format!("Y{v}.rbf.variance"),
+            Param::Lengthscale(v) => format!("Y{v}.rbf.lengthscale"),
+            Param::NoiseVariance(v) => format!("Y{v}.Gaussian_noise.variance"),
+        }
+    }
+}
+
+/// Gradient of one view's kernel and noise (natural space).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ViewGradient {
+    pub kernel: RbfGradient,
+    pub noise_variance: f64,
+}
+
+/// Gradient of the bound (to maximise) with respect to the natural parameters; GPy's
+/// `m.gradient` laid out like [`MrdParams`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MrdGradient {
+    pub mu: Matrix,
+    pub s: Matrix,
+    pub z: Matrix,
+    pub views: Vec<ViewGradient>,
+}
+
+/// The bound and everything computed with it at the current parameters.
+#[derive(Clone, Debug)]
+pub struct Evaluation {
+    /// sum_v F_v - KL.
+    pub bound: f64,
+    pub kl: f64,
+    /// F_v of each view (its VarDTC bound, no KL).
+    pub view_bounds: Vec<f64>,
+    pub gradient: MrdGradient,
+    /// Each view's posterior (for prediction).
+    pub posteriors: Vec<Posterior>,
+}
+
+/// The MRD: parameters, which of them are fixed, and the cached evaluation.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Mrd {
+    params: MrdParams,
+    fixed: Vec<Param>,
+    #[serde(skip)]
+    cache: Option<Evaluation>,
+    #[serde(skip)]
+    workspaces: Vec<PsiWorkspace>,
+}
+
+impl Mrd {
+    /// Validates and wraps the parameters; nothing is fixed.
+    pub fn new(params: MrdParams) -> Result<Self> {
+        params.validate()?;
+        Ok(Self { params, fixed: Vec::new(), cache: None, workspaces: Vec::new() })
+    }
+
+    pub fn params(&self) -> &MrdParams {
+        &self.params
+    }
+
+    /// Replaces all parameters (and data); the fixed set is kept.
+    pub fn set_params(&mut self, params: MrdParams) -> Result<()> {
+        params.validate()?;
+        if params.views.len() != self.params.views.len() {
+            self.fixed.retain(|p| view_of(*p).is_none_or(|v| v < params.views.len()));
+        }
+        self.params = params;
+        self.cache = None;
+        Ok(())
+    }
+
+    pub fn num_views(&self) -> usize {
+        self.params.views.len()
+    }
+
+    /// Every parameter block in GPy's order.
+    pub fn blocks(&self) -> Vec<Param> {
+        let mut out = vec![Param::LatentMean, Param::LatentVariance, Param::Inducing];
+        for v in 0..self.num_views() {
+            out.extend([Param::KernelVariance(v), Param::Lengthscale(v), Param::NoiseVariance(v)]);
+        }
+        out
+    }
+
+    /// Fixes (`true`) or frees a block, as paramz's `.fix()` / `.unfix()`.
+    pub fn set_fixed(&mut self, p: Param, fixed: bool) -> Result<()> {
+        if let Some(v) = view_of(p) {
+            self.check_view(v)?;
+        }
+        self.fixed.retain(|&f| f != p);
+        if fixed {
+            self.fixed.push(p);
+        }
+        Ok(())
+    }
+
+    pub fn is_fixed(&self, p: Param) -> bool {
+        self.fixed.contains(&p)
+    }
+
+    /// Fixes or frees the kernel variance, lengthscales and noise of view `v` together.
+    pub fn set_view_fixed(&mut self, v: usize, fixed: bool) -> Result<()> {
+        for p in [Param::KernelVariance(v), Param::Lengthscale(v), Param::NoiseVariance(v)] {
+            self.set_fixed(p, fixed)?;
+        }
+        Ok(())
+    }
+
+    fn check_view(&self, v: usize) -> Result<()> {
+        if v < self.num_views() {
+            Ok(())
+        } else {
+            Err(Error::NoSuchView { view: v, views: self.num_views() })
+        }
+    }
+
+    /// Sets a view's kernel variance.
+    pub fn set_kernel_variance(&mut self, v: usize, value: f64) -> Result<()> {
+        self.check_view(v)?;
+        positive("kernel variance", value)?;
+        self.params.views[v].kernel.variance = value;
+        self.cache = None;
+        Ok(())
+    }
+
+    /// Sets a view's lengthscales.
+    pub fn set_lengthscale(&mut self, v: usize, value: &[f64]) -> Result<()> {
+        self.check_view(v)?;
+        let mut kernel = self.params.views[v].kernel.clone();
+        kernel.lengthscale = value.to_vec();
+        kernel.validate()?;
+        if kernel.input_dim() != self.params.input_dim() {
+            return Err(Error::Shape {
+                what: "lengthscales".into(),
+                expected_rows: 1,
+                expected_cols: self.params.input_dim(),
+                rows: 1,
+                cols: value.len(),
+            });
+        }
+        self.params.views[v].kernel = kernel;
+        self.cache = None;
+        Ok(())
+    }
+
+    /// Sets a view's noise variance.
+    pub fn set_noise_variance(&mut self, v: usize, value: f64) -> Result<()> {
+        self.check_view(v)?;
+        positive("noise variance", value)?;
+        self.params.views[v].noise_variance = value;
+        self.cache = None;
+        Ok(())
+    }
+
+    /// GPy's `input_sensitivity()` of view `v`: `sf2 / l_q^2`.
+    pub fn input_sensitivity(&self, v: usize) -> Result<Vec<f64>> {
+        self.check_view(v)?;
+        Ok(self.params.views[v].kernel.input_sensitivity())
+    }
+
+    fn values(&self, p: Param) -> &[f64] {
+        param_values(&self.params, p)
+    }
+
+    fn values_mut(&mut self, p: Param) -> &mut [f64] {
+        let prm = &mut self.params;
+        match p {
+            Param::LatentMean => prm.mu.data_mut(),
+            Param::LatentVariance => prm.s.data_mut(),
+            Param::Inducing => prm.z.data_mut(),
+            Param::KernelVariance(v) => std::slice::from_mut(&mut prm.views[v].kernel.variance),
+            Param::Lengthscale(v) => &mut prm.views[v].kernel.lengthscale,
+            Param::NoiseVariance(v) => std::slice::from_mut(&mut prm.views[v].noise_variance),
+        }
+    }
+
+    fn free_blocks(&self) -> impl Iterator<Item = Param> + '_ {
+        self.blocks().into_iter().filter(|p| !self.is_fixed(*p))
+    }
+
+    /// Number of free (optimised) scalars.
+    pub fn num_free(&self) -> usize {
+        self.free_blocks().map(|p| self.values(p).len()).sum()
+    }
+
+    /// The free parameters in optimiser space (paramz `m.optimizer_array`).
+    pub fn optimizer_array(&self) -> Vec<f64> {
+        let mut x = Vec::with_capacity(self.num_free());
+        for p in self.free_blocks() {
+            let vals = self.values(p);
+            if p.is_positive() {
+                x.extend(vals.iter().map(|&t| logexp::inverse(t)));
+            } else {
+                x.extend_from_slice(vals);
+            }
+        }
+        x
+    }
+
+    /// Sets the free parameters from optimiser space; on error nothing changes.
+    pub fn set_optimizer_array(&mut self, x: &[f64]) -> Result<()> {
+        let expected = self.num_free();
+        if x.len() != expected {
+            return Err(Error::Shape {
+                what: "optimizer array".into(),
+                expected_rows: 1,
+                expected_cols: expected,
+                rows: 1,
+                cols: x.len(),
+            });
+        }
+        if let Some(k) = x.iter().position(|v| !v.is_finite()) {
+            return Err(Error::NonFinite { what: "optimizer array".into(), row: 0, col: k });
+        }
+        let old = self.params.clone();
+        let mut offset = 0;
+        for p in self.free_blocks().collect::<Vec<_>>() {
+            let dst = self.values_mut(p);
+            let src = &x[offset..offset + dst.len()];
+            offset += dst.len();
+            for (d, &s) in dst.iter_mut().zip(src) {
+                *d = if p.is_positive() { logexp::forward(s) } else { s };
+            }
+        }
+        if let Err(e) = self.params.validate() {
+            self.params = old;
+            return Err(e);
+        }
+        self.cache = None;
+        Ok(())
+    }
+
+    /// The gradient of the bound w.r.t. every natural parameter, flat in GPy's order
+    /// (`m.gradient`, fixed ones included).
+    pub fn gradient_flat(&mut self) -> Result<Vec<f64>> {
+        let blocks = self.blocks();
+        let g = &self.evaluation()?.gradient;
+        Ok(blocks.into_iter().flat_map(|p| grad_values(g, p).to_vec()).collect())
+    }
+
+    /// The current bound, gradient and posteriors (computed once per parameter change).
+    pub fn evaluation(&mut self) -> Result<&Evaluation> {
+        if self.cache.is_none() {
+            let ev = self.compute()?;
+            self.cache = Some(ev);
+        }
+        Ok(self.cache.as_ref().expect("just filled"))
+    }
+
+    /// The posterior of view `v` at the current parameters.
+    pub fn posterior(&mut self, v: usize) -> Result<Posterior> {
+        self.check_view(v)?;
+        Ok(self.evaluation()?.posteriors[v].clone())
+    }
+
+    fn compute(&mut self) -> Result<Evaluation> {
+        let prm = &self.params;
+        let (n, q, m) = (prm.num_data(), prm.input_dim(), prm.num_inducing());
+        self.workspaces.resize_with(prm.views.len(), PsiWorkspace::default);
+        let per_view: Vec<Result<ViewOutcome>> = prm
+            .views
+            .par_iter()
+            .zip(self.workspaces.par_iter_mut())
+            .map(|(view, ws)| view_outcome(prm, view, ws))
+            .collect();
+
+        let mut dmu = Matrix::zeros(n, q);
+        let mut ds = Matrix::zeros(n, q);
+        let mut dz = Matrix::zeros(m, q);
+        let mut views = Vec::with_capacity(prm.views.len());
+        let mut view_bounds = Vec::with_capacity(prm.views.len());
+        let mut posteriors = Vec::with_capacity(prm.views.len());
+        for out in per_view {
+            let out = out?;
+            add_into(dmu.data_mut(), &out.dmu);
+            add_into(ds.data_mut(), &out.ds);
+            add_into(dz.data_mut(), &out.dz);
+            view_bounds.push(out.bound);
+            views.push(ViewGradient { kernel: out.kernel, noise_variance: out.dnoise });
+            posteriors.push(out.posterior);
+        }
+        // KL(q(X) || N(0, I)) once, and its gradient (NormalPrior.update_gradients_KL).
+        let mut kl = -0.5 * (n * q) as f64;
+        for ((g_mu, g_s), (&mu, &s)) in dmu
+            .data_mut()
+            .iter_mut()
+            .zip(ds.data_mut())
+            .zip(prm.mu.data().iter().zip(prm.s.data()))
+        {
+            kl += 0.5 * mu * mu + 0.5 * (s - s.ln());
+            *g_mu -= mu;
+            *g_s -= 0.5 * (1.0 - 1.0 / s);
+        }
+        let bound = view_bounds.iter().sum::<f64>() - kl;
+        let gradient = MrdGradient { mu: dmu, s: ds, z: dz, views };
+        let finite = bound.is_finite()
+            && [&gradient.mu, &gradient.s, &gradient.z].iter().all(|g| g.check_finite("").is_ok());
+        if !finite {
+            return Err(Error::NonFiniteBound);
+        }
+        Ok(Evaluation { bound, kl, view_bounds, gradient, posteriors })
+    }
+}
+
+fn view_of(p: Param) -> Option<usize> {
+    match p {
+        Param::KernelVariance(v) | Param::Lengthscale(v) | Param::NoiseVariance(v) => Some(v),
+        _ => None,
+    }
+}
+
+fn param_values(prm: &MrdParams, p: Param) -> &[f64] {
+    match p {
+        Param::LatentMean => prm.mu.data(),
+        Param::LatentVariance => prm.s.data(),
+        Param::Inducing => prm.z.data(),
+        Param::KernelVariance(v) => std::slice::from_ref(&prm.views[v].kernel.variance),
+        Param::Lengthscale(v) => &prm.views[v].kernel.lengthscale,
+        Param::NoiseVariance(v) => std::slice::from_ref(&prm.views[v].noise_variance),
+    }
+}
+
+fn grad_values(g: &MrdGradient, p: Param) -> &[f64] {
+    match p {
+        Param::LatentMean => g.mu.data(),
+        Param::LatentVariance => g.s.data(),
+        Param::Inducing => g.z.data(),
+        Param::KernelVariance(v) => std::slice::from_ref(&g.views[v].kernel.variance),
+        Param::Lengthscale(v) => &g.views[v].kernel.lengthscale,
+        Param::NoiseVariance(v) => std::slice::from_ref(&g.views[v].noise_variance),
+    }
+}
+
+fn add_into(acc: &mut [f64], x: &[f64]) {
+    for (a, b) in acc.iter_mut().zip(x) {
+        *a += b;
+    }
+}
+
+/// One view's share of the bound and gradient.
+struct ViewOutcome {
+    bound: f64,
+    dmu: Vec<f64>,
+    ds: Vec<f64>,
+    dz: Vec<f64>,
+    kernel: RbfGradient,
+    dnoise: f64,
+    posterior: Posterior,
+}
+
+/// psi statistics, VarDTC and the chain rule for one view (GPy's sub-model
+/// `parameters_changed` without the KL share).
+fn view_outcome(prm: &MrdParams, view: &ViewParams, ws: &mut PsiWorkspace) -> Result<ViewOutcome> {
+    let (n, q, m) = (prm.num_data(), prm.input_dim(), prm.num_inducing());
+    let kern = &view.kernel;
+    let prep = PsiPrep::new(kern, &prm.z);
+    let mut psi1 = vec![0.0; n * m];
+    let psi2 = psi_statistics(&prep, &prm.mu, &prm.s, ws, &mut psi1);
+    let kmm = kern.k_sym(&prm.z);
+    let y = view.y.as_faer();
+    let tr_yyt = view.y.data().iter().map(|v| v * v).sum();
+    let vd = var_dtc(&VarDtcInput {
+        kmm: kmm.as_ref(),
+        psi0_sum: n as f64 * kern.variance,
+        psi1: MatRef::from_row_major_slice(&psi1, n, m),
+        psi2: MatRef::from_row_major_slice(&psi2, m, m),
+        y,
+        tr_yyt,
+        noise_variance: view.noise_variance,
+    })?;
+    let mut dmu = vec![0.0; n * q];
+    let mut ds = vec![0.0; n * q];
+    let mut shared = psi_gradients(
+        &prep,
+        &prm.mu,
+        &prm.s,
+        &psi1,
+        &vd.dl_dpsi1,
+        &vd.dl_dpsi2,
+        ws,
+        &mut dmu,
+        &mut ds,
+    );
+    shared.kern.variance += n as f64 * vd.dl_dpsi0;
+    kern.accumulate_kzz_gradients(vd.dl_dkmm.as_ref(), kmm.as_ref(), &prm.z, &mut shared.kern, &mut shared.z);
+    Ok(ViewOutcome {
+        bound: vd.log_marginal,
+        dmu,
+        ds,
+        dz: shared.z,
+        kernel: shared.kern,
+        dnoise: vd.dl_dnoise,
+        posterior: Posterior {
+            kernel: kern.clone(),
+            noise_variance: view.noise_variance,
+            z: prm.z.clone(),
+            woodbury_vector: Matrix::from_faer(vd.woodbury_vector.as_ref()),
+            woodbury_inv: Matrix::from_faer(vd.woodbury_inv.as_ref()),
+        },
+    })
+}
+
+/// The negative bound (what paramz hands L-BFGS-B) and its gradient in optimiser space.
+impl Objective for Mrd {
+    fn dim(&self) -> usize {
+        self.num_free()
+    }
+
+    fn evaluate(&mut self, x: &[f64], grad: &mut [f64]) -> Result<f64> {
+        self.set_optimizer_array(x)?;
+        let blocks: Vec<Param> = self.free_blocks().collect();
+        let (params, ev) = {
+            self.evaluation()?;
+            (&self.params, self.cache.as_ref().expect("evaluated above"))
+        };
+        let mut offset = 0;
+        for p in blocks {
+            let g = grad_values(&ev.gradient, p);
+            let out = &mut grad[offset..offset + g.len()];
+            offset += g.len();
+            if p.is_positive() {
+                let theta = param_values(params, p);
+                for ((o, &gv), &t) in out.iter_mut().zip(g).zip(theta) {
+                    *o = -gv * logexp::grad_factor(t);
+                }
+            } else {
+                for (o, &gv) in out.iter_mut().zip(g) {
+                    *o = -gv;
+                }
+            }
+        }
+        Ok(-ev.bound)
+    }
+}
