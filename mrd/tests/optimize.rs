@@ -208,3 +208,74 @@ fn wrong_dimension_is_refused() {
     let err = minimize(&mut obj, &[1.0], &LbfgsbOptions::default()).unwrap_err();
     assert!(err.to_string().contains("2 variables"), "{err}");
 }
+
+/// scipy 1.12 `fmin_l_bfgs_b` on Rosenbrock (run once in the bench venv): final f, iterations,
+/// evaluations and stop reason. The same algorithm must take the same path on a problem this
+/// small, so the counts are compared exactly.
+#[test]
+fn rosenbrock_follows_scipys_path() {
+    let cases: [(usize, LbfgsbOptions, f64, usize, usize, StopReason); 6] = [
+        (
+            2,
+            LbfgsbOptions::default(),
+            2.807649984620223e-12,
+            36,
+            44,
+            StopReason::RelativeReduction,
+        ),
+        (
+            2,
+            tight(),
+            3.040318831811668e-22,
+            38,
+            46,
+            StopReason::RelativeReduction,
+        ),
+        (
+            2,
+            LbfgsbOptions::gpy(25),
+            0.33241265291410904,
+            21,
+            27,
+            StopReason::MaxEvaluations,
+        ),
+        (
+            10,
+            LbfgsbOptions::default(),
+            3.219309193338883e-10,
+            68,
+            80,
+            StopReason::RelativeReduction,
+        ),
+        (
+            10,
+            tight(),
+            1.488109514172119e-16,
+            74,
+            87,
+            StopReason::RelativeReduction,
+        ),
+        (
+            10,
+            LbfgsbOptions::gpy(25),
+            6.715850897734923,
+            23,
+            27,
+            StopReason::MaxEvaluations,
+        ),
+    ];
+    for (n, opts, f, iterations, evaluations, stop) in cases {
+        let x0 = if n == 2 {
+            vec![-1.2, 1.0]
+        } else {
+            vec![-1.0; n]
+        };
+        let m = minimize(&mut counted(n, rosenbrock), &x0, &opts).unwrap();
+        let got = (m.iterations, m.evaluations, m.stop);
+        assert_eq!(got, (iterations, evaluations, stop), "n = {n}, {opts:?}");
+        // Rounding differs (two-loop recursion vs the compact form), which shows only in the
+        // last digits of f values near zero.
+        let close = (m.f - f).abs() <= 1e-3 * f.abs() + 1e-15;
+        assert!(close, "n = {n}: f = {} vs scipy {f}", m.f);
+    }
+}

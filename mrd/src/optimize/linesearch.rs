@@ -1,6 +1,12 @@
 //! Moré–Thuente line search, a transcription of MINPACK-2 `dcsrch`/`dcstep` (the version
 //! L-BFGS-B 3.0 ships), kept as a state machine so the caller owns the evaluations.
 
+/// L-BFGS-B's line-search constants: sufficient decrease, curvature, interval width.
+const FTOL: f64 = 1e-3;
+const GTOL: f64 = 0.9;
+const XTOL: f64 = 0.1;
+/// Steps are not allowed to go backwards.
+const STPMIN: f64 = 0.0;
 const XTRAPL: f64 = 1.1;
 const XTRAPU: f64 = 4.0;
 const P5: f64 = 0.5;
@@ -27,10 +33,6 @@ struct Point {
 /// `dcsrch`'s saved state between evaluations.
 #[derive(Debug, Clone)]
 pub(crate) struct MoreThuente {
-    ftol: f64,
-    gtol: f64,
-    xtol: f64,
-    stpmin: f64,
     stpmax: f64,
     brackt: bool,
     stage_one: bool,
@@ -50,24 +52,19 @@ impl MoreThuente {
     /// `task = 'START'`: `f0`, `g0` at step 0 (g0 < 0 is the caller's job); the caller
     /// evaluates the first trial `stp` next.
     pub(crate) fn start(f0: f64, g0: f64, stp: f64, stpmax: f64) -> Self {
-        let (ftol, gtol, xtol, stpmin) = (1e-3, 0.9, 0.1, 0.0);
-        let width = stpmax - stpmin;
+        let width = stpmax - STPMIN;
         let origin = Point {
             stp: 0.0,
             f: f0,
             g: g0,
         };
         Self {
-            ftol,
-            gtol,
-            xtol,
-            stpmin,
             stpmax,
             brackt: false,
             stage_one: true,
             finit: f0,
             ginit: g0,
-            gtest: ftol * g0,
+            gtest: FTOL * g0,
             width,
             width1: width / P5,
             x: origin,
@@ -86,10 +83,10 @@ impl MoreThuente {
             self.stage_one = false;
         }
         let rounding = self.brackt && (stp <= self.stmin || stp >= self.stmax);
-        let xtol_met = self.brackt && self.stmax - self.stmin <= self.xtol * self.stmax;
+        let xtol_met = self.brackt && self.stmax - self.stmin <= XTOL * self.stmax;
         let at_max = stp == self.stpmax && f <= ftest && g <= self.gtest;
-        let at_min = stp == self.stpmin && (f > ftest || g >= self.gtest);
-        let converged = f <= ftest && g.abs() <= self.gtol * (-self.ginit);
+        let at_min = stp == STPMIN && (f > ftest || g >= self.gtest);
+        let converged = f <= ftest && g.abs() <= GTOL * (-self.ginit);
         if rounding || xtol_met || at_max || at_min || converged {
             return Task::Done;
         }
@@ -141,11 +138,11 @@ impl MoreThuente {
             self.stmin = self.stp + XTRAPL * (self.stp - self.x.stp);
             self.stmax = self.stp + XTRAPU * (self.stp - self.x.stp);
         }
-        self.stp = self.stp.max(self.stpmin).min(self.stpmax);
+        self.stp = self.stp.max(STPMIN).min(self.stpmax);
         if self.brackt
             && (self.stp <= self.stmin
                 || self.stp >= self.stmax
-                || self.stmax - self.stmin <= self.xtol * self.stmax)
+                || self.stmax - self.stmin <= XTOL * self.stmax)
         {
             self.stp = self.x.stp;
         }
