@@ -7,6 +7,18 @@ pub enum Error {
     /// The optimiser was called with inputs it cannot work with.
     #[error("optimiser: {0}")]
     Optimize(#[from] crate::optimize::OptimizeError),
+    /// A demonstration's CSV files are unusable.
+    #[error(transparent)]
+    Data(#[from] crate::data::DataError),
+    /// A training recipe is unusable.
+    #[error(transparent)]
+    Config(#[from] crate::train::ConfigError),
+    /// A model file is unusable.
+    #[error(transparent)]
+    ModelFile(#[from] crate::file::ModelFileError),
+    /// A GPy-exported initialisation (`init` of a golden JSON) does not parse.
+    #[error("GPy init JSON: {0}")]
+    InitJson(String),
     /// A matrix or vector does not have the shape its role requires.
     #[error("{what}: expected {expected_rows} x {expected_cols}, got {rows} x {cols}")]
     Shape { what: String, expected_rows: usize, expected_cols: usize, rows: usize, cols: usize },

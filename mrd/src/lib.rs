@@ -7,13 +7,17 @@
 //! `optimize` (L-BFGS-B as scipy runs it), `init` (GPy's initialisation), `train` (the
 //! phased recipe), `file` (the model file).
 
+pub mod data;
 pub mod error;
+pub mod file;
 pub mod inference;
+pub mod init;
 pub mod kern;
 pub mod matrix;
 pub mod model;
 pub mod optimize;
 pub mod psi;
+pub mod train;
 pub mod vardtc;
 
 pub use error::{Error, Result};
