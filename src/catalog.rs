@@ -246,6 +246,8 @@ pub struct SafetyGateParams {
     pub max_variance: f64,
     /// The chair is stopped before it comes closer than this to the robot base (m).
     pub clearance_m: f64,
+    /// Braking the gate assumes when it predicts where a stop would end (m/s²).
+    pub braking_mps2: f64,
     /// Control period of the command output.
     pub rate_hz: f64,
 }
@@ -257,6 +259,7 @@ impl Default for SafetyGateParams {
             stale_ms: 200,
             max_variance: 25.0,
             clearance_m: 0.35,
+            braking_mps2: 0.5,
             rate_hz: 20.0,
         }
     }
@@ -269,6 +272,7 @@ impl Params for SafetyGateParams {
         positive("slew_per_s", self.slew_per_s)?;
         positive("max_variance", self.max_variance)?;
         positive("rate_hz", self.rate_hz)?;
+        positive("braking_mps2", self.braking_mps2)?;
         if !(self.clearance_m >= 0.0 && self.clearance_m.is_finite()) {
             return Err(("clearance_m".into(), "must be ≥ 0".into()));
         }

@@ -7,5 +7,8 @@
 pub mod catalog;
 pub mod cli;
 pub mod graph;
+pub mod launch;
 pub mod msg;
+pub mod record;
 pub mod runtime;
+pub mod signal;

@@ -19,6 +19,18 @@ pub const JOINT_NAMES: [&str; 14] = [
 ];
 /// Joints per arm.
 pub const ARM_JOINTS: usize = 7;
+/// Baxter's position limits (rad) per joint, in the per-arm order s0, s1, e0, e1, w0, w1, w2.
+pub const JOINT_LIMITS: [(f64, f64); ARM_JOINTS] = [
+    (-1.7017, 1.7017),
+    (-2.147, 1.047),
+    (-3.0542, 3.0542),
+    (-0.05, 2.618),
+    (-3.059, 3.059),
+    (-1.5708, 2.094),
+    (-3.059, 3.059),
+];
+/// Baxter's velocity limits (rad/s) per joint, same order.
+pub const JOINT_VELOCITY_LIMITS: [f64; ARM_JOINTS] = [1.5, 1.5, 1.5, 1.5, 4.0, 4.0, 4.0];
 
 /// Identifies who sent a sample and when; carried by every sample.
 #[derive(Serialize, Deserialize, JsonSchema, Clone, Debug, PartialEq, Eq, Default)]

@@ -2,6 +2,7 @@
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
+pub mod graph;
 pub mod mrd;
 
 #[derive(Parser)]
@@ -13,6 +14,16 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Check a graph file: ids, inputs, message types, params.
+    Validate(graph::ValidateArgs),
+    /// Start this machine's nodes of a graph and run until Ctrl-C.
+    Launch(graph::LaunchArgs),
+    /// List the live nodes of a graph.
+    Ps(graph::PsArgs),
+    /// Print decoded samples on a key as JSON lines.
+    Echo(graph::EchoArgs),
+    /// Publish one sample (e.g. an e-stop on `external/control`).
+    Pub(graph::PubArgs),
     /// Train an MRD model from a demonstration (CSV pair) or recordings.
     Train(mrd::TrainArgs),
     /// Predict the wheelchair tilt for every row of a joint-angle CSV.
@@ -27,6 +38,11 @@ pub fn main() -> ExitCode {
     let cli = Cli::parse();
     init_tracing();
     let result = match cli.command {
+        Command::Validate(a) => graph::validate(a),
+        Command::Launch(a) => graph::launch(a),
+        Command::Ps(a) => graph::ps(a),
+        Command::Echo(a) => graph::echo(a),
+        Command::Pub(a) => graph::publish(a),
         Command::Train(a) => mrd::train(a),
         Command::Infer(a) => mrd::infer(a),
         Command::Model(a) => mrd::model(a),
@@ -44,9 +60,10 @@ pub fn main() -> ExitCode {
 /// Logs go to stderr so that stdout stays machine-readable (CSV, JSON lines).
 pub fn init_tracing() {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn,zenoh_transport=warn"));
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .try_init();
 }

@@ -13,6 +13,7 @@ use std::collections::{BTreeMap, HashMap, HashSet};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::mpsc::{self, RecvTimeoutError, SyncSender};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use tracing::{error, info, info_span, warn};
@@ -277,11 +278,15 @@ where
     }));
     let status_q = {
         let status = status.clone();
+        let peers_of = session.clone();
+        let status_key = keys::status(graph, &spec.id, instance);
         session
-            .declare_queryable(keys::status(graph, &spec.id, instance))
+            .declare_queryable(status_key.clone())
             .callback(move |q| {
+                let peers = peers_of.info().peers_zid().wait().count();
                 let doc = {
                     let mut s = status.lock().unwrap_or_else(|e| e.into_inner());
+                    s.peers = peers;
                     s.uptime_s = started.elapsed().as_secs_f64();
                     let up = s.uptime_s.max(1e-9);
                     for c in s.inputs.values_mut() {
@@ -292,21 +297,26 @@ where
                     }
                     serde_json::to_vec(&*s).unwrap_or_default()
                 };
-                let _ = q.reply(q.key_expr().clone(), doc).wait();
+                // Reply on our own key: replies on the query's wildcard would be consolidated into one.
+                let _ = q.reply(status_key.clone(), doc).wait();
             })
             .wait()?
     };
 
-    // Signals: SIGTERM/SIGINT end the loop after the operator's stop().
+    // Signals: SIGTERM/SIGINT end the loop after the operator's stop(). The flag is checked
+    // before every event, so a full queue cannot delay the stop.
+    let stopping = Arc::new(AtomicBool::new(false));
     {
         let tx: SyncSender<Msg> = tx.clone();
+        let stopping = stopping.clone();
         let mut signals = signal_hook::iterator::Signals::new([
             signal_hook::consts::SIGTERM,
             signal_hook::consts::SIGINT,
         ])?;
         std::thread::spawn(move || {
             if signals.forever().next().is_some() {
-                let _ = tx.send(Msg::Shutdown);
+                stopping.store(true, Ordering::SeqCst);
+                let _ = tx.try_send(Msg::Shutdown);
             }
         });
     }
@@ -341,16 +351,15 @@ where
         last_snapshot: Instant::now(),
         clock_barrier: None,
     };
-    state.next_tick = state.op.tick_period_ns().map(|p| {
-        if follows_clock {
-            p
-        } else {
-            wall_ns() + p
-        }
-    });
+    if !follows_clock {
+        state.next_tick = state.op.tick_period_ns().map(|p| wall_ns() + p);
+    }
     let mut pending: Vec<(u64, usize, Sample)> = Vec::new();
 
     loop {
+        if stopping.load(Ordering::SeqCst) {
+            break;
+        }
         let msg = if follows_clock {
             rx.recv().map_err(|_| RecvTimeoutError::Disconnected)
         } else {
@@ -576,7 +585,13 @@ impl<O: Operator> Loop<'_, O> {
     /// Advances the clock to `now`, firing every tick that falls due on the way (at its own
     /// deadline when following a clock, so ticks are the same in every run).
     fn fire_ticks_until(&mut self, now: u64) {
-        if let (Some(period), Some(mut next)) = (self.op.tick_period_ns(), self.next_tick) {
+        let period = self.op.tick_period_ns().filter(|&p| p > 0);
+        if let (Some(p), None) = (period, self.next_tick) {
+            // First clock reading: ticks fall on multiples of the period, so every run of the
+            // same recording ticks at the same graph times.
+            self.next_tick = Some(now.div_ceil(p) * p);
+        }
+        if let (Some(period), Some(mut next)) = (period, self.next_tick) {
             while next <= now {
                 self.ctx
                     .set_now_ns(if self.follows_clock { next } else { now });

@@ -34,6 +34,8 @@ pub struct NodeStatus {
     pub machine: Option<String>,
     pub pid: u32,
     pub uptime_s: f64,
+    /// zenoh peers this instance is linked to (the launcher waits for a full mesh).
+    pub peers: usize,
     pub inputs: BTreeMap<String, InputCounts>,
     pub outputs: BTreeMap<String, OutputCounts>,
     pub step_errors: u64,

@@ -1,0 +1,238 @@
+//! Safety gate: the only producer of wheelchair commands, and the last stage of arm commands.
+//!
+//! Every rule is evaluated on every control tick from the latest inputs and their stamps
+//! (never arrival times), so a replay is judged exactly as the live run was. Stops take
+//! effect immediately; only increases of the forward command are slew-limited.
+use dressflow::catalog::SafetyGateParams;
+use dressflow::msg::{
+    ArmCommand, Body, Control, JointCommand, SafetyReason, SafetyState, SafetyStatus, Sample,
+    WheelchairCommand, ARM_JOINTS, JOINT_LIMITS, JOINT_NAMES, JOINT_VELOCITY_LIMITS,
+};
+use dressflow::runtime::{Context, Event, Operator, StepError};
+use std::collections::{BTreeMap, BTreeSet};
+
+pub struct SafetyGate {
+    p: SafetyGateParams,
+    period_ns: u64,
+    joints: Option<(u64, bool)>,
+    prediction: Option<(u64, f64, f64)>,
+    wheelchair: Option<(u64, Option<f64>, f64)>,
+    estop: bool,
+    lost: BTreeSet<String>,
+    forward: i8,
+    last_arm: Option<(u64, BTreeMap<String, f64>)>,
+    interventions: BTreeMap<SafetyReason, u64>,
+}
+
+impl SafetyGate {
+    pub fn new(p: &SafetyGateParams) -> SafetyGate {
+        SafetyGate {
+            p: p.clone(),
+            period_ns: (1e9 / p.rate_hz) as u64,
+            joints: None,
+            prediction: None,
+            wheelchair: None,
+            estop: false,
+            lost: BTreeSet::new(),
+            forward: 0,
+            last_arm: None,
+            interventions: BTreeMap::new(),
+        }
+    }
+
+    fn stale(&self, now: u64, stamp: u64) -> bool {
+        now.saturating_sub(stamp) > self.p.stale_ms * 1_000_000
+    }
+
+    /// Keeps the newest input by stamp: out-of-order or repeated stamps never move it back.
+    fn newer(old: Option<u64>, stamp: u64) -> bool {
+        old.is_none_or(|t| stamp >= t)
+    }
+
+    fn take(&mut self, port: &str, s: &Sample) {
+        let stamp = s.header.stamp_ns;
+        match &s.body {
+            Body::JointState(js) if port == "joints" && Self::newer(self.joints.map(|j| j.0), stamp) => {
+                self.joints = Some((stamp, js.positions.iter().all(|q| q.is_finite())));
+            }
+            Body::WheelchairPrediction(pr) if Self::newer(self.prediction.map(|p| p.0), stamp) => {
+                // A prediction is as old as the joint state it was computed from.
+                self.prediction = Some((stamp.min(pr.input_stamp_ns), pr.tilt_mean, pr.tilt_variance));
+            }
+            Body::WheelchairState(ws) if Self::newer(self.wheelchair.map(|w| w.0), stamp) => {
+                self.wheelchair = Some((stamp, ws.distance_to_robot_m, ws.speed_mps));
+            }
+            Body::Control(Control::EStop) => self.estop = true,
+            Body::Control(Control::Reset) => self.estop = false,
+            _ => {}
+        }
+    }
+
+    /// The reasons the chair must not move now (empty: it may).
+    fn stop_reasons(&self, now: u64) -> Vec<SafetyReason> {
+        use SafetyReason::*;
+        let mut r = Vec::new();
+        if self.estop {
+            r.push(EStop);
+        }
+        if !self.lost.is_empty() {
+            r.push(UpstreamLost);
+        }
+        match self.joints {
+            None => r.push(NoInput),
+            Some((t, _)) if self.stale(now, t) => r.push(StaleJointState),
+            Some((_, false)) => r.push(NonFiniteInput),
+            _ => {}
+        }
+        match self.prediction {
+            None => r.push(NoInput),
+            Some((t, _, _)) if self.stale(now, t) => r.push(StalePrediction),
+            Some((_, m, v)) if !m.is_finite() || !v.is_finite() => r.push(NonFiniteInput),
+            Some((_, _, v)) if v > self.p.max_variance => r.push(HighVariance),
+            _ => {}
+        }
+        match self.wheelchair {
+            None => r.push(NoInput),
+            Some((t, ..)) if self.stale(now, t) => r.push(NoInput),
+            Some((_, d, v)) => {
+                let v = if v.is_finite() { v.max(0.0) } else { f64::INFINITY };
+                // Where the chair would come to rest if we stopped after this control period.
+                let rest = d.map(|d| {
+                    d - v * self.period_ns as f64 * 1e-9 - v * v / (2.0 * self.p.braking_mps2)
+                });
+                if !rest.is_some_and(|x| x.is_finite() && x > self.p.clearance_m) {
+                    r.push(Clearance);
+                }
+            }
+        }
+        r.dedup();
+        r
+    }
+
+    fn control(&mut self, ctx: &mut Context) -> Result<(), StepError> {
+        let now = ctx.now_ns();
+        let mut reasons = self.stop_reasons(now);
+        let state = if self.estop {
+            SafetyState::EStop
+        } else if reasons.is_empty() {
+            SafetyState::Active
+        } else {
+            SafetyState::Stopped
+        };
+        let forward = if state == SafetyState::Active {
+            let (_, mean, _) = self.prediction.unwrap_or_default();
+            let wanted = mean.round().clamp(0.0, f64::from(self.p.max_forward));
+            if wanted != mean.round() {
+                reasons.push(SafetyReason::ForwardClamped);
+            }
+            let max_step = (self.p.slew_per_s * self.period_ns as f64 * 1e-9).max(1.0);
+            let limited = wanted.min(f64::from(self.forward) + max_step.floor());
+            if limited < wanted {
+                reasons.push(SafetyReason::SlewLimited);
+            }
+            limited as i8
+        } else {
+            0
+        };
+        self.forward = forward;
+        for r in &reasons {
+            *self.interventions.entry(*r).or_default() += 1;
+        }
+        ctx.emit(
+            "wheelchair_command",
+            Body::WheelchairCommand(WheelchairCommand {
+                forward,
+                sideways: 0,
+            }),
+        )?;
+        ctx.emit("status", Body::SafetyStatus(SafetyStatus { state, reasons }))?;
+        Ok(())
+    }
+
+    /// Clamps an arm command into Baxter's joint limits and, against the previous command,
+    /// its velocity limits.
+    fn clamp_arms(&mut self, now: u64, cmd: &JointCommand) -> (JointCommand, bool) {
+        let dt = self.last_arm.as_ref().map(|(t, _)| now.saturating_sub(*t) as f64 * 1e-9);
+        let mut clamped = false;
+        let mut sent = BTreeMap::new();
+        let mut arm = |a: &ArmCommand| -> ArmCommand {
+            let mut names = Vec::new();
+            let mut positions = Vec::new();
+            for (name, &q) in a.names.iter().zip(&a.positions) {
+                let Some(j) = JOINT_NAMES.iter().position(|n| n == name) else {
+                    clamped = true;
+                    continue;
+                };
+                let (lo, hi) = JOINT_LIMITS[j % ARM_JOINTS];
+                let prev = self.last_arm.as_ref().and_then(|(_, m)| m.get(name).copied());
+                let mut v = if q.is_finite() { q.clamp(lo, hi) } else { prev.unwrap_or(f64::NAN) };
+                if let (Some(prev), Some(dt)) = (prev, dt) {
+                    let step = JOINT_VELOCITY_LIMITS[j % ARM_JOINTS] * dt;
+                    v = v.clamp(prev - step, prev + step);
+                }
+                if !v.is_finite() {
+                    clamped = true;
+                    continue;
+                }
+                clamped |= v != q;
+                sent.insert(name.clone(), v);
+                names.push(name.clone());
+                positions.push(v);
+            }
+            ArmCommand {
+                names,
+                positions,
+                mode: a.mode,
+            }
+        };
+        let out = JointCommand {
+            left: arm(&cmd.left),
+            right: arm(&cmd.right),
+        };
+        self.last_arm = Some((now, sent));
+        (out, clamped)
+    }
+}
+
+impl Operator for SafetyGate {
+    fn tick_period_ns(&self) -> Option<u64> {
+        Some(self.period_ns)
+    }
+
+    fn step(&mut self, ctx: &mut Context, event: Event<'_>) -> Result<(), StepError> {
+        match event {
+            Event::Input { port, sample } => {
+                if let (Body::JointCommand(cmd), "arm_command") = (&sample.body, port) {
+                    let (out, clamped) = self.clamp_arms(ctx.now_ns(), cmd);
+                    if clamped {
+                        *self.interventions.entry(SafetyReason::ArmClamped).or_default() += 1;
+                    }
+                    ctx.emit("arm_command", Body::JointCommand(out))?;
+                } else {
+                    self.take(port, sample);
+                }
+            }
+            Event::Tick => self.control(ctx)?,
+            Event::Liveliness { node, alive } => {
+                if alive {
+                    self.lost.remove(node);
+                } else {
+                    self.lost.insert(node.to_string());
+                    // React now, not at the next tick.
+                    self.control(ctx)?;
+                }
+            }
+            Event::Observed { .. } => {}
+        }
+        Ok(())
+    }
+
+    fn stop(&mut self, ctx: &mut Context) {
+        self.estop = true;
+        let _ = self.control(ctx);
+    }
+
+    fn status(&self) -> serde_json::Value {
+        serde_json::json!({ "interventions": self.interventions, "forward": self.forward })
+    }
+}
