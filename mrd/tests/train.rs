@@ -1,0 +1,125 @@
+//! The published recipe on demonstration 3, against GPy's run of it.
+mod common;
+
+use mrd::file;
+use mrd::inference::factorize_space;
+use mrd::init::{initialise, Initialisation};
+use mrd::matrix::Matrix;
+use mrd::train::{initial_model, train, TrainConfig, Trained};
+
+/// GPy's final bound for this recipe (`trained.bound` of the golden file).
+const GPY_BOUND: f64 = 9725.441526419065;
+
+fn run(config: &TrainConfig, views: &[Matrix; 2], init: &Initialisation) -> Trained {
+    let model = initial_model(config, views, init).unwrap();
+    train(config, model, &mut |_| {}).unwrap()
+}
+
+/// Shared and WHILL-private dims at the paper's threshold.
+fn split(t: &mut Trained) -> (Vec<usize>, Vec<usize>) {
+    let a = t.model.input_sensitivity(0).unwrap();
+    let b = t.model.input_sensitivity(1).unwrap();
+    let norm = |s: &[f64]| {
+        let m = s.iter().cloned().fold(0.0, f64::max);
+        s.iter()
+            .map(|v| format!("{:.3}", v / m))
+            .collect::<Vec<_>>()
+            .join(" ")
+    };
+    eprintln!(
+        "ARD (max-normalised): joints [{}], WHILL [{}]",
+        norm(&a),
+        norm(&b)
+    );
+    let (shared, _, private_b) = factorize_space(&a, &b, 0.05);
+    (shared, private_b)
+}
+
+/// The paper's Fig. 5 pattern: dim 0 shared, dim 6 private to the WHILL view. GPy's run also
+/// shares dim 1, but only just (its WHILL weight is 0.058 against the 0.05 threshold); the
+/// higher bounds reached here explain the WHILL view without it, so dim 1 is not asserted.
+fn assert_paper_split((shared, private): (Vec<usize>, Vec<usize>), what: &str) {
+    assert!(shared.contains(&0), "{what}: dim 0 not shared ({shared:?})");
+    assert!(
+        shared.iter().all(|&d| d <= 1),
+        "{what}: unexpected shared dims {shared:?}"
+    );
+    assert_eq!(private, vec![6], "{what}: WHILL-private dims");
+}
+
+#[test]
+fn recipe_from_gpys_start_reaches_gpys_bound() {
+    let g = common::golden();
+    let views = common::golden_views(&g);
+    let init = Initialisation::from_gpy_json(&g.to_string()).unwrap();
+    let config = TrainConfig::default();
+    let started = std::time::Instant::now();
+    let mut t = run(&config, &views, &init);
+    let seconds = started.elapsed().as_secs_f64();
+    let evaluations: usize = t.phases.iter().map(|p| p.evaluations).sum();
+    for p in &t.phases {
+        eprintln!(
+            "phase {}: {} evaluations, bound {:.3}, {:?}",
+            p.name, p.evaluations, p.bound_after, p.stop
+        );
+    }
+    eprintln!(
+        "GPy start: bound {:.3} (GPy {GPY_BOUND:.3}), {evaluations} evaluations, {seconds:.1} s",
+        t.bound
+    );
+    assert!(
+        t.bound >= GPY_BOUND - 0.01 * GPY_BOUND.abs(),
+        "bound {} < GPy's {GPY_BOUND} - 1%",
+        t.bound
+    );
+    assert_paper_split(split(&mut t), "GPy start");
+}
+
+#[test]
+fn recipe_from_our_start_several_seeds_and_same_seed_same_model() {
+    let g = common::golden();
+    let views = common::golden_views(&g);
+    let config = TrainConfig::default();
+    let train_seed = |seed| {
+        let init = initialise(
+            &[&views[0], &views[1]],
+            &config.latent_blocks,
+            config.inducing,
+            seed,
+        )
+        .unwrap();
+        run(&config, &views, &init)
+    };
+    let mut bounds = Vec::new();
+    for seed in 0..3 {
+        let mut t = train_seed(seed);
+        let (shared, private) = split(&mut t);
+        eprintln!(
+            "seed {seed}: bound {:.3}, shared {shared:?}, WHILL-private {private:?}",
+            t.bound
+        );
+        bounds.push(t.bound);
+        assert!(
+            t.bound >= GPY_BOUND - 0.01 * GPY_BOUND.abs(),
+            "seed {seed}: bound {}",
+            t.bound
+        );
+        assert_paper_split((shared, private), &format!("seed {seed}"));
+        if seed == 0 {
+            let again = train_seed(0);
+            assert_eq!(
+                again.model.params(),
+                t.model.params(),
+                "same seed, different model"
+            );
+            assert_eq!(
+                file::data_hash(&[&views[0], &views[1]]),
+                file::data_hash(&[
+                    &again.model.params().views[0].y,
+                    &again.model.params().views[1].y
+                ])
+            );
+        }
+    }
+    eprintln!("bounds per seed: {bounds:?}");
+}
