@@ -16,7 +16,10 @@ use crate::kern::Rbf;
 use crate::matrix::Matrix;
 use crate::model::{logexp, Mrd};
 use crate::optimize::{minimize, LbfgsbOptions, Objective};
-use crate::psi::{psi1_row, psi1_row_grads, psi2_block, psi2_block_grads, psi2_point_full, PointScratch, PsiPrep};
+use crate::psi::{
+    psi1_row, psi1_row_grads, psi2_block, psi2_block_grads, psi2_point_full, PointGrad,
+    PointScratch, PsiPrep,
+};
 
 /// Predictive variances are clipped below at this (GPy `_raw_predict`).
 const VAR_FLOOR: f64 = 1e-15;
@@ -47,13 +50,23 @@ fn check_len(what: &str, got: usize, expected: usize) -> Result<()> {
     if got == expected {
         Ok(())
     } else {
-        Err(Error::Shape { what: what.into(), expected_rows: 1, expected_cols: expected, rows: 1, cols: got })
+        Err(Error::Shape {
+            what: what.into(),
+            expected_rows: 1,
+            expected_cols: expected,
+            rows: 1,
+            cols: got,
+        })
     }
 }
 
 fn check_finite(what: &str, x: &[f64]) -> Result<()> {
     match x.iter().position(|v| !v.is_finite()) {
-        Some(col) => Err(Error::NonFinite { what: what.into(), row: 0, col }),
+        Some(col) => Err(Error::NonFinite {
+            what: what.into(),
+            row: 0,
+            col,
+        }),
         None => Ok(()),
     }
 }
@@ -139,17 +152,36 @@ impl Posterior {
             self.kx(&inv_l2, x.row(i), &mut kx);
             self.mean_from(&kx, mean.row_mut(i));
             let quad: f64 = (0..m)
-                .map(|a| kx[a] * self.woodbury_inv.row(a).iter().zip(&kx).map(|(w, k)| w * k).sum::<f64>())
+                .map(|a| {
+                    kx[a]
+                        * self
+                            .woodbury_inv
+                            .row(a)
+                            .iter()
+                            .zip(&kx)
+                            .map(|(w, k)| w * k)
+                            .sum::<f64>()
+                })
                 .sum();
             let var = (self.kernel.variance - quad).max(VAR_FLOOR);
-            variance.row_mut(i)[0] = var + if include_noise { self.noise_variance } else { 0.0 };
+            variance.row_mut(i)[0] = var
+                + if include_noise {
+                    self.noise_variance
+                } else {
+                    0.0
+                };
         }
         Ok(Prediction { mean, variance })
     }
 
     /// Prediction at uncertain inputs q(x*) = N(mu, diag S) (GPy `predict(NormalPosterior)`),
     /// variance per output.
-    pub fn predict_uncertain(&self, mu: &Matrix, s: &Matrix, include_noise: bool) -> Result<Prediction> {
+    pub fn predict_uncertain(
+        &self,
+        mu: &Matrix,
+        s: &Matrix,
+        include_noise: bool,
+    ) -> Result<Prediction> {
         s.check_shape("uncertain input variance", mu.rows(), mu.cols())?;
         let (m, d) = (self.z.rows(), self.output_dim());
         let prep = PsiPrep::new(&self.kernel, &self.z);
@@ -162,7 +194,10 @@ impl Posterior {
             let (mu_i, s_i) = (mu.row(i), s.row(i));
             self.check_point(mu_i)?;
             if s_i.iter().any(|&v| !(v > 0.0 && v.is_finite())) {
-                return Err(Error::NotPositive { what: "uncertain input variance".into(), value: f64::NAN });
+                return Err(Error::NotPositive {
+                    what: "uncertain input variance".into(),
+                    value: f64::NAN,
+                });
             }
             psi1_row(&prep, mu_i, s_i, &mut psi1);
             psi2_point_full(&prep, mu_i, s_i, &mut scratch);
@@ -172,15 +207,25 @@ impl Posterior {
             let mut tr = 0.0;
             for a in 0..m {
                 let brow = &scratch.block[a * m..(a + 1) * m];
-                tr += brow.iter().zip(self.woodbury_inv.row(a)).map(|(p, w)| p * w).sum::<f64>();
+                tr += brow
+                    .iter()
+                    .zip(self.woodbury_inv.row(a))
+                    .map(|(p, w)| p * w)
+                    .sum::<f64>();
                 let wa = self.woodbury_vector.row(a);
                 for (b, &p) in brow.iter().enumerate() {
-                    for ((acc, &x), &y) in psi2_wv.iter_mut().zip(wa).zip(self.woodbury_vector.row(b)) {
+                    for ((acc, &x), &y) in
+                        psi2_wv.iter_mut().zip(wa).zip(self.woodbury_vector.row(b))
+                    {
                         *acc += p * x * y;
                     }
                 }
             }
-            let noise = if include_noise { self.noise_variance } else { 0.0 };
+            let noise = if include_noise {
+                self.noise_variance
+            } else {
+                0.0
+            };
             let mean_i = mean.row(i).to_vec();
             for ((v, &q2), &mn) in variance.row_mut(i).iter_mut().zip(&psi2_wv).zip(&mean_i) {
                 *v = (q2 - mn * mn + self.kernel.variance - tr).max(VAR_FLOOR) + noise;
@@ -242,7 +287,16 @@ impl NewPointInference {
         check_finite("new observation", y)?;
         let (m, q) = (self.prep.num_inducing(), self.prep.input_dim());
         let dl_dpsi1 = (0..m)
-            .map(|a| self.beta * self.woodbury_vector.row(a).iter().zip(y).map(|(w, v)| w * v).sum::<f64>())
+            .map(|a| {
+                self.beta
+                    * self
+                        .woodbury_vector
+                        .row(a)
+                        .iter()
+                        .zip(y)
+                        .map(|(w, v)| w * v)
+                        .sum::<f64>()
+            })
             .collect();
         Ok(PointObjective {
             inf: self,
@@ -265,16 +319,32 @@ impl NewPointInference {
     }
 
     /// Optimises q(x*) from (`mu0`, `s0`) with L-BFGS-B, as `InferenceX.optimize()`.
-    pub fn infer(&self, y: &[f64], mu0: &[f64], s0: &[f64], opts: &LbfgsbOptions) -> Result<InferredX> {
+    pub fn infer(
+        &self,
+        y: &[f64],
+        mu0: &[f64],
+        s0: &[f64],
+        opts: &LbfgsbOptions,
+    ) -> Result<InferredX> {
         let q = self.prep.input_dim();
         check_len("initial latent mean", mu0.len(), q)?;
         check_len("initial latent variance", s0.len(), q)?;
         let mut point = self.point(y)?;
-        let x0: Vec<f64> = mu0.iter().copied().chain(s0.iter().map(|&v| logexp::inverse(v))).collect();
+        let x0: Vec<f64> = mu0
+            .iter()
+            .copied()
+            .chain(s0.iter().map(|&v| logexp::inverse(v)))
+            .collect();
         let min = minimize(&mut point, &x0, opts)?;
         let mean = min.x[..q].to_vec();
         let variance: Vec<f64> = min.x[q..].iter().map(|&v| logexp::forward(v)).collect();
-        Ok(InferredX { mean, variance, objective: -min.f, evaluations: min.evaluations, converged: min.converged })
+        Ok(InferredX {
+            mean,
+            variance,
+            objective: -min.f,
+            evaluations: min.evaluations,
+            converged: min.converged,
+        })
     }
 }
 
@@ -296,15 +366,38 @@ impl PointObjective<'_> {
         psi1_row(&inf.prep, mu, s, &mut self.psi1);
         psi2_block(&inf.prep, mu, s, &mut self.scratch);
         let mut value = inf.dl_dpsi0 * inf.variance;
-        value += self.dl_dpsi1.iter().zip(&self.psi1).map(|(a, b)| a * b).sum::<f64>();
+        value += self
+            .dl_dpsi1
+            .iter()
+            .zip(&self.psi1)
+            .map(|(a, b)| a * b)
+            .sum::<f64>();
         for a in 0..m {
             let span = a * m + a..(a + 1) * m;
-            let row: f64 = inf.dl_dpsi2[span.clone()].iter().zip(&self.scratch.block[span]).map(|(g, p)| g * p).sum();
+            let row: f64 = inf.dl_dpsi2[span.clone()]
+                .iter()
+                .zip(&self.scratch.block[span])
+                .map(|(g, p)| g * p)
+                .sum();
             let diag = inf.dl_dpsi2[a * m + a] * self.scratch.block[a * m + a];
             value += 2.0 * row - diag;
         }
-        psi1_row_grads(&inf.prep, mu, s, &self.psi1, &self.dl_dpsi1, &mut self.t1, dmu, ds, None);
-        psi2_block_grads(&inf.prep, mu, s, &inf.dl_dpsi2, &mut self.scratch, dmu, ds, None);
+        let mut out = PointGrad {
+            dmu,
+            ds,
+            shared: None,
+        };
+        psi1_row_grads(
+            &inf.prep,
+            mu,
+            s,
+            &self.psi1,
+            &self.dl_dpsi1,
+            &mut self.t1,
+            &mut out,
+        );
+        psi2_block_grads(&inf.prep, mu, s, &inf.dl_dpsi2, &mut self.scratch, &mut out);
+        let PointGrad { dmu, ds, .. } = out;
         for (((g_mu, g_s), &mv), &sv) in dmu.iter_mut().zip(ds.iter_mut()).zip(mu).zip(s) {
             value -= 0.5 * mv * mv + 0.5 * (sv - sv.ln()) - 0.5;
             *g_mu -= mv;
@@ -349,14 +442,22 @@ impl Objective for PointObjective<'_> {
 /// GPy's `MRD.factorize_space` for two views: per view the ARD weights `sf2 / l^2` divided by
 /// their maximum; a dim is relevant where that exceeds `threshold`. Returns
 /// `(shared, private to a, private to b)`.
-pub fn factorize_space(sens_a: &[f64], sens_b: &[f64], threshold: f64) -> (Vec<usize>, Vec<usize>, Vec<usize>) {
+pub fn factorize_space(
+    sens_a: &[f64],
+    sens_b: &[f64],
+    threshold: f64,
+) -> (Vec<usize>, Vec<usize>, Vec<usize>) {
     let relevant = |s: &[f64]| -> Vec<bool> {
         let max = s.iter().cloned().fold(f64::MIN, f64::max);
         s.iter().map(|v| v / max > threshold).collect()
     };
     let (ra, rb) = (relevant(sens_a), relevant(sens_b));
     let pick = |f: &dyn Fn(usize) -> bool| (0..ra.len()).filter(|&d| f(d)).collect::<Vec<_>>();
-    (pick(&|d| ra[d] && rb[d]), pick(&|d| ra[d] && !rb[d]), pick(&|d| rb[d] && !ra[d]))
+    (
+        pick(&|d| ra[d] && rb[d]),
+        pick(&|d| ra[d] && !rb[d]),
+        pick(&|d| rb[d] && !ra[d]),
+    )
 }
 
 /// `nn` prediction: the nearest training row of the source view and the target prediction at
@@ -402,19 +503,42 @@ impl CrossView {
     pub fn new(model: &mut Mrd, source: usize, target: usize, threshold: f64) -> Result<Self> {
         let source_post = model.posterior(source)?;
         let target_post = model.posterior(target)?;
-        let (shared, _, private_target) =
-            factorize_space(&model.input_sensitivity(source)?, &model.input_sensitivity(target)?, threshold);
+        let (shared, _, private_target) = factorize_space(
+            &model.input_sensitivity(source)?,
+            &model.input_sensitivity(target)?,
+            threshold,
+        );
         let prm = model.params();
-        Ok(Self {
-            infer: NewPointInference::new(&source_post),
-            target: target_post,
-            y_source: prm.views[source].y.clone(),
-            mu: prm.mu.clone(),
-            s: prm.s.clone(),
+        Ok(Self::from_parts(
+            &source_post,
+            target_post,
+            prm.views[source].y.clone(),
+            prm.clone_latent(),
+            shared,
+            private_target,
+        ))
+    }
+
+    /// Builds the predictor from given posteriors (e.g. exported from GPy), the source view's
+    /// training data, the training q(X) as `(mu, S)`, and the shared / target-private dims.
+    pub fn from_parts(
+        source: &Posterior,
+        target: Posterior,
+        y_source: Matrix,
+        (mu, s): (Matrix, Matrix),
+        shared: Vec<usize>,
+        private_target: Vec<usize>,
+    ) -> Self {
+        Self {
+            infer: NewPointInference::new(source),
+            target,
+            y_source,
+            mu,
+            s,
             shared,
             private_target,
             options: LbfgsbOptions::gpy(1000),
-        })
+        }
     }
 
     pub fn shared_dims(&self) -> &[usize] {
@@ -435,7 +559,8 @@ impl CrossView {
         self.check_source(y)?;
         let train_row = nearest_row(&self.y_source, y, None);
         let mut mean = vec![0.0; self.target.output_dim()];
-        self.target.predict_mean_into(self.mu.row(train_row), &mut mean)?;
+        self.target
+            .predict_mean_into(self.mu.row(train_row), &mut mean)?;
         Ok(NnPrediction { train_row, mean })
     }
 
@@ -448,7 +573,8 @@ impl CrossView {
             Some(w) => self.infer.infer(y, &w.mean, &w.variance, &self.options)?,
             None => {
                 let row = nearest_row(&self.y_source, y, None);
-                self.infer.infer(y, self.mu.row(row), self.s.row(row), &self.options)?
+                self.infer
+                    .infer(y, self.mu.row(row), self.s.row(row), &self.options)?
             }
         };
         let nn_train_row_shared = nearest_row(&self.mu, &inferred.mean, Some(&self.shared));
@@ -456,7 +582,9 @@ impl CrossView {
         for &d in &self.private_target {
             latent[d] = self.mu.get(nn_train_row_shared, d);
         }
-        let pred = self.target.predict(&Matrix::new(1, latent.len(), latent.clone())?, true)?;
+        let pred = self
+            .target
+            .predict(&Matrix::new(1, latent.len(), latent.clone())?, true)?;
         Ok(PaperPrediction {
             inferred,
             nn_train_row_shared,

@@ -25,7 +25,10 @@ pub struct RbfGradient {
 
 impl RbfGradient {
     pub fn zeros(q: usize) -> Self {
-        Self { variance: 0.0, lengthscale: vec![0.0; q] }
+        Self {
+            variance: 0.0,
+            lengthscale: vec![0.0; q],
+        }
     }
 
     /// Adds another gradient (fixed order keeps sums reproducible).
@@ -40,7 +43,10 @@ impl RbfGradient {
 impl Rbf {
     /// Checks that the variance and every lengthscale are positive and finite.
     pub fn new(variance: f64, lengthscale: Vec<f64>) -> Result<Self> {
-        let k = Self { variance, lengthscale };
+        let k = Self {
+            variance,
+            lengthscale,
+        };
         k.validate()?;
         Ok(k)
     }
@@ -78,14 +84,21 @@ impl Rbf {
 
     /// `k(x, x2)` for two points given as slices of length Q.
     pub fn k_point(&self, inv_l2: &[f64], x: &[f64], x2: &[f64]) -> f64 {
-        let r2: f64 = x.iter().zip(x2).zip(inv_l2).map(|((a, b), w)| (a - b) * (a - b) * w).sum();
+        let r2: f64 = x
+            .iter()
+            .zip(x2)
+            .zip(inv_l2)
+            .map(|((a, b), w)| (a - b) * (a - b) * w)
+            .sum();
         self.variance * (-0.5 * r2).exp()
     }
 
     /// Cross covariance `K(X, X2)` (`X.rows() x X2.rows()`).
     pub fn k(&self, x: &Matrix, x2: &Matrix) -> Mat<f64> {
         let w = self.inv_l2();
-        Mat::from_fn(x.rows(), x2.rows(), |i, j| self.k_point(&w, x.row(i), x2.row(j)))
+        Mat::from_fn(x.rows(), x2.rows(), |i, j| {
+            self.k_point(&w, x.row(i), x2.row(j))
+        })
     }
 
     /// `K(Z, Z)` without jitter, exactly symmetric with `sf2` on the diagonal.

@@ -14,7 +14,7 @@ use crate::inference::Posterior;
 use crate::kern::{Rbf, RbfGradient};
 use crate::matrix::Matrix;
 use crate::optimize::Objective;
-use crate::psi::{psi_gradients, psi_statistics, PsiPrep, PsiWorkspace};
+use crate::psi::{psi_gradients, psi_statistics, PsiPartials, PsiPrep, PsiWorkspace};
 use crate::vardtc::{var_dtc, VarDtcInput};
 
 /// paramz's Logexp transform `theta = log(1 + e^x)`, the identity above 36.
@@ -74,15 +74,24 @@ impl MrdParams {
     /// Refuses what GPy would reject or silently mishandle: mismatched shapes, non-finite
     /// values, non-positive variances, fewer points than inducing points.
     pub fn validate(&self) -> Result<()> {
-        let first = self.views.first().ok_or(Error::Empty("an MRD needs at least one view"))?;
+        let first = self
+            .views
+            .first()
+            .ok_or(Error::Empty("an MRD needs at least one view"))?;
         let n = first.y.rows();
         let q = self.mu.cols();
         if q == 0 {
-            return Err(Error::Empty("the latent space needs at least one dimension"));
+            return Err(Error::Empty(
+                "the latent space needs at least one dimension",
+            ));
         }
         for (v, view) in self.views.iter().enumerate() {
             if view.y.rows() != n {
-                return Err(Error::RowMismatch { view: v, rows: view.y.rows(), expected: n });
+                return Err(Error::RowMismatch {
+                    view: v,
+                    rows: view.y.rows(),
+                    expected: n,
+                });
             }
             if view.y.cols() == 0 {
                 return Err(Error::Empty("a view needs at least one column"));
@@ -108,7 +117,10 @@ impl MrdParams {
         }
         self.z.check_shape("inducing inputs", m, q)?;
         if n < m {
-            return Err(Error::TooFewRows { rows: n, inducing: m });
+            return Err(Error::TooFewRows {
+                rows: n,
+                inducing: m,
+            });
         }
         self.mu.check_finite("latent mean")?;
         self.z.check_finite("inducing inputs")?;
@@ -129,13 +141,21 @@ impl MrdParams {
     pub fn num_inducing(&self) -> usize {
         self.z.rows()
     }
+
+    /// A copy of q(X) as `(mu, S)`.
+    pub fn clone_latent(&self) -> (Matrix, Matrix) {
+        (self.mu.clone(), self.s.clone())
+    }
 }
 
 fn positive(what: &str, value: f64) -> Result<()> {
     if value > 0.0 && value.is_finite() {
         Ok(())
     } else {
-        Err(Error::NotPositive { what: what.into(), value })
+        Err(Error::NotPositive {
+            what: what.into(),
+            value,
+        })
     }
 }
 
@@ -214,7 +234,12 @@ impl Mrd {
     /// Validates and wraps the parameters; nothing is fixed.
     pub fn new(params: MrdParams) -> Result<Self> {
         params.validate()?;
-        Ok(Self { params, fixed: Vec::new(), cache: None, workspaces: Vec::new() })
+        Ok(Self {
+            params,
+            fixed: Vec::new(),
+            cache: None,
+            workspaces: Vec::new(),
+        })
     }
 
     pub fn params(&self) -> &MrdParams {
@@ -225,7 +250,8 @@ impl Mrd {
     pub fn set_params(&mut self, params: MrdParams) -> Result<()> {
         params.validate()?;
         if params.views.len() != self.params.views.len() {
-            self.fixed.retain(|p| view_of(*p).is_none_or(|v| v < params.views.len()));
+            self.fixed
+                .retain(|p| view_of(*p).is_none_or(|v| v < params.views.len()));
         }
         self.params = params;
         self.cache = None;
@@ -240,7 +266,11 @@ impl Mrd {
     pub fn blocks(&self) -> Vec<Param> {
         let mut out = vec![Param::LatentMean, Param::LatentVariance, Param::Inducing];
         for v in 0..self.num_views() {
-            out.extend([Param::KernelVariance(v), Param::Lengthscale(v), Param::NoiseVariance(v)]);
+            out.extend([
+                Param::KernelVariance(v),
+                Param::Lengthscale(v),
+                Param::NoiseVariance(v),
+            ]);
         }
         out
     }
@@ -263,7 +293,11 @@ impl Mrd {
 
     /// Fixes or frees the kernel variance, lengthscales and noise of view `v` together.
     pub fn set_view_fixed(&mut self, v: usize, fixed: bool) -> Result<()> {
-        for p in [Param::KernelVariance(v), Param::Lengthscale(v), Param::NoiseVariance(v)] {
+        for p in [
+            Param::KernelVariance(v),
+            Param::Lengthscale(v),
+            Param::NoiseVariance(v),
+        ] {
             self.set_fixed(p, fixed)?;
         }
         Ok(())
@@ -273,7 +307,10 @@ impl Mrd {
         if v < self.num_views() {
             Ok(())
         } else {
-            Err(Error::NoSuchView { view: v, views: self.num_views() })
+            Err(Error::NoSuchView {
+                view: v,
+                views: self.num_views(),
+            })
         }
     }
 
@@ -373,7 +410,11 @@ impl Mrd {
             });
         }
         if let Some(k) = x.iter().position(|v| !v.is_finite()) {
-            return Err(Error::NonFinite { what: "optimizer array".into(), row: 0, col: k });
+            return Err(Error::NonFinite {
+                what: "optimizer array".into(),
+                row: 0,
+                col: k,
+            });
         }
         let old = self.params.clone();
         let mut offset = 0;
@@ -382,7 +423,11 @@ impl Mrd {
             let src = &x[offset..offset + dst.len()];
             offset += dst.len();
             for (d, &s) in dst.iter_mut().zip(src) {
-                *d = if p.is_positive() { logexp::forward(s) } else { s };
+                *d = if p.is_positive() {
+                    logexp::forward(s)
+                } else {
+                    s
+                };
             }
         }
         if let Err(e) = self.params.validate() {
@@ -398,7 +443,10 @@ impl Mrd {
     pub fn gradient_flat(&mut self) -> Result<Vec<f64>> {
         let blocks = self.blocks();
         let g = &self.evaluation()?.gradient;
-        Ok(blocks.into_iter().flat_map(|p| grad_values(g, p).to_vec()).collect())
+        Ok(blocks
+            .into_iter()
+            .flat_map(|p| grad_values(g, p).to_vec())
+            .collect())
     }
 
     /// The current bound, gradient and posteriors (computed once per parameter change).
@@ -419,7 +467,8 @@ impl Mrd {
     fn compute(&mut self) -> Result<Evaluation> {
         let prm = &self.params;
         let (n, q, m) = (prm.num_data(), prm.input_dim(), prm.num_inducing());
-        self.workspaces.resize_with(prm.views.len(), PsiWorkspace::default);
+        self.workspaces
+            .resize_with(prm.views.len(), PsiWorkspace::default);
         let per_view: Vec<Result<ViewOutcome>> = prm
             .views
             .par_iter()
@@ -439,7 +488,10 @@ impl Mrd {
             add_into(ds.data_mut(), &out.ds);
             add_into(dz.data_mut(), &out.dz);
             view_bounds.push(out.bound);
-            views.push(ViewGradient { kernel: out.kernel, noise_variance: out.dnoise });
+            views.push(ViewGradient {
+                kernel: out.kernel,
+                noise_variance: out.dnoise,
+            });
             posteriors.push(out.posterior);
         }
         // KL(q(X) || N(0, I)) once, and its gradient (NormalPrior.update_gradients_KL).
@@ -455,13 +507,26 @@ impl Mrd {
             *g_s -= 0.5 * (1.0 - 1.0 / s);
         }
         let bound = view_bounds.iter().sum::<f64>() - kl;
-        let gradient = MrdGradient { mu: dmu, s: ds, z: dz, views };
+        let gradient = MrdGradient {
+            mu: dmu,
+            s: ds,
+            z: dz,
+            views,
+        };
         let finite = bound.is_finite()
-            && [&gradient.mu, &gradient.s, &gradient.z].iter().all(|g| g.check_finite("").is_ok());
+            && [&gradient.mu, &gradient.s, &gradient.z]
+                .iter()
+                .all(|g| g.check_finite("").is_ok());
         if !finite {
             return Err(Error::NonFiniteBound);
         }
-        Ok(Evaluation { bound, kl, view_bounds, gradient, posteriors })
+        Ok(Evaluation {
+            bound,
+            kl,
+            view_bounds,
+            gradient,
+            posteriors,
+        })
     }
 }
 
@@ -533,19 +598,20 @@ fn view_outcome(prm: &MrdParams, view: &ViewParams, ws: &mut PsiWorkspace) -> Re
     })?;
     let mut dmu = vec![0.0; n * q];
     let mut ds = vec![0.0; n * q];
-    let mut shared = psi_gradients(
-        &prep,
-        &prm.mu,
-        &prm.s,
-        &psi1,
-        &vd.dl_dpsi1,
-        &vd.dl_dpsi2,
-        ws,
-        &mut dmu,
-        &mut ds,
-    );
+    let partials = PsiPartials {
+        psi1: &psi1,
+        dl_dpsi1: &vd.dl_dpsi1,
+        dl_dpsi2: &vd.dl_dpsi2,
+    };
+    let mut shared = psi_gradients(&prep, (&prm.mu, &prm.s), &partials, ws, &mut dmu, &mut ds);
     shared.kern.variance += n as f64 * vd.dl_dpsi0;
-    kern.accumulate_kzz_gradients(vd.dl_dkmm.as_ref(), kmm.as_ref(), &prm.z, &mut shared.kern, &mut shared.z);
+    kern.accumulate_kzz_gradients(
+        vd.dl_dkmm.as_ref(),
+        kmm.as_ref(),
+        &prm.z,
+        &mut shared.kern,
+        &mut shared.z,
+    );
     Ok(ViewOutcome {
         bound: vd.log_marginal,
         dmu,

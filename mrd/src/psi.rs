@@ -33,6 +33,8 @@ pub struct PsiPrep {
     zt: Vec<f64>,
     /// `-sum_q (z_m - z_m')^2 / (4 l_q^2)`, M x M row-major.
     kz: Vec<f64>,
+    /// M ones, to take row sums with the same lane-blocked `dot`.
+    ones: Vec<f64>,
 }
 
 impl PsiPrep {
@@ -69,6 +71,7 @@ impl PsiPrep {
             z: z.data().to_vec(),
             zt,
             kz,
+            ones: vec![1.0; m],
         }
     }
 
@@ -91,7 +94,10 @@ pub struct SharedGrad {
 
 impl SharedGrad {
     pub fn zeros(m: usize, q: usize) -> Self {
-        Self { kern: RbfGradient::zeros(q), z: vec![0.0; m * q] }
+        Self {
+            kern: RbfGradient::zeros(q),
+            z: vec![0.0; m * q],
+        }
     }
 
     fn reset(&mut self) {
@@ -139,37 +145,43 @@ impl PointScratch {
     }
 }
 
-/// Runs `f` compiled with AVX2 when the CPU has it, so the elementwise loops (and `exp`)
-/// vectorise 4-wide; plain multiply-adds (no FMA) keep results identical on every path.
-#[inline(always)]
-fn simd<R>(f: impl FnOnce() -> R) -> R {
-    #[cfg(target_arch = "x86_64")]
-    {
-        #[target_feature(enable = "avx2")]
-        unsafe fn avx2<R>(f: impl FnOnce() -> R) -> R {
-            f()
+/// Defines `$name`, which runs `$imp` compiled for AVX2 + FMA when the CPU has them (the
+/// lane-blocked loops and `exp` then vectorise with fused multiply-adds), else portably.
+macro_rules! simd_dispatch {
+    ($(#[$meta:meta])* pub fn $name:ident => $imp:ident($($arg:ident: $ty:ty),* $(,)?)) => {
+        $(#[$meta])*
+        pub fn $name($($arg: $ty),*) {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx2,fma")]
+                unsafe fn fast($($arg: $ty),*) {
+                    $imp($($arg),*)
+                }
+                if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+                    // SAFETY: the CPU supports AVX2 and FMA, checked on the line above.
+                    return unsafe { fast($($arg),*) };
+                }
+            }
+            $imp($($arg),*)
         }
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU supports AVX2, checked on the line above.
-            return unsafe { avx2(f) };
-        }
-    }
-    f()
+    };
 }
 
-/// `exp(x)` by Cody–Waite reduction and a degree-12 Taylor polynomial, branch-free so loops
-/// over slices vectorise (the libm call does not). Relative error about 2 ulp.
+/// Accumulator lanes of the dot products (two AVX2 registers).
+const LANES: usize = 8;
+
+/// `exp` of W lanes by Cody–Waite reduction and a degree-12 Taylor polynomial, branch-free
+/// and staged coefficient by coefficient so the lanes form independent FMA chains (the libm
+/// call neither vectorises nor pipelines). Relative error about 2 ulp on [-708, 709];
+/// outside, the argument is clamped (below: ~3e-308 instead of 0, harmless in a sum of
+/// exponentials; NaN stays NaN).
 #[inline(always)]
-fn exp(x: f64) -> f64 {
+fn exp_lanes<const W: usize>(x: &mut [f64; W]) {
     const SHIFT: f64 = 6_755_399_441_055_744.0; // 1.5 * 2^52: adding it rounds to an integer
-    const LN2_HI: f64 = 6.931_471_803_691_238_164_9e-1; // low bits zero: k * LN2_HI is exact
-    const LN2_LO: f64 = 1.908_214_929_270_587_700_02e-10;
-    let xc = x.clamp(-708.0, 709.0);
-    let t = xc * std::f64::consts::LOG2_E + SHIFT;
-    let k = t - SHIFT;
-    let r = (xc - k * LN2_HI) - k * LN2_LO;
-    let mut p = 1.0 / 479_001_600.0;
-    for c in [
+                                                // ln 2 split as fdlibm does; LN2_HI has zero low bits, so k * LN2_HI is exact.
+    const LN2_HI: f64 = f64::from_bits(0x3fe6_2e42_fee0_0000);
+    const LN2_LO: f64 = f64::from_bits(0x3dea_39ef_3579_3c76);
+    const COEFFS: [f64; 12] = [
         1.0 / 39_916_800.0,
         1.0 / 3_628_800.0,
         1.0 / 362_880.0,
@@ -182,63 +194,54 @@ fn exp(x: f64) -> f64 {
         0.5,
         1.0,
         1.0,
-    ] {
-        p = p * r + c;
+    ];
+    let mut t = [0.0; W];
+    let mut r = [0.0; W];
+    for l in 0..W {
+        let xc = x[l].clamp(-708.0, 709.0);
+        t[l] = xc.mul_add(std::f64::consts::LOG2_E, SHIFT);
+        let k = t[l] - SHIFT;
+        r[l] = (-k).mul_add(LN2_LO, (-k).mul_add(LN2_HI, xc));
     }
-    // The low mantissa bits of t hold k; shifting k + 1023 into the exponent field gives 2^k.
-    let scale = f64::from_bits(t.to_bits().wrapping_add(1023) << 52);
-    let y = p * scale;
-    if x.is_nan() {
-        x
-    } else if x < -708.0 {
-        0.0
-    } else if x > 709.0 {
-        f64::INFINITY
-    } else {
-        y
+    let mut p = [1.0f64 / 479_001_600.0; W];
+    for c in COEFFS {
+        for l in 0..W {
+            p[l] = p[l].mul_add(r[l], c);
+        }
+    }
+    for l in 0..W {
+        // The low mantissa bits of t hold k; shifting k + 1023 into the exponent gives 2^k.
+        x[l] = p[l] * f64::from_bits(t[l].to_bits().wrapping_add(1023) << 52);
     }
 }
 
+/// `exp` of every entry: blocks of 16 and 4 lanes, then single lanes.
 #[inline(always)]
 fn exp_in_place(v: &mut [f64]) {
-    for x in v {
-        *x = exp(*x);
+    let mut blocks = v.chunks_exact_mut(16);
+    for b in &mut blocks {
+        exp_lanes::<16>(b.try_into().expect("16 lanes"));
+    }
+    let mut quads = blocks.into_remainder().chunks_exact_mut(4);
+    for b in &mut quads {
+        exp_lanes::<4>(b.try_into().expect("4 lanes"));
+    }
+    for x in quads.into_remainder() {
+        exp_lanes::<1>(std::slice::from_mut(x).try_into().expect("1 lane"));
     }
 }
 
-/// Sum with four interleaved accumulators: vectorises, and the order is fixed.
-#[inline(always)]
-fn sum4(a: &[f64]) -> f64 {
-    let mut acc = [0.0; 4];
-    let chunks = a.chunks_exact(4);
-    let rest = chunks.remainder();
-    for c in chunks {
-        for k in 0..4 {
-            acc[k] += c[k];
-        }
-    }
-    let tail: f64 = rest.iter().sum();
-    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
+/// Where one point's gradient goes: its own mu and S rows, and (training only) the shared
+/// kernel/Z accumulator.
+pub struct PointGrad<'a> {
+    pub dmu: &'a mut [f64],
+    pub ds: &'a mut [f64],
+    pub shared: Option<&'a mut SharedGrad>,
 }
 
-/// Dot product with four interleaved accumulators.
-#[inline(always)]
-fn dot4(a: &[f64], b: &[f64]) -> f64 {
-    let mut acc = [0.0; 4];
-    let ca = a.chunks_exact(4);
-    let cb = b.chunks_exact(4);
-    let tail: f64 = ca.remainder().iter().zip(cb.remainder()).map(|(x, y)| x * y).sum();
-    for (x, y) in ca.zip(cb) {
-        for k in 0..4 {
-            acc[k] += x[k] * y[k];
-        }
-    }
-    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
-}
-
-/// One point's psi1 row: `out[m] = psi1[n, m]`.
-pub fn psi1_row(prep: &PsiPrep, mu: &[f64], s: &[f64], out: &mut [f64]) {
-    simd(|| psi1_row_impl(prep, mu, s, out))
+simd_dispatch! {
+    /// One point's psi1 row: `out[m] = psi1[n, m]`.
+    pub fn psi1_row => psi1_row_impl(prep: &PsiPrep, mu: &[f64], s: &[f64], out: &mut [f64])
 }
 
 #[inline(always)]
@@ -257,25 +260,30 @@ fn psi1_row_impl(prep: &PsiPrep, mu: &[f64], s: &[f64], out: &mut [f64]) {
     exp_in_place(out);
 }
 
-/// Chain rule of `dL_dpsi1[n, :]` through one point's psi1 row (`_psi1compDer`): adds into
-/// `dmu`, `ds` (length Q) and, when given, the shared kernel/Z gradient.
-pub fn psi1_row_grads(
+simd_dispatch! {
+    /// Chain rule of `dL_dpsi1[n, :]` through one point's psi1 row (`_psi1compDer`); `t1` is
+    /// scratch of length M.
+    pub fn psi1_row_grads => psi1_row_grads_impl(
+        prep: &PsiPrep, mu: &[f64], s: &[f64], psi1: &[f64], dl_dpsi1: &[f64], t1: &mut [f64],
+        out: &mut PointGrad<'_>,
+    )
+}
+
+#[inline(always)]
+fn psi1_row_grads_impl(
     prep: &PsiPrep,
     mu: &[f64],
     s: &[f64],
     psi1: &[f64],
     dl_dpsi1: &[f64],
     t1: &mut [f64],
-    dmu: &mut [f64],
-    ds: &mut [f64],
-    shared: Option<&mut SharedGrad>,
+    out: &mut PointGrad<'_>,
 ) {
     let m = prep.m;
     for ((t, p), g) in t1.iter_mut().zip(psi1).zip(dl_dpsi1) {
         *t = p * g;
     }
-    let s1 = sum4(t1);
-    let mut shared = shared;
+    let s1: f64 = t1.iter().sum();
     for d in 0..prep.q {
         let den = s[d] + prep.l2[d];
         let zt = &prep.zt[d * m..(d + 1) * m];
@@ -285,9 +293,9 @@ pub fn psi1_row_grads(
             a1 += t * diff;
             a2 += t * diff * diff;
         }
-        dmu[d] += a1 / den;
-        ds[d] += 0.5 * (a2 / den - s1) / den;
-        if let Some(sh) = shared.as_deref_mut() {
+        out.dmu[d] += a1 / den;
+        out.ds[d] += 0.5 * (a2 / den - s1) / den;
+        if let Some(sh) = out.shared.as_deref_mut() {
             sh.kern.lengthscale[d] +=
                 (a2 / den + s[d] * prep.inv_l2[d] * s1) * prep.lengthscale[d] / den;
             for (i, (&t, &zv)) in t1.iter().zip(zt).enumerate() {
@@ -295,105 +303,130 @@ pub fn psi1_row_grads(
             }
         }
     }
-    if let Some(sh) = shared {
+    if let Some(sh) = out.shared.as_deref_mut() {
         sh.kern.variance += s1 / prep.variance;
     }
 }
 
-/// One point's psi2 block `psi2n[m, m']` into `scratch.block` (upper triangle, m' >= m).
-pub fn psi2_block(prep: &PsiPrep, mu: &[f64], s: &[f64], scratch: &mut PointScratch) {
-    simd(|| psi2_block_impl(prep, mu, s, scratch))
+simd_dispatch! {
+    /// One point's psi2 block `psi2n[m, m']` into `scratch.block` (upper triangle, m' >= m).
+    pub fn psi2_block => psi2_block_impl(prep: &PsiPrep, mu: &[f64], s: &[f64], scratch: &mut PointScratch)
 }
 
 #[inline(always)]
 fn psi2_block_impl(prep: &PsiPrep, mu: &[f64], s: &[f64], scratch: &mut PointScratch) {
     let (m, q) = (prep.m, prep.q);
+    let PointScratch {
+        block, h, d: dvec, ..
+    } = scratch;
     let mut cst = 2.0 * prep.variance.ln();
-    for d in 0..q {
-        let dd = 1.0 / (2.0 * s[d] + prep.l2[d]);
-        scratch.d[d] = dd;
-        cst -= 0.5 * (2.0 * s[d] * prep.inv_l2[d]).ln_1p() + dd * mu[d] * mu[d];
+    for k in 0..q {
+        let dd = 1.0 / (2.0 * s[k] + prep.l2[k]);
+        dvec[k] = dd;
+        cst -= 0.5 * (2.0 * s[k] * prep.inv_l2[k]).ln_1p() + dd * mu[k] * mu[k];
     }
-    scratch.h.fill(0.0);
-    for d in 0..q {
-        let dd = scratch.d[d];
-        let zt = &prep.zt[d * m..(d + 1) * m];
-        for (h, &zv) in scratch.h.iter_mut().zip(zt) {
-            *h += dd * zv * (mu[d] - 0.25 * zv);
+    h.fill(0.0);
+    for k in 0..q {
+        let dd = dvec[k];
+        for (hv, &zv) in h.iter_mut().zip(&prep.zt[k * m..(k + 1) * m]) {
+            *hv += dd * zv * (mu[k] - 0.25 * zv);
         }
     }
     for i in 0..m {
-        let row = &mut scratch.block[i * m + i..(i + 1) * m];
-        let base = cst + scratch.h[i];
-        for ((o, &k), &h) in row.iter_mut().zip(&prep.kz[i * m + i..(i + 1) * m]).zip(&scratch.h[i..]) {
-            *o = base + k + h;
+        let row = &mut block[i * m + i..(i + 1) * m];
+        let base = cst + h[i];
+        for ((o, &kz), &hv) in row
+            .iter_mut()
+            .zip(&prep.kz[i * m + i..(i + 1) * m])
+            .zip(&h[i..])
+        {
+            *o = base + kz + hv;
         }
-        for d in 0..q {
-            let c = -0.5 * scratch.d[d] * prep.z[i * q + d];
-            for (o, &zv) in row.iter_mut().zip(&prep.zt[d * m + i..(d + 1) * m]) {
-                *o += c * zv;
-            }
+        for (k, (&dd, &zik)) in dvec.iter().zip(&prep.z[i * q..(i + 1) * q]).enumerate() {
+            axpy(row, -0.5 * dd * zik, &prep.zt[k * m + i..(k + 1) * m]);
         }
         exp_in_place(row);
     }
 }
 
-/// Chain rule of a symmetric `g2 = dL_dpsi2` (M x M row-major) through the block in
-/// `scratch.block` (`_psi2compDer` for one point). Adds into `dmu`, `ds` and, when given, the
-/// shared kernel/Z gradient.
-pub fn psi2_block_grads(
-    prep: &PsiPrep,
-    mu: &[f64],
-    s: &[f64],
-    g2: &[f64],
-    scratch: &mut PointScratch,
-    dmu: &mut [f64],
-    ds: &mut [f64],
-    shared: Option<&mut SharedGrad>,
-) {
-    simd(|| psi2_block_grads_impl(prep, mu, s, g2, scratch, dmu, ds, shared))
+/// `y += a x`.
+#[inline(always)]
+fn axpy(y: &mut [f64], a: f64, x: &[f64]) {
+    for (yv, &xv) in y.iter_mut().zip(x) {
+        *yv = xv.mul_add(a, *yv);
+    }
+}
+
+/// `sum_j a_j b_j` with LANES interleaved accumulators (vectorises; fixed order).
+#[inline(always)]
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let mut acc = [0.0; LANES];
+    let (ca, cb) = (a.chunks_exact(LANES), b.chunks_exact(LANES));
+    let tail: f64 = ca
+        .remainder()
+        .iter()
+        .zip(cb.remainder())
+        .map(|(x, y)| x * y)
+        .sum();
+    for (x, y) in ca.zip(cb) {
+        let (x, y): (&[f64; LANES], &[f64; LANES]) = (x.try_into().unwrap(), y.try_into().unwrap());
+        for l in 0..LANES {
+            acc[l] = x[l].mul_add(y[l], acc[l]);
+        }
+    }
+    acc.iter().sum::<f64>() + tail
+}
+
+simd_dispatch! {
+    /// Chain rule of a symmetric `g2 = dL_dpsi2` (M x M row-major) through the block in
+    /// `scratch.block` (`_psi2compDer` for one point).
+    pub fn psi2_block_grads => psi2_block_grads_impl(
+        prep: &PsiPrep, mu: &[f64], s: &[f64], g2: &[f64], scratch: &mut PointScratch,
+        out: &mut PointGrad<'_>,
+    )
 }
 
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
 fn psi2_block_grads_impl(
     prep: &PsiPrep,
     mu: &[f64],
     s: &[f64],
     g2: &[f64],
     scratch: &mut PointScratch,
-    dmu: &mut [f64],
-    ds: &mut [f64],
-    shared: Option<&mut SharedGrad>,
+    out: &mut PointGrad<'_>,
 ) {
     let (m, q) = (prep.m, prep.q);
-    let PointScratch { block, d: dvec, t, r, wt, .. } = scratch;
+    let PointScratch {
+        block,
+        d: dvec,
+        r,
+        wt,
+        t,
+        ..
+    } = scratch;
     r.fill(0.0);
     wt.fill(0.0);
     let mut total = 0.0;
+    // Row i of T = g2 .* psi2n: the diagonal, then the strict upper part (m' > i), whose
+    // entries also stand for the mirrored lower ones.
     for i in 0..m {
-        let len = m - i;
-        let t = &mut t[..len];
-        for ((tv, &g), &p) in t.iter_mut().zip(&g2[i * m + i..(i + 1) * m]).zip(&block[i * m + i..(i + 1) * m]) {
+        let t0 = g2[i * m + i] * block[i * m + i];
+        let up = i * m + i + 1..(i + 1) * m;
+        let t = &mut t[..m - i - 1];
+        for ((tv, &g), &p) in t.iter_mut().zip(&g2[up.clone()]).zip(&block[up]) {
             *tv = g * p;
         }
-        let row_sum = sum4(t);
-        total += 2.0 * row_sum - t[0];
-        r[i] += row_sum;
-        for (rv, &tv) in r[i + 1..].iter_mut().zip(&t[1..]) {
-            *rv += tv;
-        }
-        for d in 0..q {
-            let zrow = &prep.zt[d * m + i..(d + 1) * m];
-            let wrow = &mut wt[d * m..(d + 1) * m];
-            wrow[i] += dot4(t, zrow);
-            let zi = prep.z[i * q + d];
-            for (wv, &tv) in wrow[i + 1..].iter_mut().zip(&t[1..]) {
-                *wv += tv * zi;
-            }
+        let upper = dot(t, &prep.ones[..t.len()]);
+        axpy(&mut r[i + 1..], 1.0, t);
+        total += t0 + 2.0 * upper;
+        r[i] += t0 + upper;
+        for k in 0..q {
+            let zk = &prep.zt[k * m..(k + 1) * m];
+            let wk = &mut wt[k * m..(k + 1) * m];
+            wk[i] += t0 * zk[i] + dot(t, &zk[i + 1..]);
+            axpy(&mut wk[i + 1..], zk[i], t);
         }
     }
-    let mut shared = shared;
     for d in 0..q {
         let dd = dvec[d];
         let zt = &prep.zt[d * m..(d + 1) * m];
@@ -407,9 +440,9 @@ fn psi2_block_grads_impl(
         // sum T t and sum T t^2 with t = mu - zbar; sum T dz^2 with dz = z_m - z_m'.
         let st = mu[d] * total - rz;
         let st2 = mu[d] * mu[d] * total - 2.0 * mu[d] * rz + 0.5 * (rz2 + zw);
-        dmu[d] += -2.0 * dd * st;
-        ds[d] += 2.0 * dd * dd * st2 - dd * total;
-        if let Some(sh) = shared.as_deref_mut() {
+        out.dmu[d] += -2.0 * dd * st;
+        out.ds[d] += 2.0 * dd * dd * st2 - dd * total;
+        if let Some(sh) = out.shared.as_deref_mut() {
             let l = prep.lengthscale[d];
             let sdz2 = 2.0 * rz2 - 2.0 * zw;
             sh.kern.lengthscale[d] += total * 2.0 * s[d] * dd / l
@@ -422,7 +455,7 @@ fn psi2_block_grads_impl(
             }
         }
     }
-    if let Some(sh) = shared {
+    if let Some(sh) = out.shared.as_deref_mut() {
         sh.kern.variance += 2.0 * total / prep.variance;
     }
 }
@@ -478,8 +511,11 @@ pub fn psi_statistics(
     let (n, m, q) = (mu.rows(), prep.m, prep.q);
     ws.ensure(n, m, q);
     let rows = ws.rows_per_chunk;
-    ws.chunks.par_iter_mut().zip(psi1.par_chunks_mut(rows * m)).enumerate().for_each(
-        |(c, (chunk, psi1_rows))| {
+    ws.chunks
+        .par_iter_mut()
+        .zip(psi1.par_chunks_mut(rows * m))
+        .enumerate()
+        .for_each(|(c, (chunk, psi1_rows))| {
             chunk.psi2.fill(0.0);
             for (k, out) in psi1_rows.chunks_mut(m).enumerate() {
                 let i = c * rows + k;
@@ -488,13 +524,15 @@ pub fn psi_statistics(
                 psi2_block(prep, mu_i, s_i, &mut chunk.scratch);
                 for a in 0..m {
                     let span = a * m + a..(a + 1) * m;
-                    for (acc, &v) in chunk.psi2[span.clone()].iter_mut().zip(&chunk.scratch.block[span]) {
+                    for (acc, &v) in chunk.psi2[span.clone()]
+                        .iter_mut()
+                        .zip(&chunk.scratch.block[span])
+                    {
                         *acc += v;
                     }
                 }
             }
-        },
-    );
+        });
     let mut psi2 = vec![0.0; m * m];
     for chunk in &ws.chunks {
         for (acc, &v) in psi2.iter_mut().zip(&chunk.psi2) {
@@ -509,20 +547,33 @@ pub fn psi_statistics(
     psi2
 }
 
+/// psi1 and the bound's partial derivatives that the psi chain rule consumes.
+#[derive(Clone, Copy, Debug)]
+pub struct PsiPartials<'a> {
+    /// psi1 (N x M row-major), as [`psi_statistics`] wrote it.
+    pub psi1: &'a [f64],
+    /// dL/dpsi1 (N x M row-major).
+    pub dl_dpsi1: &'a [f64],
+    /// dL/dpsi2 (M x M row-major, symmetric), the same for every point.
+    pub dl_dpsi2: &'a [f64],
+}
+
 /// Chain rule of `dL_dpsi1` (N x M row-major) and the symmetric `dL_dpsi2` (M x M row-major,
 /// the same for every point) into mu and S (written to `dmu`, `ds`, N x Q, overwritten) and
 /// the kernel and Z (returned). The psi0 part (`d sf2 += sum_n dL_dpsi0[n]`) is the caller's.
 pub fn psi_gradients(
     prep: &PsiPrep,
-    mu: &Matrix,
-    s: &Matrix,
-    psi1: &[f64],
-    dl_dpsi1: &[f64],
-    dl_dpsi2: &[f64],
+    (mu, s): (&Matrix, &Matrix),
+    partials: &PsiPartials<'_>,
     ws: &mut PsiWorkspace,
     dmu: &mut [f64],
     ds: &mut [f64],
 ) -> SharedGrad {
+    let PsiPartials {
+        psi1,
+        dl_dpsi1,
+        dl_dpsi2,
+    } = *partials;
     let (n, m, q) = (mu.rows(), prep.m, prep.q);
     ws.ensure(n, m, q);
     let rows = ws.rows_per_chunk;
@@ -532,14 +583,28 @@ pub fn psi_gradients(
         .zip(ds.par_chunks_mut(rows * q))
         .enumerate()
         .for_each(|(c, ((chunk, dmu_rows), ds_rows))| {
-            let Chunk { scratch, shared, t1, .. } = chunk;
+            let Chunk {
+                scratch,
+                shared,
+                t1,
+                ..
+            } = chunk;
             shared.reset();
             dmu_rows.fill(0.0);
             ds_rows.fill(0.0);
-            for (k, (dmu_i, ds_i)) in dmu_rows.chunks_mut(q).zip(ds_rows.chunks_mut(q)).enumerate() {
+            for (k, (dmu_i, ds_i)) in dmu_rows
+                .chunks_mut(q)
+                .zip(ds_rows.chunks_mut(q))
+                .enumerate()
+            {
                 let i = c * rows + k;
                 let (mu_i, s_i) = (mu.row(i), s.row(i));
                 let span = i * m..(i + 1) * m;
+                let mut out = PointGrad {
+                    dmu: dmu_i,
+                    ds: ds_i,
+                    shared: Some(&mut *shared),
+                };
                 psi1_row_grads(
                     prep,
                     mu_i,
@@ -547,12 +612,10 @@ pub fn psi_gradients(
                     &psi1[span.clone()],
                     &dl_dpsi1[span],
                     t1,
-                    dmu_i,
-                    ds_i,
-                    Some(shared),
+                    &mut out,
                 );
                 psi2_block(prep, mu_i, s_i, scratch);
-                psi2_block_grads(prep, mu_i, s_i, dl_dpsi2, scratch, dmu_i, ds_i, Some(shared));
+                psi2_block_grads(prep, mu_i, s_i, dl_dpsi2, scratch, &mut out);
             }
         });
     let mut total = SharedGrad::zeros(m, q);
@@ -575,19 +638,21 @@ pub fn psi2_point_full(prep: &PsiPrep, mu: &[f64], s: &[f64], scratch: &mut Poin
 
 #[cfg(test)]
 mod tests {
-    use super::exp;
+    use super::exp_in_place;
 
     #[test]
     fn fast_exp_matches_libm() {
-        let mut worst: f64 = 0.0;
-        for k in 0..200_001 {
-            let x = -700.0 + k as f64 * 0.0035;
-            let rel = ((exp(x) - x.exp()) / x.exp()).abs();
-            worst = worst.max(rel);
-        }
+        let xs: Vec<f64> = (0..200_001).map(|k| -700.0 + k as f64 * 0.0035).collect();
+        let mut ys = xs.clone();
+        exp_in_place(&mut ys);
+        let worst = xs
+            .iter()
+            .zip(&ys)
+            .map(|(x, y)| ((y - x.exp()) / x.exp()).abs())
+            .fold(0.0, f64::max);
         assert!(worst < 1e-15, "worst relative error {worst}");
-        assert_eq!(exp(-1000.0), 0.0);
-        assert!(exp(f64::NAN).is_nan());
-        assert_eq!(exp(0.0), 1.0);
+        let mut special = [-1000.0, f64::NAN, 0.0];
+        exp_in_place(&mut special);
+        assert!(special[0] < 1e-307 && special[1].is_nan() && special[2] == 1.0);
     }
 }

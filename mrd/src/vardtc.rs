@@ -4,11 +4,13 @@
 //! Y enters raw: GPy's BayesianGPLVM/MRD use no normaliser by default (spec 1.5), so any
 //! centring is the caller's business. Kmm gets GPy's fixed `1e-8` jitter and `jitchol`'s
 //! escalation if its Cholesky still fails; the added jitter is silently kept, as in GPy.
+use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::linalg::cholesky::llt::factor::{cholesky_in_place, cholesky_in_place_scratch};
 use faer::linalg::matmul::matmul;
 use faer::linalg::triangular_inverse::invert_lower_triangular;
-use faer::linalg::triangular_solve::{solve_lower_triangular_in_place, solve_upper_triangular_in_place};
-use faer::dyn_stack::{MemBuffer, MemStack};
+use faer::linalg::triangular_solve::{
+    solve_lower_triangular_in_place, solve_upper_triangular_in_place,
+};
 use faer::{Accum, Mat, MatRef, Par};
 
 use crate::error::{Error, Result};
@@ -54,7 +56,11 @@ pub fn jitchol(a: MatRef<'_, f64>, what: &'static str) -> Result<Mat<f64>> {
     let mut jitter = diag.iter().sum::<f64>() / n as f64 * 1e-6;
     for _ in 0..5 {
         if let Some(l) = cholesky(a, jitter) {
-            tracing::warn!(what, jitter, "added jitter to make the matrix positive definite");
+            tracing::warn!(
+                what,
+                jitter,
+                "added jitter to make the matrix positive definite"
+            );
             return Ok(l);
         }
         jitter *= 10.0;
@@ -70,7 +76,11 @@ fn cholesky(a: MatRef<'_, f64>, jitter: f64) -> Option<Mat<f64>> {
         std::cmp::Ordering::Equal => a[(i, i)] + jitter,
         std::cmp::Ordering::Greater => a[(i, j)],
     });
-    let mut buf = MemBuffer::new(cholesky_in_place_scratch::<f64>(n, Par::Seq, Default::default()));
+    let mut buf = MemBuffer::new(cholesky_in_place_scratch::<f64>(
+        n,
+        Par::Seq,
+        Default::default(),
+    ));
     let ok = cholesky_in_place(
         l.as_mut(),
         Default::default(),
@@ -202,7 +212,9 @@ pub fn var_dtc(inp: &VarDtcInput<'_>) -> Result<VarDtc> {
         }
     }
 
-    let sum_ap: f64 = (0..m).map(|j| (0..m).map(|i| a[(i, j)] * p[(i, j)]).sum::<f64>()).sum();
+    let sum_ap: f64 = (0..m)
+        .map(|j| (0..m).map(|i| a[(i, j)] * p[(i, j)]).sum::<f64>())
+        .sum();
     let dl_dnoise = -0.5 * nd * beta
         + 0.5 * inp.tr_yyt * beta * beta
         + 0.5 * d * (beta * beta * inp.psi0_sum - beta * tr_a)
@@ -212,7 +224,14 @@ pub fn var_dtc(inp: &VarDtcInput<'_>) -> Result<VarDtc> {
     let mut dl_dpsi1 = vec![0.0; n * m];
     {
         let mut out = faer::MatMut::from_row_major_slice_mut(&mut dl_dpsi1, n, m);
-        matmul(out.as_mut(), Accum::Replace, inp.y, wv.transpose(), beta, Par::Seq);
+        matmul(
+            out.as_mut(),
+            Accum::Replace,
+            inp.y,
+            wv.transpose(),
+            beta,
+            Par::Seq,
+        );
     }
 
     let out = VarDtc {

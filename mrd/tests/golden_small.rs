@@ -17,15 +17,49 @@ fn small() -> serde_json::Value {
 
 fn check_gradients(model: &mut Mrd, want: &serde_json::Value, views: usize) {
     let ev = model.evaluation().unwrap().clone();
-    assert_close("dELBO/dmu", ev.gradient.mu.data(), matrix(&want["mu"]).data(), TOL);
-    assert_close("dELBO/dS", ev.gradient.s.data(), matrix(&want["S"]).data(), TOL);
-    assert_close("dELBO/dZ", ev.gradient.z.data(), matrix(&want["Z"]).data(), TOL);
+    assert_close(
+        "dELBO/dmu",
+        ev.gradient.mu.data(),
+        matrix(&want["mu"]).data(),
+        TOL,
+    );
+    assert_close(
+        "dELBO/dS",
+        ev.gradient.s.data(),
+        matrix(&want["S"]).data(),
+        TOL,
+    );
+    assert_close(
+        "dELBO/dZ",
+        ev.gradient.z.data(),
+        matrix(&want["Z"]).data(),
+        TOL,
+    );
     for v in 0..views {
-        let w = if want.get("views").is_some() { &want["views"][v] } else { want };
+        let w = if want.get("views").is_some() {
+            &want["views"][v]
+        } else {
+            want
+        };
         let g = &ev.gradient.views[v];
-        scalar_close(&format!("view {v} dELBO/dvariance"), g.kernel.variance, num(&w["variance"]), TOL);
-        assert_close(&format!("view {v} dELBO/dlengthscale"), &g.kernel.lengthscale, &vector(&w["lengthscale"]), TOL);
-        scalar_close(&format!("view {v} dELBO/dnoise"), g.noise_variance, num(&w["noise_variance"]), TOL);
+        scalar_close(
+            &format!("view {v} dELBO/dvariance"),
+            g.kernel.variance,
+            num(&w["variance"]),
+            TOL,
+        );
+        assert_close(
+            &format!("view {v} dELBO/dlengthscale"),
+            &g.kernel.lengthscale,
+            &vector(&w["lengthscale"]),
+            TOL,
+        );
+        scalar_close(
+            &format!("view {v} dELBO/dnoise"),
+            g.noise_variance,
+            num(&w["noise_variance"]),
+            TOL,
+        );
     }
 }
 
@@ -54,8 +88,20 @@ fn bgplvm_optimizer_space_values_and_gradient() {
     let f = model.evaluate(&x, &mut grad).unwrap();
     scalar_close("-ELBO", f, 93.6233135083391, TOL);
     let pick = |v: &[f64]| vec![v[0], v[nq], v[nq + 1], v[nq + 2], v[nq + 3]];
-    let want_x = [-2.252168461044091, 0.981815017343595, 0.378164557091278, 1.374482986758802, -2.252168461044091];
-    let want_g = [1.064167500133585, 29.384764585121754, -26.935179523044138, -25.845403318813183, -62.047291897521085];
+    let want_x = [
+        -2.252168461044091,
+        0.981815017343595,
+        0.378164557091278,
+        1.374482986758802,
+        -2.252168461044091,
+    ];
+    let want_g = [
+        1.064167500133585,
+        29.384764585121754,
+        -26.935179523044138,
+        -25.845403318813183,
+        -62.047291897521085,
+    ];
     assert_close("optimizer x", &pick(&x), &want_x, TOL);
     assert_close("optimizer gradient", &pick(&grad), &want_g, TOL);
 }
@@ -66,16 +112,36 @@ fn bgplvm_woodbury_and_predictions() {
     let mut model = Mrd::new(small_params(&g, 1)).unwrap();
     let want = &g["bgplvm_view0"];
     let post = model.posterior(0).unwrap();
-    assert_close("woodbury_vector", post.woodbury_vector.data(), matrix(&want["woodbury_vector"]).data(), TOL);
-    assert_close("woodbury_inv", post.woodbury_inv.data(), matrix(&want["woodbury_inv"]).data(), TOL);
+    assert_close(
+        "woodbury_vector",
+        post.woodbury_vector.data(),
+        matrix(&want["woodbury_vector"]).data(),
+        TOL,
+    );
+    assert_close(
+        "woodbury_inv",
+        post.woodbury_inv.data(),
+        matrix(&want["woodbury_inv"]).data(),
+        TOL,
+    );
     let xs = matrix(&g["inputs"]["Xstar_mean"]);
     let ss = matrix(&g["inputs"]["Xstar_variance"]);
     let p = post.predict(&xs, true).unwrap();
-    assert_close("certain mean", p.mean.data(), matrix(&want["predict_certain"]["mean"]).data(), TOL);
+    assert_close(
+        "certain mean",
+        p.mean.data(),
+        matrix(&want["predict_certain"]["mean"]).data(),
+        TOL,
+    );
     let wv = matrix(&want["predict_certain"]["variance_incl_noise"]);
     assert_close("certain variance", p.variance.data(), wv.data(), TOL);
     let p = post.predict_uncertain(&xs, &ss, true).unwrap();
-    assert_close("uncertain mean", p.mean.data(), matrix(&want["predict_uncertain"]["mean"]).data(), TOL);
+    assert_close(
+        "uncertain mean",
+        p.mean.data(),
+        matrix(&want["predict_uncertain"]["mean"]).data(),
+        TOL,
+    );
     let wv = matrix(&want["predict_uncertain"]["variance_incl_noise"]);
     assert_close("uncertain variance", p.variance.data(), wv.data(), TOL);
 }
@@ -99,12 +165,22 @@ fn mrd_prediction_and_input_sensitivity() {
     let want = &g["mrd"];
     let xs = matrix(&g["inputs"]["Xstar_mean"]);
     let p = model.posterior(1).unwrap().predict(&xs, true).unwrap();
-    assert_close("view 1 certain mean", p.mean.data(), matrix(&want["predict_view1_certain"]["mean"]).data(), TOL);
+    assert_close(
+        "view 1 certain mean",
+        p.mean.data(),
+        matrix(&want["predict_view1_certain"]["mean"]).data(),
+        TOL,
+    );
     let wv = matrix(&want["predict_view1_certain"]["variance_incl_noise"]);
     assert_close("view 1 certain variance", p.variance.data(), wv.data(), TOL);
     let sens = matrix(&want["input_sensitivity"]);
     for v in 0..2 {
-        assert_close(&format!("input sensitivity {v}"), &model.input_sensitivity(v).unwrap(), sens.row(v), TOL);
+        assert_close(
+            &format!("input sensitivity {v}"),
+            &model.input_sensitivity(v).unwrap(),
+            sens.row(v),
+            TOL,
+        );
     }
 }
 
@@ -118,7 +194,15 @@ fn mrd_infer_new_x_objective_and_optimum() {
     // init = nearest training row of view 0 (L2), as InferenceX's 'L2' init.
     let nearest = (0..params.views[0].y.rows())
         .min_by(|&a, &b| {
-            let d = |i: usize| params.views[0].y.row(i).iter().zip(y_new.row(0)).map(|(p, q)| (p - q).powi(2)).sum::<f64>();
+            let d = |i: usize| {
+                params.views[0]
+                    .y
+                    .row(i)
+                    .iter()
+                    .zip(y_new.row(0))
+                    .map(|(p, q)| (p - q).powi(2))
+                    .sum::<f64>()
+            };
             d(a).total_cmp(&d(b))
         })
         .unwrap();
@@ -126,27 +210,86 @@ fn mrd_infer_new_x_objective_and_optimum() {
     let inf = NewPointInference::new(&model.posterior(0).unwrap());
     let (mu0, s0) = (params.mu.row(nearest), params.s.row(nearest));
     let at_init = inf.objective(y_new.row(0), mu0, s0).unwrap();
-    scalar_close("infer_newX objective at init", at_init, num(&want["objective_at_init"]), TOL);
+    scalar_close(
+        "infer_newX objective at init",
+        at_init,
+        num(&want["objective_at_init"]),
+        TOL,
+    );
     let at_gpy_opt = inf
-        .objective(y_new.row(0), matrix(&want["optimized_mean"]).row(0), matrix(&want["optimized_variance"]).row(0))
+        .objective(
+            y_new.row(0),
+            matrix(&want["optimized_mean"]).row(0),
+            matrix(&want["optimized_variance"]).row(0),
+        )
         .unwrap();
-    scalar_close("infer_newX objective at GPy's optimum", at_gpy_opt, num(&want["optimized_objective"]), TOL);
+    scalar_close(
+        "infer_newX objective at GPy's optimum",
+        at_gpy_opt,
+        num(&want["optimized_objective"]),
+        TOL,
+    );
 
-    let out = inf.infer(y_new.row(0), mu0, s0, &LbfgsbOptions::gpy(1000)).unwrap();
-    println!("infer_newX: {} evaluations (GPy 17), converged {}", out.evaluations, out.converged);
+    let out = inf
+        .infer(y_new.row(0), mu0, s0, &LbfgsbOptions::gpy(1000))
+        .unwrap();
+    println!(
+        "infer_newX: {} evaluations (GPy 17), converged {}",
+        out.evaluations, out.converged
+    );
     assert!(out.converged);
-    scalar_close("infer_newX optimised objective", out.objective, num(&want["optimized_objective"]), 1e-5);
-    assert_close("infer_newX optimised mean", &out.mean, matrix(&want["optimized_mean"]).row(0), 1e-5);
-    assert_close("infer_newX optimised variance", &out.variance, matrix(&want["optimized_variance"]).row(0), 1e-5);
+    scalar_close(
+        "infer_newX optimised objective",
+        out.objective,
+        num(&want["optimized_objective"]),
+        1e-5,
+    );
+    assert_close(
+        "infer_newX optimised mean",
+        &out.mean,
+        matrix(&want["optimized_mean"]).row(0),
+        1e-5,
+    );
+    assert_close(
+        "infer_newX optimised variance",
+        &out.variance,
+        matrix(&want["optimized_variance"]).row(0),
+        1e-5,
+    );
 
     // Predict view 1 at GPy's q(x*) exactly, and at ours approximately.
     let post1 = model.posterior(1).unwrap();
     let wp = &want["predict_view1_uncertain"];
-    let gpy_q = post1.predict_uncertain(&matrix(&want["optimized_mean"]), &matrix(&want["optimized_variance"]), true).unwrap();
-    assert_close("view 1 uncertain mean at GPy q(x*)", gpy_q.mean.data(), matrix(&wp["mean"]).data(), TOL);
-    assert_close("view 1 uncertain variance at GPy q(x*)", gpy_q.variance.data(), matrix(&wp["variance_incl_noise"]).data(), TOL);
-    let ours = post1
-        .predict_uncertain(&Matrix::new(1, 2, out.mean.clone()).unwrap(), &Matrix::new(1, 2, out.variance.clone()).unwrap(), true)
+    let gpy_q = post1
+        .predict_uncertain(
+            &matrix(&want["optimized_mean"]),
+            &matrix(&want["optimized_variance"]),
+            true,
+        )
         .unwrap();
-    assert_close("view 1 uncertain mean at our q(x*)", ours.mean.data(), matrix(&wp["mean"]).data(), 1e-5);
+    assert_close(
+        "view 1 uncertain mean at GPy q(x*)",
+        gpy_q.mean.data(),
+        matrix(&wp["mean"]).data(),
+        TOL,
+    );
+    assert_close(
+        "view 1 uncertain variance at GPy q(x*)",
+        gpy_q.variance.data(),
+        matrix(&wp["variance_incl_noise"]).data(),
+        TOL,
+    );
+    let ours = post1
+        .predict_uncertain(
+            &Matrix::new(1, 2, out.mean.clone()).unwrap(),
+            &Matrix::new(1, 2, out.variance.clone()).unwrap(),
+            true,
+        )
+        .unwrap();
+    assert_close(
+        "view 1 uncertain mean at our q(x*)",
+        ours.mean.data(),
+        matrix(&wp["mean"]).data(),
+        1e-5,
+    );
 }

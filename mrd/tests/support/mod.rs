@@ -10,7 +10,9 @@ use serde_json::Value;
 
 /// `<workspace root>/../shared/data/<rel>`.
 pub fn shared(rel: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/data").join(rel)
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../shared/data")
+        .join(rel)
 }
 
 pub fn json(rel: &str) -> Value {
@@ -45,7 +47,10 @@ pub fn assert_close_floor(what: &str, got: &[f64], want: &[f64], tol: f64, tiny:
     let mut worst = 0.0f64;
     for (k, (a, b)) in got.iter().zip(want).enumerate() {
         let rel = (a - b).abs() / b.abs().max(floor);
-        assert!(rel <= tol, "{what}[{k}]: got {a}, want {b}, relative error {rel:.3e} > {tol:e}");
+        assert!(
+            rel <= tol,
+            "{what}[{k}]: got {a}, want {b}, relative error {rel:.3e} > {tol:e}"
+        );
         worst = worst.max(rel);
     }
     println!("{what}: worst relative error {worst:.3e} (tolerance {tol:e})");
@@ -55,11 +60,19 @@ pub fn assert_close_floor(what: &str, got: &[f64], want: &[f64], tol: f64, tiny:
 /// Norm-wise relative comparison: `||a - b||_2 <= tol * ||b||_2`. Returns the ratio.
 pub fn assert_close_norm(what: &str, got: &[f64], want: &[f64], tol: f64) -> f64 {
     assert_eq!(got.len(), want.len(), "{what}: length");
-    let diff: f64 = got.iter().zip(want).map(|(a, b)| (a - b) * (a - b)).sum::<f64>().sqrt();
+    let diff: f64 = got
+        .iter()
+        .zip(want)
+        .map(|(a, b)| (a - b) * (a - b))
+        .sum::<f64>()
+        .sqrt();
     let norm: f64 = want.iter().map(|b| b * b).sum::<f64>().sqrt();
     let rel = diff / norm.max(f64::MIN_POSITIVE);
     println!("{what}: norm-wise relative error {rel:.3e} (tolerance {tol:e})");
-    assert!(rel <= tol, "{what}: norm-wise relative error {rel:.3e} > {tol:e}");
+    assert!(
+        rel <= tol,
+        "{what}: norm-wise relative error {rel:.3e} > {tol:e}"
+    );
     rel
 }
 
@@ -68,7 +81,14 @@ pub fn scalar_close(what: &str, got: f64, want: f64, tol: f64) -> f64 {
 }
 
 /// Parameters from a golden file's `mu`, `S`, `Z`, per-view kernels/noise and data.
-pub fn params(mu: &Value, s: &Value, z: &Value, ys: &[Matrix], kernels: &[(f64, Vec<f64>)], noise: &[f64]) -> MrdParams {
+pub fn params(
+    mu: &Value,
+    s: &Value,
+    z: &Value,
+    ys: &[Matrix],
+    kernels: &[(f64, Vec<f64>)],
+    noise: &[f64],
+) -> MrdParams {
     MrdParams {
         mu: matrix(mu),
         s: matrix(s),
@@ -91,10 +111,22 @@ pub fn small_params(g: &Value, views: usize) -> MrdParams {
     let inp = &g["inputs"];
     let ys: Vec<Matrix> = (0..views).map(|v| matrix(&inp["Y"][v])).collect();
     let kernels: Vec<(f64, Vec<f64>)> = (0..views)
-        .map(|v| (num(&inp["kernels"][v]["variance"]), vector(&inp["kernels"][v]["lengthscale"])))
+        .map(|v| {
+            (
+                num(&inp["kernels"][v]["variance"]),
+                vector(&inp["kernels"][v]["lengthscale"]),
+            )
+        })
         .collect();
     let noise = vector(&inp["noise_variance"]);
-    params(&inp["mu"], &inp["S"], &inp["Z"], &ys, &kernels, &noise[..views])
+    params(
+        &inp["mu"],
+        &inp["S"],
+        &inp["Z"],
+        &ys,
+        &kernels,
+        &noise[..views],
+    )
 }
 
 /// GPy's trained parameters of the HSI2020 demo-3 model.
@@ -107,7 +139,9 @@ pub fn hsi_trained_params(g: &Value) -> MrdParams {
             (num(&k["variance"]), vector(&k["lengthscale"]))
         })
         .collect();
-    let noise: Vec<f64> = (0..2).map(|v| num(&t["views"][v]["noise_variance"])).collect();
+    let noise: Vec<f64> = (0..2)
+        .map(|v| num(&t["views"][v]["noise_variance"]))
+        .collect();
     params(&t["mu"], &t["S"], &t["Z"], &ys, &kernels, &noise)
 }
 
@@ -118,11 +152,19 @@ pub fn demo1() -> (Matrix, Vec<f64>) {
         text.lines()
             .skip(1)
             .filter(|l| !l.trim().is_empty())
-            .map(|l| l.split(',').skip(1).map(|v| v.trim().parse().unwrap()).collect())
+            .map(|l| {
+                l.split(',')
+                    .skip(1)
+                    .map(|v| v.trim().parse().unwrap())
+                    .collect()
+            })
             .collect()
     };
     let joints = Matrix::from_rows(&read("joint_angles_1.csv")).unwrap();
-    let tilt = read("whill_movement_1.csv").into_iter().map(|r| r[0]).collect();
+    let tilt = read("whill_movement_1.csv")
+        .into_iter()
+        .map(|r| r[0])
+        .collect();
     (joints, tilt)
 }
 

@@ -1,0 +1,135 @@
+//! Real operator processes over real zenoh on loopback: order, robustness, launch failures.
+mod common;
+
+use common::*;
+use dressflow::msg::{Body, Header, JointState, Sample, WIRE_VERSION};
+use std::collections::HashMap;
+use std::process::Command;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+use zenoh::qos::CongestionControl;
+use zenoh::Wait;
+
+const CHAIN: &str = "\
+nodes:
+  - id: pre-a
+    operator: preprocessor
+    inputs: {joints: external/joints}
+    outputs: [joint_state]
+    params: {median_window: 1}
+  - id: pre-b
+    operator: preprocessor
+    inputs: {joints: pre-a/joint_state}
+    outputs: [joint_state]
+    params: {median_window: 1}
+  - id: pre-c
+    operator: preprocessor
+    inputs: {joints: pre-b/joint_state}
+    outputs: [joint_state]
+    params: {median_window: 1}
+";
+
+fn joint_sample(i: u64) -> Vec<u8> {
+    Sample {
+        header: Header {
+            seq: i,
+            stamp_ns: 1_000 + i,
+            source: "test".into(),
+            ..Default::default()
+        },
+        body: Body::JointState(JointState {
+            positions: [i as f64; 14],
+            velocities: None,
+        }),
+    }
+    .encode()
+}
+
+#[test]
+fn three_nodes_deliver_every_message_in_order_and_drop_bad_samples() {
+    operator_binary("dressflow-preprocessor");
+    let dir = TempDir::new("chain");
+    let (path, g) = write_graph(dir.path(), "chain", CHAIN, free_port());
+    let mut launcher = launch(&path, &[]);
+    let session = peer(&g);
+    wait_ready(&session, &g, &["pre-a", "pre-b", "pre-c"], Duration::from_secs(60));
+
+    let seen = Arc::new(Mutex::new(Vec::<(u64, f64)>::new()));
+    let sink = seen.clone();
+    let _sub = session
+        .declare_subscriber(g.graph.key("pre-c", "joint_state"))
+        .callback(move |s| {
+            let sample = Sample::decode(&s.payload().to_bytes()).expect("pre-c output decodes");
+            if let Body::JointState(js) = sample.body {
+                sink.lock().unwrap().push((sample.header.seq, js.positions[0]));
+            }
+        })
+        .wait()
+        .unwrap();
+    let publisher = session
+        .declare_publisher(format!("{}/external/joints", g.graph.prefix()))
+        .congestion_control(CongestionControl::Block)
+        .wait()
+        .unwrap();
+
+    const N: u64 = 2000;
+    let mut wrong_version = joint_sample(0);
+    wrong_version[2..4].copy_from_slice(&(WIRE_VERSION + 1).to_le_bytes());
+    for i in 0..N {
+        if i == N / 2 {
+            publisher.put(b"garbage bytes".to_vec()).wait().unwrap();
+            publisher.put(wrong_version.clone()).wait().unwrap();
+        }
+        publisher.put(joint_sample(i)).wait().unwrap();
+    }
+
+    let got = eventually(Duration::from_secs(30), "all samples at pre-c", || {
+        let s = seen.lock().unwrap();
+        (s.len() as u64 >= N).then(|| s.clone())
+    });
+    let want: Vec<(u64, f64)> = (0..N).map(|i| (i, i as f64)).collect();
+    assert_eq!(got, want, "pre-c must see every sample once, in order");
+
+    let st = statuses(&session, &g);
+    let a = st.iter().find(|s| s.node == "pre-a").expect("pre-a status");
+    let joints = &a.inputs["joints"];
+    assert_eq!(joints.malformed, 1, "garbage counted: {joints:?}");
+    assert_eq!(joints.wrong_version, 1, "wrong version counted: {joints:?}");
+    assert_eq!(joints.received, N, "{joints:?}");
+    let counts: HashMap<_, _> = st.iter().map(|s| (s.node.clone(), s.outputs["joint_state"].sent)).collect();
+    assert_eq!(counts["pre-c"], N);
+    assert!(launcher.terminate().success());
+}
+
+#[test]
+fn launch_fails_clearly_when_a_node_binary_is_missing() {
+    let dir = TempDir::new("missing");
+    let body = "nodes:\n  - id: pre\n    operator: preprocessor\n    exec: /nonexistent/dressflow-preprocessor\n    outputs: [joint_state]\n";
+    let (path, _) = write_graph(dir.path(), "missing", body, free_port());
+    let out = Command::new(dressflow()).arg("launch").arg(&path).output().unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("node `pre`: cannot start `/nonexistent/dressflow-preprocessor`"),
+        "{err}"
+    );
+}
+
+#[test]
+fn launch_reports_the_reason_of_a_node_that_fails_to_start() {
+    let dir = TempDir::new("failstart");
+    // A node program that refuses to start and says why, as an operator with a missing model does.
+    let script = dir.path().join("refuse.sh");
+    std::fs::write(&script, "#!/bin/sh\necho 'model.mrd: no such file' >&2\nexit 3\n").unwrap();
+    std::fs::set_permissions(&script, std::os::unix::fs::PermissionsExt::from_mode(0o755)).unwrap();
+    let body = format!(
+        "nodes:\n  - id: pre\n    operator: preprocessor\n    exec: {}\n    outputs: [joint_state]\n",
+        script.display()
+    );
+    let (path, _) = write_graph(dir.path(), "failstart", &body, free_port());
+    let out = Command::new(dressflow()).arg("launch").arg(&path).output().unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("node `pre` failed to start"), "{err}");
+    assert!(err.contains("model.mrd: no such file"), "{err}");
+}
