@@ -257,9 +257,9 @@ fn demo1_predictions_with_our_posteriors_and_mae() {
     let (joints, tilt) = demo1();
     let n = joints.rows();
     let (mut mae_nn, mut mae_paper) = (0.0, 0.0);
-    for i in 0..n {
-        mae_nn += (mean(&cv.nn(joints.row(i)).unwrap().mean) - tilt[i]).abs();
-        mae_paper += (mean(&cv.paper(joints.row(i), None).unwrap().mean) - tilt[i]).abs();
+    for (i, &truth) in tilt.iter().enumerate() {
+        mae_nn += (mean(&cv.nn(joints.row(i)).unwrap().mean) - truth).abs();
+        mae_paper += (mean(&cv.paper(joints.row(i), None).unwrap().mean) - truth).abs();
     }
     let (mae_nn, mae_paper) = (mae_nn / n as f64, mae_paper / n as f64);
     println!("demo 1, all {n} rows: MAE of predicted vs recorded tilt: paper {mae_paper:.4} (GPy 1.095), nn {mae_nn:.4} (GPy 1.376)");
