@@ -21,13 +21,27 @@ pub enum Error {
     InitJson(String),
     /// A matrix or vector does not have the shape its role requires.
     #[error("{what}: expected {expected_rows} x {expected_cols}, got {rows} x {cols}")]
-    Shape { what: String, expected_rows: usize, expected_cols: usize, rows: usize, cols: usize },
+    Shape {
+        what: String,
+        expected_rows: usize,
+        expected_cols: usize,
+        rows: usize,
+        cols: usize,
+    },
     /// Data or a parameter holds NaN or an infinity.
     #[error("{what} has a non-finite value at row {row}, column {col}")]
-    NonFinite { what: String, row: usize, col: usize },
+    NonFinite {
+        what: String,
+        row: usize,
+        col: usize,
+    },
     /// The views do not describe the same points.
     #[error("view {view} has {rows} rows but view 0 has {expected}")]
-    RowMismatch { view: usize, rows: usize, expected: usize },
+    RowMismatch {
+        view: usize,
+        rows: usize,
+        expected: usize,
+    },
     /// The sparse approximation needs at least as many data points as inducing points.
     #[error("{rows} data rows are fewer than the {inducing} inducing points")]
     TooFewRows { rows: usize, inducing: usize },
