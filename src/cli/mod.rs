@@ -4,6 +4,7 @@ use std::process::ExitCode;
 
 pub mod graph;
 pub mod mrd;
+pub mod record;
 
 #[derive(Parser)]
 #[command(name = "dressflow", version, about = "Robot + wheelchair dressing assistance over zenoh")]
@@ -24,6 +25,10 @@ enum Command {
     Echo(graph::EchoArgs),
     /// Publish one sample (e.g. an e-stop on `external/control`).
     Pub(graph::PubArgs),
+    /// Rewrite a recording with JSON messages and schemas, for Foxglove.
+    Export(record::ExportArgs),
+    /// Summarise a recording: channels, counts, schemas, duration, metadata, truncation.
+    Info(record::InfoArgs),
     /// Train an MRD model from a demonstration (CSV pair) or recordings.
     Train(mrd::TrainArgs),
     /// Predict the wheelchair tilt for every row of a joint-angle CSV.
@@ -43,6 +48,8 @@ pub fn main() -> ExitCode {
         Command::Ps(a) => graph::ps(a),
         Command::Echo(a) => graph::echo(a),
         Command::Pub(a) => graph::publish(a),
+        Command::Export(a) => record::export(a),
+        Command::Info(a) => record::info(a),
         Command::Train(a) => mrd::train(a),
         Command::Infer(a) => mrd::infer(a),
         Command::Model(a) => mrd::model(a),
