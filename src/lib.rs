@@ -10,5 +10,6 @@ pub mod graph;
 pub mod launch;
 pub mod msg;
 pub mod record;
+pub mod replay;
 pub mod runtime;
 pub mod signal;

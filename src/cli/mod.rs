@@ -5,6 +5,7 @@ use std::process::ExitCode;
 pub mod graph;
 pub mod mrd;
 pub mod record;
+pub mod replay;
 
 #[derive(Parser)]
 #[command(name = "dressflow", version, about = "Robot + wheelchair dressing assistance over zenoh")]
@@ -29,6 +30,8 @@ enum Command {
     Export(record::ExportArgs),
     /// Summarise a recording: channels, counts, schemas, duration, metadata, truncation.
     Info(record::InfoArgs),
+    /// Play a recording through the graph and record what it produces.
+    Replay(replay::ReplayArgs),
     /// Train an MRD model from a demonstration (CSV pair) or recordings.
     Train(mrd::TrainArgs),
     /// Predict the wheelchair tilt for every row of a joint-angle CSV.
@@ -50,6 +53,7 @@ pub fn main() -> ExitCode {
         Command::Pub(a) => graph::publish(a),
         Command::Export(a) => record::export(a),
         Command::Info(a) => record::info(a),
+        Command::Replay(a) => replay::replay(a),
         Command::Train(a) => mrd::train(a),
         Command::Infer(a) => mrd::infer(a),
         Command::Model(a) => mrd::model(a),

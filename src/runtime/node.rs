@@ -9,7 +9,7 @@ use super::{Context, Event, Operator, StepError};
 use crate::catalog::{ParamError, Params};
 use crate::graph::{ClockSource, Graph, LoadedGraph, NodeSpec, EXTERNAL};
 use crate::msg::{Barrier, Body, DecodeError, Header, MsgType, Sample};
-use std::collections::{BTreeMap, HashMap, HashSet};
+use std::collections::{BTreeMap, HashMap, HashSet, VecDeque};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::mpsc::{self, RecvTimeoutError, SyncSender};
@@ -140,7 +140,12 @@ where
         base_dir,
     };
     let mut op = make(&init).map_err(|e| format!("node `{}` failed to start: {e}", spec.id))?;
-    let instance: u64 = rand_instance();
+    // Lockstep replays must produce identical bytes run after run, headers included.
+    let instance: u64 = if args.lockstep {
+        fnv1a(spec.id.as_bytes()) ^ u64::from(args.generation)
+    } else {
+        rand_instance()
+    };
     let kind = spec.kind();
 
     let session = session::open(graph, Role::Peer, &args.connect)?;
@@ -349,12 +354,12 @@ where
         clock_ns: 0,
         next_tick: None,
         last_snapshot: Instant::now(),
-        clock_barrier: None,
+        clock_barriers: VecDeque::new(),
     };
     if !follows_clock {
         state.next_tick = state.op.tick_period_ns().map(|p| wall_ns() + p);
     }
-    let mut pending: Vec<(u64, usize, Sample)> = Vec::new();
+    let mut pending: Vec<Pending> = Vec::new();
 
     loop {
         if stopping.load(Ordering::SeqCst) {
@@ -390,7 +395,9 @@ where
                     continue;
                 }
                 if args.lockstep && !ports[port].external {
-                    pending.push((sample.header.stamp_ns, port, sample));
+                    // A sample belongs to the epoch whose barrier its port has not yet passed.
+                    let epoch = ports[port].reached.map_or(0, |e| e + 1);
+                    pending.push(Pending { epoch, port, sample });
                     continue;
                 }
                 if !follows_clock {
@@ -425,7 +432,7 @@ where
                     body: Body::Barrier(b),
                     ..
                 }) if args.lockstep => {
-                    state.clock_barrier = Some(b);
+                    state.clock_barriers.push_back(b);
                     state.try_release(&mut pending, &ports, ack_pub.as_ref(), &spec.id);
                 }
                 Ok(_) => {}
@@ -488,8 +495,8 @@ struct Loop<'a, O: Operator> {
     clock_ns: u64,
     next_tick: Option<u64>,
     last_snapshot: Instant,
-    /// Lockstep: the epoch announced on the clock key, waiting for all ports to align.
-    clock_barrier: Option<Barrier>,
+    /// Lockstep: epochs announced on the clock key, waiting for all ports to align.
+    clock_barriers: VecDeque<Barrier>,
 }
 
 impl<O: Operator> Loop<'_, O> {
@@ -612,49 +619,53 @@ impl<O: Operator> Loop<'_, O> {
 
 /// Lockstep state lives beside the loop: the clock key's barrier and the release step.
 impl<O: Operator> Loop<'_, O> {
+    /// Processes every announced epoch whose barrier all ports have passed, in epoch order:
+    /// its samples sorted by (stamp, port, arrival), ticks up to its end, then the barrier is
+    /// forwarded on every output and acknowledged.
     fn try_release(
         &mut self,
-        pending: &mut Vec<(u64, usize, Sample)>,
+        pending: &mut Vec<Pending>,
         ports: &[InputPort],
         ack: Option<&zenoh::pubsub::Publisher<'static>>,
         node: &str,
     ) {
-        let Some(clock) = self.clock_barrier else {
-            return;
-        };
-        let aligned = ports
-            .iter()
-            .filter(|p| !p.external)
-            .all(|p| p.reached.is_some_and(|e| e >= clock.epoch));
-        if !aligned {
-            return;
-        }
-        self.clock_barrier = None;
-        // Stable sort: equal stamps keep port order, then arrival order on that port.
-        pending.sort_by_key(|(stamp, port, _)| (*stamp, *port));
-        for (stamp, port, sample) in pending.drain(..) {
-            self.fire_ticks_until(stamp);
-            let name = &self.input_names[port].clone();
-            self.step(Event::Input {
-                port: name,
-                sample: &sample,
-            });
-        }
-        self.fire_ticks_until(clock.until_ns);
-        for i in 0..self.publishers.len() {
-            self.header.stamp_ns = clock.until_ns;
-            self.put_barrier(i, clock);
-        }
-        if let Some(ack) = ack {
-            let sent: BTreeMap<String, u64> = self
-                .output_names
+        while let Some(&clock) = self.clock_barriers.front() {
+            let aligned = ports
                 .iter()
-                .cloned()
-                .zip(self.seqs.iter().copied())
-                .collect();
-            let doc = serde_json::json!({ "node": node, "epoch": clock.epoch, "sent": sent });
-            if let Err(e) = ack.put(doc.to_string()).wait() {
-                error!("ack failed: {e}");
+                .filter(|p| !p.external)
+                .all(|p| p.reached.is_some_and(|e| e >= clock.epoch));
+            if !aligned {
+                return;
+            }
+            self.clock_barriers.pop_front();
+            let split = partition_in_place(pending, |p| p.epoch <= clock.epoch);
+            let mut batch: Vec<Pending> = pending.drain(..split).collect();
+            // Stable sort: equal stamps keep port order, then arrival order on that port.
+            batch.sort_by_key(|p| (p.sample.header.stamp_ns, p.port));
+            for p in batch {
+                self.fire_ticks_until(p.sample.header.stamp_ns);
+                let name = self.input_names[p.port].clone();
+                self.step(Event::Input {
+                    port: &name,
+                    sample: &p.sample,
+                });
+            }
+            self.fire_ticks_until(clock.until_ns);
+            self.header.stamp_ns = clock.until_ns;
+            for i in 0..self.publishers.len() {
+                self.put_barrier(i, clock);
+            }
+            if let Some(ack) = ack {
+                let sent: BTreeMap<String, u64> = self
+                    .output_names
+                    .iter()
+                    .cloned()
+                    .zip(self.seqs.iter().copied())
+                    .collect();
+                let doc = serde_json::json!({ "node": node, "epoch": clock.epoch, "sent": sent });
+                if let Err(e) = ack.put(doc.to_string()).wait() {
+                    error!("ack failed: {e}");
+                }
             }
         }
     }
@@ -671,11 +682,35 @@ impl<O: Operator> Loop<'_, O> {
     }
 }
 
+/// A lockstep input held until its epoch is released.
+struct Pending {
+    epoch: u64,
+    port: usize,
+    sample: Sample,
+}
+
+/// Moves the items satisfying `keep_first` to the front, preserving the order of both parts;
+/// returns how many satisfy it.
+fn partition_in_place<T>(v: &mut Vec<T>, keep_first: impl Fn(&T) -> bool) -> usize {
+    let (first, rest): (Vec<T>, Vec<T>) = v.drain(..).partition(|x| keep_first(x));
+    let n = first.len();
+    v.extend(first);
+    v.extend(rest);
+    n
+}
+
 fn wall_ns() -> u64 {
     SystemTime::now()
         .duration_since(UNIX_EPOCH)
         .map(|d| d.as_nanos() as u64)
         .unwrap_or(0)
+}
+
+/// A stable 64-bit hash (FNV-1a), for ids that must not change between runs.
+fn fnv1a(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf29ce484222325, |h, &b| {
+        (h ^ u64::from(b)).wrapping_mul(0x100000001b3)
+    })
 }
 
 /// Instance ids only need to differ between processes: time and pid mixed.
