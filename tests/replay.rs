@@ -1,0 +1,95 @@
+//! A recorded simulated session replayed through the graph gives identical outputs at any rate
+//! and loses nothing.
+mod common;
+
+use common::*;
+use dressflow::record::RecordingReader;
+use std::path::Path;
+use std::process::Command;
+
+const GRAPH: &str = "\
+clock: sim
+nodes:
+  - id: baxter-bridge
+    operator: baxter-bridge
+    outputs: [joint_state]
+  - id: whill-bridge
+    operator: whill-bridge
+    inputs: {command: safety-gate/wheelchair_command}
+    outputs: [state]
+  - id: preprocessor
+    operator: preprocessor
+    inputs: {joints: baxter-bridge/joint_state}
+    outputs: [joint_state]
+  - id: safety-gate
+    operator: safety-gate
+    inputs: {joints: preprocessor/joint_state, wheelchair_state: whill-bridge/state}
+    outputs: [wheelchair_command, status, arm_command]
+  - id: recorder
+    operator: recorder
+    params: {dir: rec}
+";
+
+fn replay(rec: &Path, out: &Path, pace: &[&str]) -> serde_json::Value {
+    let o = Command::new(dressflow())
+        .arg("replay")
+        .arg(rec)
+        .args(pace)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "replay failed: {}", String::from_utf8_lossy(&o.stderr));
+    serde_json::from_slice(&o.stdout).expect("replay prints a JSON report")
+}
+
+fn count(path: &Path, key_suffix: &str) -> u64 {
+    let r = RecordingReader::open(path).unwrap();
+    r.info()
+        .channels
+        .iter()
+        .filter(|c| c.channel.key.ends_with(key_suffix))
+        .map(|c| c.messages)
+        .sum()
+}
+
+#[test]
+fn replay_max_twice_and_rate_1_are_identical_and_lossless() {
+    for b in ["dressflow-baxter-bridge", "dressflow-whill-bridge", "dressflow-preprocessor", "dressflow-safety-gate", "dressflow-recorder"] {
+        operator_binary(b);
+    }
+    let dir = TempDir::new("replay");
+    std::fs::create_dir_all(dir.path().join("rec")).unwrap();
+    let (graph, _) = write_graph(dir.path(), "replayed", GRAPH, free_port());
+    let status = Command::new(dressflow())
+        .arg("launch")
+        .arg(&graph)
+        .args(["--speed", "10", "--duration", "4"])
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let rec = std::fs::read_dir(dir.path().join("rec"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| p.extension().is_some_and(|x| x == "mcap"))
+        .expect("the recorder wrote a file");
+    let recorded = count(&rec, "baxter-bridge/joint_state");
+    assert!(recorded >= 300, "4 s at 100 Hz should record ~400 joint states, got {recorded}");
+
+    let outs: Vec<_> = ["max-1", "max-2", "rate-1"].iter().map(|n| dir.path().join(format!("{n}.mcap"))).collect();
+    let reports = [
+        replay(&rec, &outs[0], &["--max"]),
+        replay(&rec, &outs[1], &["--max"]),
+        replay(&rec, &outs[2], &["--rate", "1"]),
+    ];
+    for r in &reports {
+        assert_eq!(r["lost"], 0, "{r}");
+        assert_eq!(r["replayed"].as_u64().unwrap(), recorded + count(&rec, "whill-bridge/state"));
+    }
+    // Every replayed joint state went through the preprocessor: nothing dropped at --max.
+    assert_eq!(count(&outs[0], "preprocessor/joint_state"), recorded);
+    assert!(count(&outs[0], "safety-gate/wheelchair_command") > 0);
+    let bytes: Vec<Vec<u8>> = outs.iter().map(|p| std::fs::read(p).unwrap()).collect();
+    assert!(bytes[0] == bytes[1], "two --max replays differ");
+    assert!(bytes[0] == bytes[2], "--max and --rate 1 replays differ");
+}
