@@ -2,6 +2,7 @@
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
+pub mod bench_runtime;
 pub mod graph;
 pub mod mrd;
 pub mod record;
@@ -30,6 +31,13 @@ enum Command {
     Export(record::ExportArgs),
     /// Summarise a recording: channels, counts, schemas, duration, metadata, truncation.
     Info(record::InfoArgs),
+    /// The bare zenoh echo that `bench hop` measures against.
+    #[command(hide = true)]
+    BenchEcho(bench_runtime::EchoArgs),
+    #[command(hide = true)]
+    BenchHop(bench_runtime::HopArgs),
+    #[command(hide = true)]
+    BenchReplay(bench_runtime::ReplayBenchArgs),
     /// Play a recording through the graph and record what it produces.
     Replay(replay::ReplayArgs),
     /// Train an MRD model from a demonstration (CSV pair) or recordings.
@@ -54,6 +62,9 @@ pub fn main() -> ExitCode {
         Command::Export(a) => record::export(a),
         Command::Info(a) => record::info(a),
         Command::Replay(a) => replay::replay(a),
+        Command::BenchEcho(a) => bench_runtime::bare_echo(a),
+        Command::BenchHop(a) => bench_runtime::hop(a),
+        Command::BenchReplay(a) => bench_runtime::replay(a),
         Command::Train(a) => mrd::train(a),
         Command::Infer(a) => mrd::infer(a),
         Command::Model(a) => mrd::model(a),

@@ -1,8 +1,9 @@
 //! One node process: zenoh in, operator steps, zenoh out.
 //!
-//! All events go through one channel into one loop thread, so an operator sees a single
-//! ordered stream and never needs locks. Zenoh callbacks block when the channel is full, which
-//! with `CongestionControl::Block` publishers pushes back to the producer instead of dropping.
+//! Events are handled right in the zenoh callback that delivers them, under one mutex, so an
+//! operator sees a single ordered stream, never needs locks of its own, and a sample costs no
+//! thread hand-off on its way through. A slow operator holds the callback, which with
+//! `CongestionControl::Block` publishers pushes back to the producer instead of dropping.
 use super::session::{self, keys, Role};
 use super::status::NodeStatus;
 use super::{Context, Event, Operator, StepError};
@@ -12,8 +13,7 @@ use crate::msg::{Barrier, Body, DecodeError, Header, MsgType, Sample};
 use std::collections::{BTreeMap, HashMap, HashSet, VecDeque};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
-use std::sync::mpsc::{self, RecvTimeoutError, SyncSender};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{self, RecvTimeoutError};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use tracing::{error, info, info_span, warn};
@@ -92,12 +92,12 @@ where
     }
 }
 
-enum Msg {
-    Data { port: usize, bytes: Vec<u8> },
-    Observed { key: String, bytes: Vec<u8> },
-    Clock(Vec<u8>),
-    Live { node: String, instance: u64, alive: bool },
-    Shutdown,
+/// What a zenoh callback hands to the node.
+enum Msg<'a> {
+    Data { port: usize, bytes: &'a [u8] },
+    Observed { key: &'a str, bytes: &'a [u8] },
+    Clock(&'a [u8]),
+    Live { node: &'a str, instance: u64, alive: bool },
 }
 
 struct InputPort {
@@ -139,7 +139,7 @@ where
         node: spec,
         base_dir,
     };
-    let mut op = make(&init).map_err(|e| format!("node `{}` failed to start: {e}", spec.id))?;
+    let op = make(&init).map_err(|e| format!("node `{}` failed to start: {e}", spec.id))?;
     // Lockstep replays must produce identical bytes run after run, headers included.
     let instance: u64 = if args.lockstep {
         fnv1a(spec.id.as_bytes()) ^ u64::from(args.generation)
@@ -149,93 +149,6 @@ where
     let kind = spec.kind();
 
     let session = session::open(graph, Role::Peer, &args.connect)?;
-    let (tx, rx) = mpsc::sync_channel::<Msg>(4096);
-
-    // Inputs.
-    let mut ports: Vec<InputPort> = Vec::new();
-    let mut subscribers = Vec::new();
-    for (port, source) in &spec.inputs {
-        let (up, _) = source.split_once('/').unwrap_or((source, ""));
-        let key = format!("{}/{source}", graph.prefix());
-        let index = ports.len();
-        ports.push(InputPort {
-            name: port.clone(),
-            want: kind.input(port).unwrap_or(MsgType::Control),
-            reached: None,
-            external: up == EXTERNAL,
-        });
-        let tx = tx.clone();
-        subscribers.push(
-            session
-                .declare_subscriber(key)
-                .callback(move |s| {
-                    let _ = tx.send(Msg::Data {
-                        port: index,
-                        bytes: s.payload().to_bytes().into_owned(),
-                    });
-                })
-                .wait()?,
-        );
-    }
-    if kind.records_all {
-        let tx = tx.clone();
-        subscribers.push(
-            session
-                .declare_subscriber(format!("{}/**", graph.prefix()))
-                .callback(move |s| {
-                    let key = s.key_expr().as_str();
-                    if keys::is_data_key(key) {
-                        let _ = tx.send(Msg::Observed {
-                            key: key.to_string(),
-                            bytes: s.payload().to_bytes().into_owned(),
-                        });
-                    }
-                })
-                .wait()?,
-        );
-    }
-    let follows_clock = args.lockstep || args.follow_clock || graph.clock == ClockSource::Sim;
-    if follows_clock {
-        let tx = tx.clone();
-        subscribers.push(
-            session
-                .declare_subscriber(keys::clock(graph))
-                .callback(move |s| {
-                    let _ = tx.send(Msg::Clock(s.payload().to_bytes().into_owned()));
-                })
-                .wait()?,
-        );
-    }
-    // Upstream liveliness, so operators (the safety gate) can react to a node vanishing.
-    let upstream: HashSet<String> = spec
-        .inputs
-        .values()
-        .filter_map(|s| s.split_once('/').map(|(n, _)| n.to_string()))
-        .filter(|n| n != EXTERNAL)
-        .collect();
-    let mut live_subs = Vec::new();
-    if !args.lockstep {
-        for up in &upstream {
-            let tx = tx.clone();
-            live_subs.push(
-                session
-                    .liveliness()
-                    .declare_subscriber(format!("{}/{up}/_live/*", graph.prefix()))
-                    .history(true)
-                    .callback(move |s| {
-                        if let Some((node, instance)) = keys::parse_live(s.key_expr().as_str()) {
-                            let alive = s.kind() == zenoh::sample::SampleKind::Put;
-                            let _ = tx.send(Msg::Live {
-                                node,
-                                instance,
-                                alive,
-                            });
-                        }
-                    })
-                    .wait()?,
-            );
-        }
-    }
 
     // Outputs.
     let outputs: Vec<(&str, MsgType)> = kind.outputs.to_vec();
@@ -271,9 +184,10 @@ where
         generation: args.generation,
         machine: args.machine.clone().or_else(|| spec.machine.clone()),
         pid: std::process::id(),
-        inputs: ports
-            .iter()
-            .map(|p| (p.name.clone(), Default::default()))
+        inputs: spec
+            .inputs
+            .keys()
+            .map(|p| (p.clone(), Default::default()))
             .collect(),
         outputs: outputs
             .iter()
@@ -281,6 +195,128 @@ where
             .collect(),
         ..Default::default()
     }));
+    let follows_clock = args.lockstep || args.follow_clock || graph.clock == ClockSource::Sim;
+    let ports: Vec<InputPort> = spec
+        .inputs
+        .iter()
+        .map(|(port, source)| InputPort {
+            name: port.clone(),
+            want: kind.input(port).unwrap_or(MsgType::Control),
+            reached: None,
+            external: source.split_once('/').is_some_and(|(up, _)| up == EXTERNAL),
+        })
+        .collect();
+    let mut core = Core {
+        op,
+        ctx: Context::new(&outputs),
+        header: Header {
+            seq: 0,
+            stamp_ns: 0,
+            source: spec.id.clone(),
+            instance,
+            generation: args.generation,
+        },
+        seqs: vec![0; outputs.len()],
+        publishers,
+        ack: ack_pub,
+        status: status.clone(),
+        output_names: outputs.iter().map(|(n, _)| n.to_string()).collect(),
+        input_names: ports.iter().map(|p| p.name.clone()).collect(),
+        ports,
+        node: spec.id.clone(),
+        lockstep: args.lockstep,
+        generations: HashMap::new(),
+        live: BTreeMap::new(),
+        follows_clock,
+        clock_ns: 0,
+        next_tick: None,
+        last_snapshot: Instant::now(),
+        clock_barriers: VecDeque::new(),
+        pending: Vec::new(),
+        stopped: false,
+    };
+    if !follows_clock {
+        core.next_tick = core.op.tick_period_ns().map(|p| wall_ns() + p);
+    }
+    let core = Arc::new(Mutex::new(core));
+    let deliver = {
+        let core = core.clone();
+        move |msg: Msg| lock(&core).handle(msg)
+    };
+
+    // Inputs.
+    let mut subscribers = Vec::new();
+    for (index, source) in spec.inputs.values().enumerate() {
+        let deliver = deliver.clone();
+        subscribers.push(
+            session
+                .declare_subscriber(format!("{}/{source}", graph.prefix()))
+                .callback(move |s| {
+                    deliver(Msg::Data {
+                        port: index,
+                        bytes: &s.payload().to_bytes(),
+                    })
+                })
+                .wait()?,
+        );
+    }
+    if kind.records_all {
+        let deliver = deliver.clone();
+        subscribers.push(
+            session
+                .declare_subscriber(format!("{}/**", graph.prefix()))
+                .callback(move |s| {
+                    let key = s.key_expr().as_str();
+                    if keys::is_data_key(key) {
+                        deliver(Msg::Observed {
+                            key,
+                            bytes: &s.payload().to_bytes(),
+                        });
+                    }
+                })
+                .wait()?,
+        );
+    }
+    if follows_clock {
+        let deliver = deliver.clone();
+        subscribers.push(
+            session
+                .declare_subscriber(keys::clock(graph))
+                .callback(move |s| deliver(Msg::Clock(&s.payload().to_bytes())))
+                .wait()?,
+        );
+    }
+    // Upstream liveliness, so operators (the safety gate) can react to a node vanishing.
+    let upstream: HashSet<String> = spec
+        .inputs
+        .values()
+        .filter_map(|s| s.split_once('/').map(|(n, _)| n.to_string()))
+        .filter(|n| n != EXTERNAL)
+        .collect();
+    let mut live_subs = Vec::new();
+    if !args.lockstep {
+        for up in &upstream {
+            let deliver = deliver.clone();
+            live_subs.push(
+                session
+                    .liveliness()
+                    .declare_subscriber(format!("{}/{up}/_live/*", graph.prefix()))
+                    .history(true)
+                    .callback(move |s| {
+                        if let Some((node, instance)) = keys::parse_live(s.key_expr().as_str()) {
+                            let alive = s.kind() == zenoh::sample::SampleKind::Put;
+                            deliver(Msg::Live {
+                                node: &node,
+                                instance,
+                                alive,
+                            });
+                        }
+                    })
+                    .wait()?,
+            );
+        }
+    }
+
     let status_q = {
         let status = status.clone();
         let peers_of = session.clone();
@@ -308,24 +344,19 @@ where
             .wait()?
     };
 
-    // Signals: SIGTERM/SIGINT end the loop after the operator's stop(). The flag is checked
-    // before every event, so a full queue cannot delay the stop.
-    let stopping = Arc::new(AtomicBool::new(false));
+    // Signals: SIGTERM/SIGINT end the run after the operator's stop().
+    let (stop_tx, stop_rx) = mpsc::sync_channel::<()>(1);
     {
-        let tx: SyncSender<Msg> = tx.clone();
-        let stopping = stopping.clone();
         let mut signals = signal_hook::iterator::Signals::new([
             signal_hook::consts::SIGTERM,
             signal_hook::consts::SIGINT,
         ])?;
         std::thread::spawn(move || {
             if signals.forever().next().is_some() {
-                stopping.store(true, Ordering::SeqCst);
-                let _ = tx.try_send(Msg::Shutdown);
+                let _ = stop_tx.try_send(());
             }
         });
     }
-    drop(tx);
 
     let token = session
         .liveliness()
@@ -333,161 +364,58 @@ where
         .wait()?;
     info!(instance = format!("{instance:016x}"), generation = args.generation, "live");
 
-    let mut state = Loop {
-        op: &mut op,
-        ctx: Context::new(&outputs),
-        header: Header {
-            seq: 0,
-            stamp_ns: 0,
-            source: spec.id.clone(),
-            instance,
-            generation: args.generation,
-        },
-        seqs: vec![0; outputs.len()],
-        publishers: &publishers,
-        status: &status,
-        output_names: outputs.iter().map(|(n, _)| n.to_string()).collect(),
-        input_names: ports.iter().map(|p| p.name.clone()).collect(),
-        generations: HashMap::new(),
-        live: BTreeMap::new(),
-        follows_clock,
-        clock_ns: 0,
-        next_tick: None,
-        last_snapshot: Instant::now(),
-        clock_barriers: VecDeque::new(),
-    };
-    if !follows_clock {
-        state.next_tick = state.op.tick_period_ns().map(|p| wall_ns() + p);
-    }
-    let mut pending: Vec<Pending> = Vec::new();
-
+    // This thread only keeps wall-clock ticks and waits for the stop signal; events are
+    // handled in the callbacks.
     loop {
-        if stopping.load(Ordering::SeqCst) {
-            break;
-        }
-        let msg = if follows_clock {
-            rx.recv().map_err(|_| RecvTimeoutError::Disconnected)
-        } else {
-            match state.next_tick {
-                Some(t) => rx.recv_timeout(Duration::from_nanos(t.saturating_sub(wall_ns()))),
-                None => rx.recv().map_err(|_| RecvTimeoutError::Disconnected),
-            }
-        };
-        match msg {
-            Err(RecvTimeoutError::Timeout) => {
-                let now = wall_ns();
-                state.fire_ticks_until(now);
-            }
-            Err(RecvTimeoutError::Disconnected) | Ok(Msg::Shutdown) => break,
-            Ok(Msg::Data { port, bytes }) => {
-                let Some(sample) = state.decode(&ports[port], &bytes) else {
-                    continue;
-                };
-                if let Body::Barrier(b) = sample.body {
-                    if args.lockstep {
-                        ports[port].reached = Some(b.epoch);
-                        state.try_release(&mut pending, &ports, ack_pub.as_ref(), &spec.id);
-                    }
-                    continue;
-                }
-                if !state.fresh_generation(&sample) {
-                    state.count(port, |c| c.stale_generation += 1);
-                    continue;
-                }
-                if args.lockstep && !ports[port].external {
-                    // A sample belongs to the epoch whose barrier its port has not yet passed.
-                    let epoch = ports[port].reached.map_or(0, |e| e + 1);
-                    pending.push(Pending { epoch, port, sample });
-                    continue;
-                }
-                if !follows_clock {
-                    state.fire_ticks_until(wall_ns());
-                }
-                let name = ports[port].name.clone();
-                state.step(Event::Input {
-                    port: &name,
-                    sample: &sample,
-                });
-            }
-            Ok(Msg::Observed { key, bytes }) => match Sample::decode(&bytes) {
-                Ok(sample) if !matches!(sample.body, Body::Barrier(_)) => {
-                    if !follows_clock {
-                        state.ctx.set_now_ns(wall_ns());
-                    }
-                    state.step(Event::Observed {
-                        key: &key,
-                        sample: &sample,
-                        bytes: &bytes,
-                    });
-                }
-                Ok(_) => {}
-                Err(e) => warn!(%key, "not recorded: {e}"),
-            },
-            Ok(Msg::Clock(bytes)) => match Sample::decode(&bytes) {
-                Ok(Sample {
-                    body: Body::Clock(c),
-                    ..
-                }) => state.fire_ticks_until(c.now_ns),
-                Ok(Sample {
-                    body: Body::Barrier(b),
-                    ..
-                }) if args.lockstep => {
-                    state.clock_barriers.push_back(b);
-                    state.try_release(&mut pending, &ports, ack_pub.as_ref(), &spec.id);
-                }
-                Ok(_) => {}
-                Err(e) => warn!("bad clock sample: {e}"),
-            },
-            Ok(Msg::Live {
-                node,
-                instance,
-                alive,
-            }) => {
-                let set = state.live.entry(node.clone()).or_default();
-                let was = !set.is_empty();
-                if alive {
-                    set.insert(instance);
-                } else {
-                    set.remove(&instance);
-                }
-                let is = !set.is_empty();
-                if was != is {
-                    if !follows_clock {
-                        state.ctx.set_now_ns(wall_ns());
-                    }
-                    state.step(Event::Liveliness {
-                        node: &node,
-                        alive: is,
-                    });
-                }
-            }
+        let wait = lock(&core)
+            .next_tick
+            .filter(|_| !follows_clock)
+            .map_or(Duration::from_millis(100), |t| Duration::from_nanos(t.saturating_sub(wall_ns())));
+        match stop_rx.recv_timeout(wait) {
+            Ok(()) | Err(RecvTimeoutError::Disconnected) => break,
+            Err(RecvTimeoutError::Timeout) if !follows_clock => lock(&core).fire_ticks_until(wall_ns()),
+            Err(RecvTimeoutError::Timeout) => {}
         }
     }
 
     info!("stopping");
-    if !follows_clock {
-        state.ctx.set_now_ns(wall_ns());
+    {
+        let mut guard = lock(&core);
+        let c = &mut *guard;
+        c.stopped = true;
+        if !follows_clock {
+            c.ctx.set_now_ns(wall_ns());
+        }
+        c.op.stop(&mut c.ctx);
+        c.publish_emitted();
     }
-    state.op.stop(&mut state.ctx);
-    state.publish_emitted();
     drop(token);
     drop(status_q);
     drop(subscribers);
     drop(live_subs);
-    drop(publishers);
     session.close().wait()?;
     Ok(())
 }
 
-struct Loop<'a, O: Operator> {
-    op: &'a mut O,
+/// Everything the callbacks share: the operator and the runtime state around it.
+struct Core<O: Operator> {
+    op: O,
     ctx: Context,
     header: Header,
     seqs: Vec<u64>,
-    publishers: &'a [zenoh::pubsub::Publisher<'static>],
-    status: &'a Mutex<NodeStatus>,
+    publishers: Vec<zenoh::pubsub::Publisher<'static>>,
+    /// Lockstep acknowledgements.
+    ack: Option<zenoh::pubsub::Publisher<'static>>,
+    status: Arc<Mutex<NodeStatus>>,
     output_names: Vec<String>,
     input_names: Vec<String>,
+    ports: Vec<InputPort>,
+    node: String,
+    lockstep: bool,
+    /// Lockstep inputs held until their epoch is released.
+    pending: Vec<Pending>,
+    /// Set at shutdown: later events are ignored.
+    stopped: bool,
     /// Highest generation seen per producing node.
     generations: HashMap<String, u32>,
     live: BTreeMap<String, HashSet<u64>>,
@@ -499,9 +427,101 @@ struct Loop<'a, O: Operator> {
     clock_barriers: VecDeque<Barrier>,
 }
 
-impl<O: Operator> Loop<'_, O> {
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+impl<O: Operator> Core<O> {
+    /// Handles one delivered event.
+    fn handle(&mut self, msg: Msg<'_>) {
+        if self.stopped {
+            return;
+        }
+        match msg {
+            Msg::Data { port, bytes } => {
+                let Some(sample) = self.decode(port, bytes) else {
+                    return;
+                };
+                if let Body::Barrier(b) = sample.body {
+                    if self.lockstep {
+                        self.ports[port].reached = Some(b.epoch);
+                        self.try_release();
+                    }
+                    return;
+                }
+                if !self.fresh_generation(&sample) {
+                    self.count(port, |c| c.stale_generation += 1);
+                    return;
+                }
+                if self.lockstep && !self.ports[port].external {
+                    // A sample belongs to the epoch whose barrier its port has not yet passed.
+                    let epoch = self.ports[port].reached.map_or(0, |e| e + 1);
+                    self.pending.push(Pending { epoch, port, sample });
+                    return;
+                }
+                if !self.follows_clock {
+                    self.fire_ticks_until(wall_ns());
+                }
+                let name = self.input_names[port].clone();
+                self.step(Event::Input {
+                    port: &name,
+                    sample: &sample,
+                });
+            }
+            Msg::Observed { key, bytes } => match Sample::decode(bytes) {
+                Ok(sample) if !matches!(sample.body, Body::Barrier(_)) => {
+                    if !self.follows_clock {
+                        self.ctx.set_now_ns(wall_ns());
+                    }
+                    self.step(Event::Observed {
+                        key,
+                        sample: &sample,
+                        bytes,
+                    });
+                }
+                Ok(_) => {}
+                Err(e) => warn!(%key, "not recorded: {e}"),
+            },
+            Msg::Clock(bytes) => match Sample::decode(bytes) {
+                Ok(Sample {
+                    body: Body::Clock(c),
+                    ..
+                }) => self.fire_ticks_until(c.now_ns),
+                Ok(Sample {
+                    body: Body::Barrier(b),
+                    ..
+                }) if self.lockstep => {
+                    self.clock_barriers.push_back(b);
+                    self.try_release();
+                }
+                Ok(_) => {}
+                Err(e) => warn!("bad clock sample: {e}"),
+            },
+            Msg::Live {
+                node,
+                instance,
+                alive,
+            } => {
+                let set = self.live.entry(node.to_string()).or_default();
+                let was = !set.is_empty();
+                if alive {
+                    set.insert(instance);
+                } else {
+                    set.remove(&instance);
+                }
+                let is = !set.is_empty();
+                if was != is {
+                    if !self.follows_clock {
+                        self.ctx.set_now_ns(wall_ns());
+                    }
+                    self.step(Event::Liveliness { node, alive: is });
+                }
+            }
+        }
+    }
+
     fn status(&self) -> std::sync::MutexGuard<'_, NodeStatus> {
-        self.status.lock().unwrap_or_else(|e| e.into_inner())
+        lock(&self.status)
     }
 
     fn count(&self, port: usize, f: impl FnOnce(&mut super::status::InputCounts)) {
@@ -511,12 +531,8 @@ impl<O: Operator> Loop<'_, O> {
     }
 
     /// Decodes and type-checks one input sample; malformed ones are logged, counted, dropped.
-    fn decode(&self, port: &InputPort, bytes: &[u8]) -> Option<Sample> {
-        let index = self
-            .input_names
-            .iter()
-            .position(|n| *n == port.name)
-            .unwrap_or(0);
+    fn decode(&self, index: usize, bytes: &[u8]) -> Option<Sample> {
+        let port = &self.ports[index];
         match Sample::decode(bytes) {
             Ok(s) if s.body.msg_type() == port.want || s.body.msg_type() == MsgType::Barrier => {
                 self.count(index, |c| c.received += 1);
@@ -617,20 +633,15 @@ impl<O: Operator> Loop<'_, O> {
     }
 }
 
-/// Lockstep state lives beside the loop: the clock key's barrier and the release step.
-impl<O: Operator> Loop<'_, O> {
+/// Lockstep: releasing epochs.
+impl<O: Operator> Core<O> {
     /// Processes every announced epoch whose barrier all ports have passed, in epoch order:
     /// its samples sorted by (stamp, port, arrival), ticks up to its end, then the barrier is
     /// forwarded on every output and acknowledged.
-    fn try_release(
-        &mut self,
-        pending: &mut Vec<Pending>,
-        ports: &[InputPort],
-        ack: Option<&zenoh::pubsub::Publisher<'static>>,
-        node: &str,
-    ) {
+    fn try_release(&mut self) {
         while let Some(&clock) = self.clock_barriers.front() {
-            let aligned = ports
+            let aligned = self
+                .ports
                 .iter()
                 .filter(|p| !p.external)
                 .all(|p| p.reached.is_some_and(|e| e >= clock.epoch));
@@ -638,8 +649,8 @@ impl<O: Operator> Loop<'_, O> {
                 return;
             }
             self.clock_barriers.pop_front();
-            let split = partition_in_place(pending, |p| p.epoch <= clock.epoch);
-            let mut batch: Vec<Pending> = pending.drain(..split).collect();
+            let split = partition_in_place(&mut self.pending, |p| p.epoch <= clock.epoch);
+            let mut batch: Vec<Pending> = self.pending.drain(..split).collect();
             // Stable sort: equal stamps keep port order, then arrival order on that port.
             batch.sort_by_key(|p| (p.sample.header.stamp_ns, p.port));
             for p in batch {
@@ -655,14 +666,14 @@ impl<O: Operator> Loop<'_, O> {
             for i in 0..self.publishers.len() {
                 self.put_barrier(i, clock);
             }
-            if let Some(ack) = ack {
+            if let Some(ack) = &self.ack {
                 let sent: BTreeMap<String, u64> = self
                     .output_names
                     .iter()
                     .cloned()
                     .zip(self.seqs.iter().copied())
                     .collect();
-                let doc = serde_json::json!({ "node": node, "epoch": clock.epoch, "sent": sent });
+                let doc = serde_json::json!({ "node": self.node, "epoch": clock.epoch, "sent": sent });
                 if let Err(e) = ack.put(doc.to_string()).wait() {
                     error!("ack failed: {e}");
                 }
