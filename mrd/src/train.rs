@@ -176,7 +176,7 @@ impl TrainConfig {
         if self.latent_blocks.len() != 2 || self.snr.len() != 2 {
             return bad("latent_blocks and snr need one entry per view (joints, whill)".into());
         }
-        if self.latent_blocks.iter().any(|&b| b == 0) {
+        if self.latent_blocks.contains(&0) {
             return bad("every view needs at least one latent dimension in latent_blocks".into());
         }
         if self.whill_copies == 0 || self.latent_blocks[1] > self.whill_copies {
@@ -188,7 +188,9 @@ impl TrainConfig {
         if self.inducing == 0 {
             return bad("inducing must be at least 1".into());
         }
-        if self.snr.iter().any(|s| !(s.is_finite() && *s > 0.0)) || !(self.whill_noise_std >= 0.0) {
+        if self.snr.iter().any(|s| !(s.is_finite() && *s > 0.0))
+            || !(self.whill_noise_std.is_finite() && self.whill_noise_std >= 0.0)
+        {
             return bad("snr must be positive and whill_noise_std non-negative".into());
         }
         for p in &self.phases {

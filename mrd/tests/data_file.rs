@@ -2,7 +2,7 @@
 //! versioned, and damaged ones are refused.
 mod common;
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use mrd::data::{load_demonstration, DataError};
 use mrd::file::{self, Header, ModelFileError};
@@ -23,7 +23,7 @@ right_e0,right_e1,right_s0,right_s1,right_w0,right_w1,right_w2";
 
 /// A joint file of `rows` rows and a WHILL file of `whill_rows` rows; `edit` may change line i.
 fn write_pair(
-    dir: &PathBuf,
+    dir: &Path,
     rows: usize,
     whill_rows: usize,
     edit: impl Fn(usize, String) -> String,
@@ -139,7 +139,7 @@ fn a_missing_column_is_refused() {
     let dir = scratch("cols");
     let (j, w) = write_pair(&dir, 10, 10, |line, l| {
         if line == 7 {
-            l.rsplitn(2, ',').nth(1).unwrap().into()
+            l.rsplit_once(',').unwrap().0.into()
         } else {
             l
         }
@@ -151,7 +151,7 @@ fn a_missing_column_is_refused() {
     );
 }
 
-fn sample_model(dir: &PathBuf) -> (PathBuf, Header, MrdParams) {
+fn sample_model(dir: &Path) -> (PathBuf, Header, MrdParams) {
     let y = Matrix::new(3, 2, vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0]).unwrap();
     let body = MrdParams {
         mu: Matrix::zeros(3, 2),

@@ -96,13 +96,8 @@ fn ill_conditioned_quadratic_reaches_its_known_minimum() {
     });
     let m = minimize(&mut obj, &vec![0.0; n], &tight()).unwrap();
     assert!(m.converged);
-    for i in 0..n {
-        assert!(
-            (m.x[i] - c[i]).abs() < 1e-6,
-            "x[{i}] = {} vs {}",
-            m.x[i],
-            c[i]
-        );
+    for (i, (x, c)) in m.x.iter().zip(&c).enumerate() {
+        assert!((x - c).abs() < 1e-6, "x[{i}] = {x} vs {c}");
     }
 }
 
@@ -114,7 +109,7 @@ fn evaluation_budget_is_checked_between_iterations_like_scipy() {
             max_evaluations: budget,
             ..LbfgsbOptions::default()
         };
-        let m = minimize(&mut obj, &vec![-1.0; 10], &opts).unwrap();
+        let m = minimize(&mut obj, &[-1.0; 10], &opts).unwrap();
         assert_eq!(m.stop, StopReason::MaxEvaluations, "budget {budget}");
         assert!(!m.converged);
         assert_eq!(m.evaluations, obj.calls);
