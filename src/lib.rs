@@ -13,3 +13,4 @@ pub mod record;
 pub mod replay;
 pub mod runtime;
 pub mod signal;
+pub mod synth;

@@ -234,6 +234,7 @@ where
         clock_barriers: VecDeque::new(),
         pending: Vec::new(),
         stopped: false,
+        step_times: StepTimes::default(),
     };
     if !follows_clock {
         core.next_tick = core.op.tick_period_ns().map(|p| wall_ns() + p);
@@ -416,6 +417,8 @@ struct Core<O: Operator> {
     pending: Vec<Pending>,
     /// Set at shutdown: later events are ignored.
     stopped: bool,
+    /// How long the operator took per input sample (status only; never seen by operators).
+    step_times: StepTimes,
     /// Highest generation seen per producing node.
     generations: HashMap<String, u32>,
     live: BTreeMap<String, HashSet<u64>>,
@@ -567,7 +570,13 @@ impl<O: Operator> Core<O> {
     }
 
     fn step(&mut self, event: Event<'_>) {
-        if let Err(e) = self.op.step(&mut self.ctx, event) {
+        let input = matches!(event, Event::Input { .. });
+        let started = Instant::now();
+        let result = self.op.step(&mut self.ctx, event);
+        if input {
+            self.step_times.record(started.elapsed());
+        }
+        if let Err(e) = result {
             error!("step failed: {e}");
             let mut s = self.status();
             s.step_errors += 1;
@@ -577,7 +586,11 @@ impl<O: Operator> Core<O> {
         if self.last_snapshot.elapsed() > Duration::from_millis(100) {
             self.last_snapshot = Instant::now();
             let v = self.op.status();
-            self.status().operator_status = v;
+            let (p50, p99) = self.step_times.percentiles();
+            let mut s = self.status();
+            s.operator_status = v;
+            s.step_us_p50 = p50;
+            s.step_us_p99 = p99;
         }
     }
 
@@ -690,6 +703,33 @@ impl<O: Operator> Core<O> {
         if let Err(e) = self.publishers[i].put(bytes).wait() {
             error!("barrier publish failed: {e}");
         }
+    }
+}
+
+/// The last step durations, for the status percentiles.
+#[derive(Default)]
+struct StepTimes {
+    us: VecDeque<f64>,
+}
+
+impl StepTimes {
+    const KEEP: usize = 1000;
+
+    fn record(&mut self, d: Duration) {
+        if self.us.len() == Self::KEEP {
+            self.us.pop_front();
+        }
+        self.us.push_back(d.as_secs_f64() * 1e6);
+    }
+
+    fn percentiles(&self) -> (f64, f64) {
+        if self.us.is_empty() {
+            return (0.0, 0.0);
+        }
+        let mut v: Vec<f64> = self.us.iter().copied().collect();
+        v.sort_by(f64::total_cmp);
+        let at = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
+        (at(0.5), at(0.99))
     }
 }
 

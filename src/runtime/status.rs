@@ -38,6 +38,9 @@ pub struct NodeStatus {
     pub peers: usize,
     pub inputs: BTreeMap<String, InputCounts>,
     pub outputs: BTreeMap<String, OutputCounts>,
+    /// Time the operator took per input sample (µs), over the last samples.
+    pub step_us_p50: f64,
+    pub step_us_p99: f64,
     pub step_errors: u64,
     pub last_error: Option<String>,
     /// What the operator itself reports.

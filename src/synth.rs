@@ -1,0 +1,223 @@
+//! The synthetic demonstrator: plausible kinesthetic dressing demonstrations, recorded as a
+//! dressflow recording, so the project can ship a model it made itself.
+//!
+//! A demonstration moves both arms from the home pose forward through the arm holes, over the
+//! head and down the torso, while the joystick gives the short forward pulses that keep the
+//! torso within reach (none in the first half, as in the HSI2020 demonstrations). Subjects
+//! differ in height, shoulder width and start distance.
+use crate::msg::{
+    Body, Header, JointState, Sample, WheelchairCommand, WheelchairState, ARM_JOINTS, JOINT_LIMITS,
+};
+use crate::record::{GraphMeta, MessageEncoding, RecordError, RecordingWriter, WriterOptions};
+use std::path::Path;
+
+/// A seated person and where they start.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct Subject {
+    /// Sitting shoulder height relative to the average subject (m).
+    pub height_offset_m: f64,
+    /// Shoulder width relative to the average subject (m).
+    pub shoulder_offset_m: f64,
+    /// Distance from the chair's front to the robot base at the start (m).
+    pub start_distance_m: f64,
+}
+
+impl Subject {
+    /// A subject drawn from the seeded generator (±4 cm height, ±3 cm shoulders, 0.9..1.1 m).
+    pub fn sample(seed: u64) -> Subject {
+        let mut r = SplitMix(seed);
+        Subject {
+            height_offset_m: 0.04 * (2.0 * r.unit() - 1.0),
+            shoulder_offset_m: 0.03 * (2.0 * r.unit() - 1.0),
+            start_distance_m: 0.9 + 0.2 * r.unit(),
+        }
+    }
+}
+
+/// The demonstration at normalised time `u` in [0, 1]: 14 joint angles (dressflow order) and
+/// the joystick forward tilt.
+pub fn pose(s: &Subject, u: f64) -> ([f64; 14], f64) {
+    // Key poses of the left arm (s0, s1, e0, e1, w0, w1, w2) at the phase boundaries:
+    // home, at the arm holes, arms through, over the head, down the torso.
+    let h = s.height_offset_m * 4.0;
+    let w = s.shoulder_offset_m * 5.0;
+    let keys: [(f64, [f64; 7]); 6] = [
+        (0.00, [0.08, -1.00, -0.40, 2.50, -0.70, 1.00, 0.20]),
+        (0.15, [0.20 + w, -0.70, -0.30, 2.10, -0.60, 0.90, 0.20]),
+        (0.40, [0.35 + w, -0.35 - h, -0.20, 1.30, -0.40, 0.70, 0.25]),
+        (0.55, [0.25 + w, -0.95 - h, -0.10, 1.10, -0.30, 0.50, 0.25]),
+        (0.80, [0.15 + w, -0.25 - h * 0.5, -0.25, 1.60, -0.45, 0.80, 0.20]),
+        (1.00, [0.10 + w, 0.15, -0.35, 2.00, -0.55, 1.00, 0.20]),
+    ];
+    let k = keys.iter().rposition(|(t, _)| *t <= u).unwrap_or(0).min(keys.len() - 2);
+    let (t0, a) = keys[k];
+    let (t1, b) = keys[k + 1];
+    let x = ((u - t0) / (t1 - t0)).clamp(0.0, 1.0);
+    let e = x * x * (3.0 - 2.0 * x); // smoothstep: zero velocity at the key poses
+    let mut q = [0.0; 14];
+    for j in 0..ARM_JOINTS {
+        let left = a[j] + (b[j] - a[j]) * e;
+        // The right arm mirrors the left: s0, e0, w0, w2 change sign.
+        let right = if matches!(j, 0 | 2 | 4 | 6) { -left } else { left };
+        let (lo, hi) = JOINT_LIMITS[j];
+        q[j] = left.clamp(lo, hi);
+        q[j + ARM_JOINTS] = right.clamp(lo, hi);
+    }
+    (q, tilt(s, u))
+}
+
+/// Joystick pulses in the torso phase; a subject further away needs larger pulses.
+fn tilt(s: &Subject, u: f64) -> f64 {
+    let gain = 8.0 * s.start_distance_m;
+    [(0.60, 0.05), (0.72, 0.05), (0.84, 0.06)]
+        .iter()
+        .map(|&(c, half)| {
+            let d = (u - c) / half;
+            if d.abs() < 1.0 {
+                gain * 0.5 * (1.0 + (std::f64::consts::PI * d).cos())
+            } else {
+                0.0
+            }
+        })
+        .sum()
+}
+
+/// Options of one synthetic demonstration.
+#[derive(Clone, Debug)]
+pub struct DemoOptions {
+    pub seed: u64,
+    pub duration_s: f64,
+    /// Joint-state rate (the WHILL state goes at half of it).
+    pub rate_hz: f64,
+    /// Sensor noise on the joints (rad).
+    pub noise_std: f64,
+    /// Graph name used for the recording's keys.
+    pub graph: String,
+}
+
+impl Default for DemoOptions {
+    fn default() -> Self {
+        Self {
+            seed: 3,
+            duration_s: 40.0,
+            rate_hz: 100.0,
+            noise_std: 0.002,
+            graph: "dressing".into(),
+        }
+    }
+}
+
+/// Writes one demonstration as a recording of the two bridges' outputs; returns the subject.
+pub fn write_demo(path: &Path, o: &DemoOptions, graph_yaml: &str) -> Result<Subject, RecordError> {
+    let subject = Subject::sample(o.seed);
+    let mut rng = SplitMix(o.seed ^ 0x5eed);
+    let mut w = RecordingWriter::create(
+        path,
+        &GraphMeta {
+            name: o.graph.clone(),
+            yaml: graph_yaml.to_string(),
+        },
+        WriterOptions {
+            encoding: MessageEncoding::Wire,
+            chunk_bytes: 256 * 1024,
+            flush_after_ns: u64::MAX,
+        },
+    )?;
+    w.add_note(0, &format!("synthetic demonstration (dressflow synth-demo, seed {}): {subject:?}", o.seed))?;
+    let n = (o.duration_s * o.rate_hz).round() as u64;
+    let period_ns = (1e9 / o.rate_hz) as u64;
+    // Stamps start at a fixed epoch so the same seed writes the same bytes.
+    let t0 = 1_700_000_000_000_000_000u64;
+    let (mut speed, mut travelled) = (0.0f64, 0.0f64);
+    for i in 0..n {
+        let stamp = t0 + i * period_ns;
+        let u = i as f64 / (n - 1).max(1) as f64;
+        let (mut q, tilt) = pose(&subject, u);
+        for x in &mut q {
+            *x += o.noise_std * rng.normal();
+        }
+        let key = format!("dressflow/{}/baxter-bridge/joint_state", o.graph);
+        write(&mut w, &key, "baxter-bridge", i, stamp, Body::JointState(JointState { positions: q, velocities: None }))?;
+        // The chair follows the joystick (1 m/s at full tilt, 0.5 m/s² limit).
+        let dt = period_ns as f64 * 1e-9;
+        let target = tilt / 100.0;
+        speed += (target - speed).clamp(-0.5 * dt, 0.5 * dt);
+        travelled += speed * dt;
+        if i % 2 == 0 {
+            let forward = tilt.round().clamp(0.0, 100.0) as i8;
+            let state = WheelchairState {
+                speed_mps: speed,
+                travelled_m: travelled,
+                distance_to_robot_m: Some(subject.start_distance_m - travelled),
+                applied: WheelchairCommand { forward, sideways: 0 },
+                powered: true,
+                host_control: false,
+            };
+            let key = format!("dressflow/{}/whill-bridge/state", o.graph);
+            write(&mut w, &key, "whill-bridge", i / 2, stamp, Body::WheelchairState(state))?;
+        }
+    }
+    w.finish()?;
+    Ok(subject)
+}
+
+fn write(w: &mut RecordingWriter, key: &str, source: &str, seq: u64, stamp_ns: u64, body: Body) -> Result<(), RecordError> {
+    let sample = Sample {
+        header: Header {
+            seq,
+            stamp_ns,
+            source: source.into(),
+            instance: 0,
+            generation: 0,
+        },
+        body,
+    };
+    let bytes = sample.encode();
+    w.write(key, &sample, &bytes, stamp_ns)
+}
+
+/// splitmix64: a small seeded generator, the same on every platform.
+struct SplitMix(u64);
+
+impl SplitMix {
+    fn next(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9e3779b97f4a7c15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58476d1ce4e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d049bb133111eb);
+        z ^ (z >> 31)
+    }
+    fn unit(&mut self) -> f64 {
+        (self.next() >> 11) as f64 / (1u64 << 53) as f64
+    }
+    fn normal(&mut self) -> f64 {
+        let (u1, u2) = (self.unit().max(1e-300), self.unit());
+        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn starts_at_home_and_pulses_only_in_the_second_half() {
+        let s = Subject::sample(1);
+        let (q0, t0) = pose(&s, 0.0);
+        assert!((q0[0] - 0.08).abs() < 1e-12 && (q0[7] + 0.08).abs() < 1e-12);
+        assert_eq!(t0, 0.0);
+        for i in 0..=100 {
+            let u = i as f64 / 100.0;
+            let (q, t) = pose(&s, u);
+            if u < 0.5 {
+                assert_eq!(t, 0.0);
+            }
+            assert!((0.0..=10.0).contains(&t), "tilt {t} at {u}");
+            for (j, x) in q.iter().enumerate() {
+                let (lo, hi) = JOINT_LIMITS[j % ARM_JOINTS];
+                assert!((lo..=hi).contains(x));
+            }
+        }
+        assert!(pose(&s, 0.6).1 > 5.0);
+    }
+}
