@@ -3,6 +3,7 @@ use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
 pub mod bench_runtime;
+pub mod demo;
 pub mod graph;
 pub mod mrd;
 pub mod record;
@@ -38,6 +39,8 @@ enum Command {
     BenchHop(bench_runtime::HopArgs),
     #[command(hide = true)]
     BenchReplay(bench_runtime::ReplayBenchArgs),
+    /// Write a synthetic kinesthetic demonstration as a recording.
+    SynthDemo(demo::SynthDemoArgs),
     /// Play a recording through the graph and record what it produces.
     Replay(replay::ReplayArgs),
     /// Train an MRD model from a demonstration (CSV pair) or recordings.
@@ -62,6 +65,7 @@ pub fn main() -> ExitCode {
         Command::Export(a) => record::export(a),
         Command::Info(a) => record::info(a),
         Command::Replay(a) => replay::replay(a),
+        Command::SynthDemo(a) => demo::synth_demo(a),
         Command::BenchEcho(a) => bench_runtime::bare_echo(a),
         Command::BenchHop(a) => bench_runtime::hop(a),
         Command::BenchReplay(a) => bench_runtime::replay(a),
