@@ -1,24 +1,571 @@
-//! `train`, `infer`, `model`, `bench`: placeholders until the MRD crate lands (issue 3).
-use clap::Args;
+//! `train`, `infer`, `model show`, `bench mrd`: the MRD model tools.
+//!
+//! Data and recipes come from the `mrd` crate; this file only parses arguments, reports
+//! progress and formats output. stdout carries the command's result (CSV, JSON, tables);
+//! progress and logs go to stderr.
+use std::io::{IsTerminal, Write};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, ensure, Context, Result};
+use clap::{Args, Subcommand, ValueEnum};
+use mrd::data::{load_demonstration, load_joints};
+use mrd::file::{self, Header};
+use mrd::inference::{factorize_space, CrossView};
+use mrd::init::{initialise, Initialisation};
+use mrd::matrix::Matrix;
+use mrd::model::Mrd;
+use mrd::optimize::Objective;
+use mrd::train::{initial_model, train as run_recipe, Progress, TrainConfig, Trained};
+
+/// The paper's threshold on max-normalised ARD weights.
+const DEFAULT_THRESHOLD: f64 = 0.05;
 
 #[derive(Args)]
-pub struct TrainArgs {}
-#[derive(Args)]
-pub struct InferArgs {}
-#[derive(Args)]
-pub struct ModelArgs {}
-#[derive(Args)]
-pub struct BenchArgs {}
+pub struct TrainArgs {
+    /// Recordings (.mcap) to train from. Not supported yet: use --joints/--whill.
+    pub recordings: Vec<PathBuf>,
+    /// Joint-angle CSV (timestamp + 14 joints, HSI2020 layout).
+    #[arg(long, requires = "whill")]
+    pub joints: Option<PathBuf>,
+    /// WHILL movement CSV (timestamp,movement), rows paired with --joints by index.
+    #[arg(long, requires = "joints")]
+    pub whill: Option<PathBuf>,
+    /// Model file to write.
+    #[arg(short, long)]
+    pub output: PathBuf,
+    /// Seed of the initialisation and of the WHILL copies' noise.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Training recipe (YAML); keys left out keep the published recipe's values.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Start from GPy's exported q(X) and Z (a golden JSON or its `init` object).
+    #[arg(long)]
+    pub init_from: Option<PathBuf>,
+}
 
-pub fn train(_: TrainArgs) -> anyhow::Result<()> {
-    anyhow::bail!("not built yet")
+#[derive(Clone, Copy, ValueEnum)]
+pub enum Method {
+    /// infer_newX on the joints, private WHILL dims from the nearest training latent.
+    Paper,
+    /// Latent mean of the nearest training row in joint space (the authors' robot code).
+    Nn,
 }
-pub fn infer(_: InferArgs) -> anyhow::Result<()> {
-    anyhow::bail!("not built yet")
+
+#[derive(Args)]
+pub struct InferArgs {
+    /// Model file written by `dressflow train`.
+    pub model: PathBuf,
+    /// Joint-angle CSV to predict the WHILL tilt for.
+    #[arg(long)]
+    pub joints: PathBuf,
+    #[arg(long, value_enum, default_value = "paper")]
+    pub method: Method,
+    /// Threshold on max-normalised ARD weights for the shared/private split (paper method).
+    #[arg(long, default_value_t = DEFAULT_THRESHOLD)]
+    pub threshold: f64,
 }
-pub fn model(_: ModelArgs) -> anyhow::Result<()> {
-    anyhow::bail!("not built yet")
+
+#[derive(Args)]
+pub struct ModelArgs {
+    #[command(subcommand)]
+    command: ModelCommand,
 }
-pub fn bench(_: BenchArgs) -> anyhow::Result<()> {
-    anyhow::bail!("not built yet")
+
+#[derive(Subcommand)]
+enum ModelCommand {
+    /// Print the bound, the ARD weights and the shared/private split.
+    Show(ShowArgs),
+}
+
+#[derive(Args)]
+struct ShowArgs {
+    file: PathBuf,
+    /// One JSON object instead of text.
+    #[arg(long)]
+    json: bool,
+    #[arg(long, default_value_t = DEFAULT_THRESHOLD)]
+    threshold: f64,
+}
+
+#[derive(Args)]
+pub struct BenchArgs {
+    #[command(subcommand)]
+    target: BenchTarget,
+}
+
+#[derive(Subcommand)]
+enum BenchTarget {
+    /// The HSI2020 recipe on demonstration 3, against GPy 1.13.2 in the same run.
+    Mrd(BenchMrdArgs),
+}
+
+#[derive(Args)]
+struct BenchMrdArgs {
+    /// The shared data folder (gpy-golden/ and hsi2020/).
+    #[arg(long, default_value = "../shared/data")]
+    data: PathBuf,
+    /// Python venv for GPy (created and filled with GPy 1.13.2 if missing).
+    #[arg(long, default_value = "target/bench-venv")]
+    venv: PathBuf,
+    /// The GPy side's script.
+    #[arg(long, default_value = "benches/gpy_mrd.py")]
+    script: PathBuf,
+    /// Measure only this implementation.
+    #[arg(long)]
+    skip_gpy: bool,
+}
+
+pub fn train(args: TrainArgs) -> Result<()> {
+    if !args.recordings.is_empty() {
+        bail!(
+            "training from recordings ({}) is not supported yet; export the joint angles and \
+             WHILL movement as a CSV pair and pass --joints and --whill",
+            args.recordings[0].display()
+        );
+    }
+    let (Some(joints), Some(whill)) = (&args.joints, &args.whill) else {
+        bail!("give --joints J.csv --whill W.csv (the demonstration to train on)");
+    };
+    let config = match &args.config {
+        Some(path) => TrainConfig::from_yaml_file(path)?,
+        None => TrainConfig::default(),
+    };
+    let demo = load_demonstration(joints, whill, config.inducing)?;
+    let views = config.views(&demo, args.seed);
+    let (init, how) = match &args.init_from {
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("reading {}", path.display()))?;
+            let init = Initialisation::from_gpy_json(&text)
+                .with_context(|| format!("in {}", path.display()))?;
+            ensure!(
+                init.mu.rows() == demo.whill.len() && init.lengthscale.len() == config.latent_dims(),
+                "{} starts {} points in {} latent dims, but the data has {} rows and the recipe {} dims",
+                path.display(),
+                init.mu.rows(),
+                init.lengthscale.len(),
+                demo.whill.len(),
+                config.latent_dims()
+            );
+            (init, format!("gpy json {}", path.display()))
+        }
+        None => {
+            let init = initialise(
+                &[&views[0], &views[1]],
+                &config.latent_blocks,
+                config.inducing,
+                args.seed,
+            )?;
+            (init, format!("pca seed {}", args.seed))
+        }
+    };
+    let model = initial_model(&config, &views, &init)?;
+    let started = Instant::now();
+    let mut progress = ProgressLine::new();
+    let mut trained = run_recipe(&config, model, &mut |p| progress.update(p))?;
+    progress.finish();
+    let header = header_for(&mut trained, &config, how, args.seed)?;
+    file::write(&args.output, header, trained.model.params())?;
+    let evaluations: usize = trained.phases.iter().map(|p| p.evaluations).sum();
+    println!(
+        "wrote {}: bound {:.3}, {evaluations} evaluations in {:.1} s",
+        args.output.display(),
+        trained.bound,
+        started.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+fn header_for(
+    trained: &mut Trained,
+    config: &TrainConfig,
+    init: String,
+    seed: u64,
+) -> Result<Header> {
+    let model = &trained.model;
+    let ys: Vec<&Matrix> = model.params().views.iter().map(|v| &v.y).collect();
+    let ard = (0..model.num_views())
+        .map(|v| model.input_sensitivity(v))
+        .collect::<Result<Vec<_>, _>>()?;
+    Ok(Header {
+        format: String::new(),
+        format_version: 0,
+        written_by: format!("dressflow-mrd {}", env!("CARGO_PKG_VERSION")),
+        config: config.clone(),
+        init,
+        seed,
+        data_hash: file::data_hash(&ys),
+        rows: model.params().num_data(),
+        bound: trained.bound,
+        ard,
+        phases: trained.phases.clone(),
+        body_bytes: 0,
+        body_hash: String::new(),
+    })
+}
+
+/// Training progress on stderr: one rewritten line on a terminal, a line every 50
+/// evaluations otherwise (logs and CI output stay readable).
+struct ProgressLine {
+    tty: bool,
+    last: Option<Instant>,
+}
+
+impl ProgressLine {
+    fn new() -> Self {
+        Self {
+            tty: std::io::stderr().is_terminal(),
+            last: None,
+        }
+    }
+
+    fn update(&mut self, p: &Progress) {
+        let text = format!(
+            "phase {}/{} {:<12} evaluation {:>4}/{:<4} bound {:.3}",
+            p.phase + 1,
+            p.phases,
+            p.phase_name,
+            p.evaluation,
+            p.max_evaluations,
+            p.bound
+        );
+        let mut err = std::io::stderr().lock();
+        if self.tty {
+            if self
+                .last
+                .is_none_or(|t| t.elapsed() > Duration::from_millis(100))
+            {
+                let _ = write!(err, "\r\x1b[2K{text}");
+                let _ = err.flush();
+                self.last = Some(Instant::now());
+            }
+        } else if p.evaluation == 1 || p.evaluation % 50 == 0 {
+            let _ = writeln!(err, "{text}");
+        }
+    }
+
+    fn finish(&self) {
+        if self.tty {
+            eprintln!();
+        }
+    }
+}
+
+/// A loaded model and its header.
+fn open_model(path: &Path) -> Result<(Header, Mrd)> {
+    let (header, params) = file::read(path)?;
+    let model =
+        Mrd::new(params).with_context(|| format!("{} holds an invalid model", path.display()))?;
+    Ok((header, model))
+}
+
+pub fn infer(args: InferArgs) -> Result<()> {
+    let (_, mut model) = open_model(&args.model)?;
+    let (joints, _) = load_joints(&args.joints)?;
+    let source_dims = model.params().views[0].y.cols();
+    ensure!(
+        joints.cols() == source_dims,
+        "{} has {} joint columns but the model was trained on {source_dims}",
+        args.joints.display(),
+        joints.cols()
+    );
+    let predictor = CrossView::new(&mut model, 0, 1, args.threshold)?;
+    let whill = model.posterior(1)?;
+    let mut out = std::io::stdout().lock();
+    writeln!(out, "row,whill_mean,whill_variance")?;
+    for i in 0..joints.rows() {
+        let y = joints.row(i);
+        let (mean, variance) = match args.method {
+            Method::Paper => {
+                let p = predictor.paper(y, None)?;
+                (average(&p.mean), p.variance)
+            }
+            Method::Nn => {
+                let row = predictor.nn(y)?.train_row;
+                let latent = model.params().mu.row(row).to_vec();
+                let pred = whill.predict(&Matrix::new(1, latent.len(), latent)?, true)?;
+                (average(pred.mean.row(0)), pred.variance.get(0, 0))
+            }
+        };
+        writeln!(out, "{i},{mean},{variance}")?;
+    }
+    Ok(())
+}
+
+/// The WHILL view is the one column tiled; its prediction is the average of the copies.
+fn average(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len() as f64
+}
+
+pub fn model(args: ModelArgs) -> Result<()> {
+    let ModelCommand::Show(args) = args.command;
+    let (header, model) = open_model(&args.file)?;
+    let ard = (0..model.num_views())
+        .map(|v| model.input_sensitivity(v))
+        .collect::<Result<Vec<_>, _>>()?;
+    let normalised: Vec<Vec<f64>> = ard
+        .iter()
+        .map(|s| {
+            let max = s.iter().cloned().fold(f64::MIN, f64::max);
+            s.iter().map(|v| v / max).collect()
+        })
+        .collect();
+    ensure!(
+        ard.len() == 2,
+        "the shared/private split is defined for two views, this model has {}",
+        ard.len()
+    );
+    let (shared, private0, private1) = factorize_space(&ard[0], &ard[1], args.threshold);
+    if args.json {
+        let json = serde_json::json!({
+            "bound": header.bound,
+            "ard": normalised,
+            "threshold": args.threshold,
+            "shared_dims": shared,
+            "private_dims": [private0, private1],
+        });
+        println!("{json}");
+        return Ok(());
+    }
+    println!(
+        "model {} ({}, format {})",
+        args.file.display(),
+        header.written_by,
+        header.format_version
+    );
+    println!("bound        {:.3}", header.bound);
+    println!("data         {} rows, {}", header.rows, header.data_hash);
+    println!("started from {}", header.init);
+    for p in &header.phases {
+        println!(
+            "phase        {:<12} {:>4} evaluations  bound {:>12.3}  {:?}",
+            p.name, p.evaluations, p.bound_after, p.stop
+        );
+    }
+    println!(
+        "ARD weights sf2/l^2, max-normalised (threshold {}):",
+        args.threshold
+    );
+    for (name, w) in ["joints", "whill"].iter().zip(&normalised) {
+        let cells: Vec<String> = w.iter().map(|v| format!("{v:.3}")).collect();
+        println!("  {name:<7} {}", cells.join(" "));
+    }
+    println!("shared dims  {shared:?}");
+    println!("private dims joints {private0:?}, whill {private1:?}");
+    Ok(())
+}
+
+pub fn bench(args: BenchArgs) -> Result<()> {
+    let BenchTarget::Mrd(args) = args.target;
+    let golden_path = args.data.join("gpy-golden/hsi2020-demo3.json");
+    let demo1 = args.data.join("hsi2020/joint_angles_1.csv");
+    let golden: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(&golden_path)
+            .with_context(|| format!("reading {}", golden_path.display()))?,
+    )?;
+    let ours = bench_ours(&golden, &demo1)?;
+    let gpy = if args.skip_gpy {
+        None
+    } else {
+        Some(bench_gpy(&args, &golden_path, &demo1)?)
+    };
+    print_bench(&ours, gpy.as_ref());
+    Ok(())
+}
+
+/// The figures both sides report (seconds).
+#[derive(serde::Deserialize)]
+struct BenchFigures {
+    train_seconds: f64,
+    evaluations: usize,
+    bound: f64,
+    eval_seconds: f64,
+    nn_p50: f64,
+    nn_p99: f64,
+    paper_p50: f64,
+    paper_p99: f64,
+}
+
+fn bench_ours(golden: &serde_json::Value, demo1: &Path) -> Result<BenchFigures> {
+    let rows = |key: &str| -> Result<Matrix> {
+        let v: Vec<Vec<f64>> = serde_json::from_value(golden["train"][key].clone())?;
+        Ok(Matrix::from_rows(&v)?)
+    };
+    let views = [rows("Y0")?, rows("Y1")?];
+    let init = Initialisation::from_gpy_json(&golden.to_string())?;
+    let config = TrainConfig::default();
+    let started = Instant::now();
+    let mut progress = ProgressLine::new();
+    let mut trained = run_recipe(&config, initial_model(&config, &views, &init)?, &mut |p| {
+        progress.update(p)
+    })?;
+    progress.finish();
+    let train_seconds = started.elapsed().as_secs_f64();
+    let evaluations = trained.phases.iter().map(|p| p.evaluations).sum();
+
+    let model = &mut trained.model;
+    let mut x = model.optimizer_array();
+    let mut grad = vec![0.0; x.len()];
+    let mut times = Vec::new();
+    for k in 0..20 {
+        x[0] += if k % 2 == 0 { 1e-9 } else { -1e-9 };
+        let t = Instant::now();
+        model.evaluate(&x, &mut grad)?;
+        times.push(t.elapsed().as_secs_f64());
+    }
+    let eval_seconds = percentile(&mut times, 50.0);
+
+    let predictor = CrossView::new(model, 0, 1, DEFAULT_THRESHOLD)?;
+    let (joints, _) = load_joints(demo1)?;
+    let (mut nn, mut paper) = (Vec::new(), Vec::new());
+    let mut warm = None;
+    for i in 0..joints.rows() {
+        let t = Instant::now();
+        predictor.nn(joints.row(i))?;
+        nn.push(t.elapsed().as_secs_f64());
+        let t = Instant::now();
+        let p = predictor.paper(joints.row(i), warm.as_ref())?;
+        paper.push(t.elapsed().as_secs_f64());
+        warm = Some(p.inferred);
+    }
+    Ok(BenchFigures {
+        train_seconds,
+        evaluations,
+        bound: trained.bound,
+        eval_seconds,
+        nn_p50: percentile(&mut nn, 50.0),
+        nn_p99: percentile(&mut nn, 99.0),
+        paper_p50: percentile(&mut paper, 50.0),
+        paper_p99: percentile(&mut paper, 99.0),
+    })
+}
+
+/// Nearest-rank percentile.
+fn percentile(v: &mut [f64], p: f64) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let rank = ((p / 100.0) * v.len() as f64).ceil() as usize;
+    v[rank.clamp(1, v.len()) - 1]
+}
+
+/// Runs the GPy script in a venv with GPy 1.13.2 (creating the venv when it is missing).
+fn bench_gpy(args: &BenchMrdArgs, golden: &Path, demo1: &Path) -> Result<BenchFigures> {
+    let python = args.venv.join("bin/python");
+    if !python.exists() {
+        tracing::info!(venv = %args.venv.display(), "creating the GPy venv (one-off, a few minutes)");
+        run(Command::new("python3")
+            .arg("-m")
+            .arg("venv")
+            .arg(&args.venv))?;
+        // numpy < 2 and this scipy are what GPy 1.13.2 was checked with (spec section 0);
+        // GPy imports matplotlib at start-up.
+        run(Command::new(&python).args([
+            "-m",
+            "pip",
+            "install",
+            "--quiet",
+            "GPy==1.13.2",
+            "numpy==1.26.4",
+            "scipy==1.12.0",
+            "matplotlib",
+        ]))?;
+    }
+    tracing::info!("running GPy on the same data (about two minutes)");
+    let out = Command::new(&python)
+        .arg(&args.script)
+        .arg(golden)
+        .arg(demo1)
+        .env(
+            "OMP_NUM_THREADS",
+            std::thread::available_parallelism()
+                .map_or(1, |n| n.get())
+                .to_string(),
+        )
+        .output()
+        .with_context(|| format!("running {}", python.display()))?;
+    ensure!(
+        out.status.success(),
+        "the GPy script failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).context("reading the GPy script's JSON output")
+}
+
+fn run(cmd: &mut Command) -> Result<()> {
+    let status = cmd.status().with_context(|| format!("running {cmd:?}"))?;
+    ensure!(status.success(), "{cmd:?} failed with {status}");
+    Ok(())
+}
+
+fn print_bench(ours: &BenchFigures, gpy: Option<&BenchFigures>) {
+    println!("MRD, HSI2020 demo 3, published recipe from GPy's initialisation");
+    println!(
+        "{:<34} {:>14} {:>14} {:>10}",
+        "", "dressflow", "GPy 1.13.2", "GPy/ours"
+    );
+    let row = |name: &str, a: f64, b: Option<f64>, unit: &str, scale: f64| {
+        let cell = |v: f64| format!("{:.3} {unit}", v * scale);
+        match b {
+            Some(b) => println!("{name:<34} {:>14} {:>14} {:>9.1}x", cell(a), cell(b), b / a),
+            None => println!("{name:<34} {:>14}", cell(a)),
+        }
+    };
+    row(
+        "training (4 phases)",
+        ours.train_seconds,
+        gpy.map(|g| g.train_seconds),
+        "s",
+        1.0,
+    );
+    match gpy {
+        Some(g) => println!(
+            "{:<34} {:>14} {:>14}",
+            "evaluations", ours.evaluations, g.evaluations
+        ),
+        None => println!("{:<34} {:>14}", "evaluations", ours.evaluations),
+    }
+    match gpy {
+        Some(g) => println!(
+            "{:<34} {:>14.3} {:>14.3}",
+            "final bound", ours.bound, g.bound
+        ),
+        None => println!("{:<34} {:>14.3}", "final bound", ours.bound),
+    }
+    row(
+        "one bound + gradient",
+        ours.eval_seconds,
+        gpy.map(|g| g.eval_seconds),
+        "ms",
+        1e3,
+    );
+    row(
+        "nn prediction p50",
+        ours.nn_p50,
+        gpy.map(|g| g.nn_p50),
+        "ms",
+        1e3,
+    );
+    row(
+        "nn prediction p99",
+        ours.nn_p99,
+        gpy.map(|g| g.nn_p99),
+        "ms",
+        1e3,
+    );
+    row(
+        "paper prediction p50 (ours warm)",
+        ours.paper_p50,
+        gpy.map(|g| g.paper_p50),
+        "ms",
+        1e3,
+    );
+    row(
+        "paper prediction p99 (ours warm)",
+        ours.paper_p99,
+        gpy.map(|g| g.paper_p99),
+        "ms",
+        1e3,
+    );
 }

@@ -1,0 +1,279 @@
+//! `dressflow train / infer / model show` driven through the real binary.
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::OnceLock;
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_dressflow"))
+}
+
+/// `<workspace>/../shared/data/<rel>` (read in place, never copied).
+fn shared(rel: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/data")
+        .join(rel)
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("dressflow-cli-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn run(cmd: &mut Command) -> Output {
+    let out = cmd.output().expect("run dressflow");
+    assert!(
+        out.status.success(),
+        "{cmd:?} failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+/// The error text of a command that must fail.
+fn fails(cmd: &mut Command) -> String {
+    let out = cmd.output().expect("run dressflow");
+    assert!(!out.status.success(), "{cmd:?} succeeded");
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+/// A short recipe (small M, few evaluations) so the debug binary trains in seconds.
+const QUICK: &str = "inducing: 20
+phases:
+  - name: snr_fixed
+    max_evaluations: 3
+    fixed: [{view: 0, params: [variance, noise]}, {view: 1, params: [variance, noise]}]
+  - name: free
+    max_evaluations: 10
+";
+
+/// One model trained on demonstration 3, shared by the tests.
+fn model() -> &'static Path {
+    static MODEL: OnceLock<PathBuf> = OnceLock::new();
+    MODEL.get_or_init(|| {
+        let dir = scratch("model");
+        let config = dir.join("quick.yaml");
+        std::fs::write(&config, QUICK).unwrap();
+        let out = dir.join("demo3.mrd");
+        let o = run(bin()
+            .args(["train", "--joints"])
+            .arg(shared("hsi2020/joint_angles_3.csv"))
+            .arg("--whill")
+            .arg(shared("hsi2020/whill_movement_3.csv"))
+            .arg("-o")
+            .arg(&out)
+            .args(["--seed", "3", "--config"])
+            .arg(&config));
+        let stdout = String::from_utf8_lossy(&o.stdout);
+        assert!(
+            stdout.contains("wrote") && stdout.contains("bound"),
+            "{stdout}"
+        );
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            stderr.contains("phase 2/2 free"),
+            "progress lines on stderr: {stderr}"
+        );
+        out
+    })
+}
+
+#[test]
+fn infer_prints_one_csv_row_per_input_row() {
+    for method in ["nn", "paper"] {
+        let o = run(bin()
+            .arg("infer")
+            .arg(model())
+            .arg("--joints")
+            .arg(shared("hsi2020/joint_angles_1.csv"))
+            .args(["--method", method]));
+        let text = String::from_utf8(o.stdout).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(lines[0], "row,whill_mean,whill_variance");
+        assert_eq!(lines.len(), 201, "{method}");
+        for (i, line) in lines[1..].iter().enumerate() {
+            let f: Vec<&str> = line.split(',').collect();
+            assert_eq!(f.len(), 3);
+            assert_eq!(f[0].parse::<usize>().unwrap(), i);
+            assert!(f[1].parse::<f64>().unwrap().is_finite());
+            assert!(
+                f[2].parse::<f64>().unwrap() > 0.0,
+                "{method} row {i}: variance {}",
+                f[2]
+            );
+        }
+    }
+}
+
+#[test]
+fn model_show_json_has_the_documented_keys() {
+    let o = run(bin().args(["model", "show"]).arg(model()).arg("--json"));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(v["bound"].as_f64().unwrap().is_finite());
+    let ard = v["ard"].as_array().unwrap();
+    assert_eq!(ard.len(), 2);
+    for view in ard {
+        let w: Vec<f64> = serde_json::from_value(view.clone()).unwrap();
+        assert_eq!(w.len(), 8);
+        assert!(
+            (w.iter().cloned().fold(0.0, f64::max) - 1.0).abs() < 1e-12,
+            "max-normalised"
+        );
+    }
+    assert!(v["shared_dims"].is_array());
+    assert_eq!(v["private_dims"].as_array().unwrap().len(), 2);
+    let text = run(bin().args(["model", "show"]).arg(model()));
+    let text = String::from_utf8_lossy(&text.stdout);
+    assert!(
+        text.contains("bound") && text.contains("shared dims"),
+        "{text}"
+    );
+}
+
+#[test]
+fn the_model_file_starts_with_a_readable_header() {
+    let bytes = std::fs::read(model()).unwrap();
+    let head = String::from_utf8_lossy(&bytes[..400]);
+    assert!(head.starts_with("DRESSFLOW-MRD format=1"), "{head}");
+    assert!(
+        head.contains("\"data_hash\"") || head.contains("\"config\""),
+        "{head}"
+    );
+}
+
+#[test]
+fn damaged_model_files_are_refused() {
+    let dir = scratch("damaged");
+    let good = std::fs::read(model()).unwrap();
+    let cases: [(&str, Vec<u8>, &str); 3] = [
+        (
+            "truncated.mrd",
+            good[..good.len() / 2].to_vec(),
+            "truncated",
+        ),
+        (
+            "newer.mrd",
+            String::from_utf8_lossy(&good)
+                .replacen("format=1", "format=2", 1)
+                .into_bytes(),
+            "upgrade",
+        ),
+        ("junk.mrd", b"hello".to_vec(), "not a dressflow MRD model"),
+    ];
+    for (name, bytes, expect) in cases {
+        let path = dir.join(name);
+        std::fs::write(&path, bytes).unwrap();
+        let err = fails(bin().args(["model", "show"]).arg(&path));
+        assert!(err.contains(name) && err.contains(expect), "{name}: {err}");
+    }
+    let mut flipped = good.clone();
+    let k = flipped.len() - 10;
+    flipped[k] ^= 1;
+    let path = dir.join("corrupt.mrd");
+    std::fs::write(&path, flipped).unwrap();
+    let err = fails(
+        bin()
+            .arg("infer")
+            .arg(&path)
+            .arg("--joints")
+            .arg(shared("hsi2020/joint_angles_1.csv")),
+    );
+    assert!(err.contains("corrupt"), "{err}");
+}
+
+#[test]
+fn bad_training_inputs_are_refused_clearly() {
+    let dir = scratch("bad");
+    let header = "timestamp,left_e0,left_e1,left_s0,left_s1,left_w0,left_w1,left_w2,right_e0,right_e1,right_s0,right_s1,right_w0,right_w1,right_w2";
+    let row = |i: usize| {
+        (0..15)
+            .map(|c| format!("{}", (i + c) as f64 * 0.1))
+            .collect::<Vec<_>>()
+            .join(",")
+    };
+    let joints = |rows: usize, nan_at: Option<usize>| {
+        let mut lines = vec![header.to_string()];
+        lines.extend((0..rows).map(|i| {
+            let line = row(i);
+            if Some(i) == nan_at {
+                let (ts, rest) = line.split_once(',').unwrap();
+                let (_, tail) = rest.split_once(',').unwrap();
+                format!("{ts},nan,{tail}")
+            } else {
+                line
+            }
+        }));
+        lines.join("\n")
+    };
+    let whill = |rows: usize| {
+        let mut lines = vec!["timestamp,movement".to_string()];
+        lines.extend((0..rows).map(|i| format!("{i},0.5")));
+        lines.join("\n")
+    };
+    let train = |j: &str, w: &str, extra: &[&str]| {
+        let (jp, wp) = (dir.join("j.csv"), dir.join("w.csv"));
+        std::fs::write(&jp, j).unwrap();
+        std::fs::write(&wp, w).unwrap();
+        fails(
+            bin()
+                .arg("train")
+                .arg("--joints")
+                .arg(&jp)
+                .arg("--whill")
+                .arg(&wp)
+                .arg("-o")
+                .arg(dir.join("m.mrd"))
+                .args(extra),
+        )
+    };
+    let err = train(&joints(150, Some(4)), &whill(150), &[]);
+    assert!(err.contains("j.csv line 6") && err.contains("NaN"), "{err}");
+    let err = train(&joints(150, None), &whill(149), &[]);
+    assert!(
+        err.contains("150 data rows") && err.contains("w.csv has 149"),
+        "{err}"
+    );
+    let err = train(&joints(50, None), &whill(50), &[]);
+    assert!(err.contains("fewer than the 100 inducing points"), "{err}");
+    let config = dir.join("typo.yaml");
+    std::fs::write(&config, "inducing: 20\nsnrr: [1, 2]\n").unwrap();
+    let err = train(
+        &joints(50, None),
+        &whill(50),
+        &["--config", config.to_str().unwrap()],
+    );
+    assert!(
+        err.contains("typo.yaml") && err.contains("unknown field `snrr`"),
+        "{err}"
+    );
+}
+
+#[test]
+fn recordings_are_not_supported_yet() {
+    let err = fails(bin().args(["train", "demo.mcap", "-o", "x.mrd"]));
+    assert!(
+        err.contains("not supported yet") && err.contains("--joints"),
+        "{err}"
+    );
+}
+
+#[test]
+fn train_can_start_from_gpys_exported_initialisation() {
+    let dir = scratch("initfrom");
+    let config = dir.join("quick.yaml");
+    std::fs::write(&config, "phases:\n  - name: free\n    max_evaluations: 2\n").unwrap();
+    let out = dir.join("m.mrd");
+    run(bin()
+        .args(["train", "--joints"])
+        .arg(shared("hsi2020/joint_angles_3.csv"))
+        .arg("--whill")
+        .arg(shared("hsi2020/whill_movement_3.csv"))
+        .arg("-o")
+        .arg(&out)
+        .arg("--config")
+        .arg(&config)
+        .arg("--init-from")
+        .arg(shared("gpy-golden/hsi2020-demo3.json")));
+    let o = run(bin().args(["model", "show"]).arg(&out));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("gpy json"));
+}
