@@ -17,8 +17,8 @@ use crate::matrix::Matrix;
 use crate::model::{logexp, Mrd};
 use crate::optimize::{minimize, LbfgsbOptions, Objective};
 use crate::psi::{
-    psi1_row, psi1_row_grads, psi2_block, psi2_block_grads, psi2_point_full, PointGrad,
-    PointScratch, PsiPrep,
+    pairs, psi1_row, psi1_row_grads, psi2_grads, psi2_packed, PointGrad, Psi2GradScratch,
+    Psi2Scratch, Psi2Weights, PsiPrep,
 };
 
 /// Predictive variances are clipped below at this (GPy `_raw_predict`).
@@ -185,7 +185,8 @@ impl Posterior {
         s.check_shape("uncertain input variance", mu.rows(), mu.cols())?;
         let (m, d) = (self.z.rows(), self.output_dim());
         let prep = PsiPrep::new(&self.kernel, &self.z);
-        let mut scratch = PointScratch::new(m, self.input_dim());
+        let mut scratch = Psi2Scratch::new(1, m, self.input_dim());
+        let mut block = vec![0.0; prep.num_pairs()];
         let mut psi1 = vec![0.0; m];
         let mut psi2_wv = vec![0.0; d];
         let mut mean = Matrix::zeros(mu.rows(), d);
@@ -200,25 +201,26 @@ impl Posterior {
                 });
             }
             psi1_row(&prep, mu_i, s_i, &mut psi1);
-            psi2_point_full(&prep, mu_i, s_i, &mut scratch);
+            psi2_packed(&prep, mu_i, s_i, &mut scratch, &mut block);
             self.mean_from(&psi1, mean.row_mut(i));
-            // sum_{m,m'} psi2n[m,m'] wv[m,d] wv[m',d] and sum psi2n .* Winv.
+            // sum_{m,m'} psi2n[m,m'] wv[m,d] wv[m',d] and sum psi2n .* Winv, each off-diagonal
+            // pair standing for both of its entries.
             psi2_wv.fill(0.0);
             let mut tr = 0.0;
-            for a in 0..m {
-                let brow = &scratch.block[a * m..(a + 1) * m];
-                tr += brow
-                    .iter()
-                    .zip(self.woodbury_inv.row(a))
-                    .map(|(p, w)| p * w)
-                    .sum::<f64>();
-                let wa = self.woodbury_vector.row(a);
-                for (b, &p) in brow.iter().enumerate() {
-                    for ((acc, &x), &y) in
-                        psi2_wv.iter_mut().zip(wa).zip(self.woodbury_vector.row(b))
-                    {
-                        *acc += p * x * y;
-                    }
+            for ((a, b), &p) in pairs(m).zip(&block) {
+                let winv = &self.woodbury_inv;
+                let (w, wi) = if a == b {
+                    (p, winv.get(a, a))
+                } else {
+                    (2.0 * p, winv.get(a, b) + winv.get(b, a))
+                };
+                tr += p * wi;
+                for ((acc, &x), &y) in psi2_wv
+                    .iter_mut()
+                    .zip(self.woodbury_vector.row(a))
+                    .zip(self.woodbury_vector.row(b))
+                {
+                    *acc += w * x * y;
                 }
             }
             let noise = if include_noise {
@@ -241,8 +243,9 @@ impl Posterior {
 pub struct NewPointInference {
     prep: PsiPrep,
     woodbury_vector: Matrix,
-    /// `0.5 beta (D Winv - wv wv')`, M x M row-major.
-    dl_dpsi2: Vec<f64>,
+    /// dL_dpsi2 = `0.5 beta (D Winv - wv wv')` as the psi2 chain rule reads it: it is
+    /// frozen, so it is formed once.
+    weights: Psi2Weights,
     /// `-0.5 beta D`.
     dl_dpsi0: f64,
     beta: f64,
@@ -272,10 +275,11 @@ impl NewPointInference {
                 dl_dpsi2[a * m + b] = 0.5 * beta * (d * post.woodbury_inv.get(a, b) - wvwv);
             }
         }
+        let prep = PsiPrep::new(&post.kernel, &post.z);
         Self {
-            prep: PsiPrep::new(&post.kernel, &post.z),
+            weights: Psi2Weights::new(&prep, &dl_dpsi2),
+            prep,
             woodbury_vector: wv.clone(),
-            dl_dpsi2,
             dl_dpsi0: -0.5 * beta * d,
             beta,
             variance: post.kernel.variance,
@@ -301,7 +305,9 @@ impl NewPointInference {
         Ok(PointObjective {
             inf: self,
             dl_dpsi1,
-            scratch: PointScratch::new(m, q),
+            scratch: Psi2Scratch::new(1, m, q),
+            grad_scratch: Psi2GradScratch::new(1, m, q),
+            block: vec![0.0; self.prep.num_pairs()],
             psi1: vec![0.0; m],
             t1: vec![0.0; m],
             theta: vec![0.0; 2 * q],
@@ -352,7 +358,10 @@ impl NewPointInference {
 struct PointObjective<'a> {
     inf: &'a NewPointInference,
     dl_dpsi1: Vec<f64>,
-    scratch: PointScratch,
+    scratch: Psi2Scratch,
+    grad_scratch: Psi2GradScratch,
+    /// psi2n, packed.
+    block: Vec<f64>,
     psi1: Vec<f64>,
     t1: Vec<f64>,
     theta: Vec<f64>,
@@ -362,26 +371,8 @@ impl PointObjective<'_> {
     /// The objective (to maximise); its gradient w.r.t. mu and S is added into `dmu`, `ds`.
     fn value_and_grad(&mut self, mu: &[f64], s: &[f64], dmu: &mut [f64], ds: &mut [f64]) -> f64 {
         let inf = self.inf;
-        let m = inf.prep.num_inducing();
         psi1_row(&inf.prep, mu, s, &mut self.psi1);
-        psi2_block(&inf.prep, mu, s, &mut self.scratch);
-        let mut value = inf.dl_dpsi0 * inf.variance;
-        value += self
-            .dl_dpsi1
-            .iter()
-            .zip(&self.psi1)
-            .map(|(a, b)| a * b)
-            .sum::<f64>();
-        for a in 0..m {
-            let span = a * m + a..(a + 1) * m;
-            let row: f64 = inf.dl_dpsi2[span.clone()]
-                .iter()
-                .zip(&self.scratch.block[span])
-                .map(|(g, p)| g * p)
-                .sum();
-            let diag = inf.dl_dpsi2[a * m + a] * self.scratch.block[a * m + a];
-            value += 2.0 * row - diag;
-        }
+        psi2_packed(&inf.prep, mu, s, &mut self.scratch, &mut self.block);
         let mut out = PointGrad {
             dmu,
             ds,
@@ -396,8 +387,24 @@ impl PointObjective<'_> {
             &mut self.t1,
             &mut out,
         );
-        psi2_block_grads(&inf.prep, mu, s, &inf.dl_dpsi2, &mut self.scratch, &mut out);
         let PointGrad { dmu, ds, .. } = out;
+        // The psi2 term, sum dL_dpsi2 .* psi2n, comes with its chain rule.
+        let psi2_term = psi2_grads(
+            &inf.prep,
+            (mu, s),
+            &self.block,
+            &inf.weights,
+            &mut self.grad_scratch,
+            (&mut *dmu, &mut *ds),
+            None,
+        );
+        let mut value = inf.dl_dpsi0 * inf.variance + psi2_term;
+        value += self
+            .dl_dpsi1
+            .iter()
+            .zip(&self.psi1)
+            .map(|(a, b)| a * b)
+            .sum::<f64>();
         for (((g_mu, g_s), &mv), &sv) in dmu.iter_mut().zip(ds.iter_mut()).zip(mu).zip(s) {
             value -= 0.5 * mv * mv + 0.5 * (sv - sv.ln()) - 0.5;
             *g_mu -= mv;

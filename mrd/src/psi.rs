@@ -1,22 +1,46 @@
 //! Psi statistics of q(X) = prod_n N(mu_n, diag S_n) for the RBF-ARD kernel, and their
 //! chain rule (GPy `rbf_psi_comp.py`: `psicomputations`, `_psi1compDer`, `_psi2compDer`).
 //!
-//! psi1 and psi2 are formed in log space and exponentiated, as GPy does. psi2 is never stored
-//! as N x M x M: each point's M x M block is built, used and dropped (only its upper triangle,
-//! the block is symmetric). Points are processed in fixed chunks in parallel and the chunk
-//! partial sums are added in chunk order, so results are bit-identical run to run and do not
-//! depend on the number of threads. The gradient pass rebuilds each block rather than keeping
-//! N blocks, because dL_dpsi2 is known only after psi2 has been summed.
+//! psi1 is formed in log space per row and exponentiated, as GPy does. psi2n, one point's
+//! M x M block, is symmetric, so only its upper triangle is kept, packed row by row into
+//! `P = M (M + 1) / 2` entries (pair `p = (a, b)`, `a <= b`). With `d_q = 1 / (2 S_q + l_q^2)`
+//! the exponent splits into an n-independent part `kz[p] = -sum_q (z_aq - z_bq)^2 / (4 l_q^2)`
+//! (kept exact), per-point scalars and per-row terms `h[a] + h[b]`, and a cross term
+//! `-sum_q d_q z_aq z_bq / 2`: the cross terms of a chunk of points are one GEMM against the
+//! n-independent products `zz_q[p] = z_aq z_bq`, and each entry then costs one `exp`.
 //!
-//! For one point, with `d_q = 1/(2 S_q + l_q^2)`, the exponent of `psi2n[m, m']` splits into an
-//! n-independent part `-sum_q (z_mq - z_m'q)^2 / (4 l_q^2)` (kept exact, precomputed), per-row
-//! terms, and a cross term `-sum_q d_q z_mq z_m'q / 2`; the gradients need only the block's row
-//! sums `r`, its product with Z (`W = T Z`) and its total, which is how GPy's vectorised
-//! `Lpsi2sum / Lpsi2Z / Lpsi2Z2 / Lpsi2Z2p` contractions read when expanded.
+//! The chain rule needs, per point, the block `T = dL_dpsi2 .* psi2n` only through its row
+//! sums `r` and `zw_q = z_q' T z_q` (a GEMM against `zz` weighted by dL_dpsi2), which is how
+//! GPy's `Lpsi2sum / Lpsi2Z / Lpsi2Z2 / Lpsi2Z2p` contractions read when expanded; Z needs
+//! `sum_n (1 / l^2 - d_n) T_n`, one GEMM over the points.
+//!
+//! Every point's packed block is kept between the forward pass and the chain rule (N x P,
+//! 8 MB for N = 200, M = 100), because dL_dpsi2 is known only after psi2 has been summed and
+//! rebuilding the blocks costs more than reading them back. Work is split into fixed chunks
+//! of points (or of pairs) that do not depend on the number of threads, and partial sums are
+//! added in chunk order, so results are bit-identical run to run.
+use faer::linalg::matmul::matmul;
+use faer::{Accum, MatMut, MatRef, Par};
 use rayon::prelude::*;
 
 use crate::kern::{Rbf, RbfGradient};
 use crate::matrix::Matrix;
+
+/// Points per chunk of the psi2 passes: a chunk's blocks (16 x P) stay in L2 between its GEMM
+/// and its `exp`. Fixed, so the chunking (and every sum's order) depends on N only.
+const CHUNK_POINTS: usize = 16;
+/// Pairs per chunk of the Z-gradient GEMM (disjoint outputs, no reduction).
+const CHUNK_PAIRS: usize = 1024;
+
+/// Length of a packed upper triangle of an M x M matrix.
+pub fn packed_len(m: usize) -> usize {
+    m * (m + 1) / 2
+}
+
+/// The pairs `(a, b)`, `a <= b`, in packed order.
+pub fn pairs(m: usize) -> impl Iterator<Item = (usize, usize)> {
+    (0..m).flat_map(move |a| (a..m).map(move |b| (a, b)))
+}
 
 /// Quantities of one view's kernel and Z shared by every point.
 #[derive(Clone, Debug)]
@@ -31,15 +55,16 @@ pub struct PsiPrep {
     z: Vec<f64>,
     /// Z transposed (Q x M), so loops over m are contiguous.
     zt: Vec<f64>,
-    /// `-sum_q (z_m - z_m')^2 / (4 l_q^2)`, M x M row-major.
+    /// `-sum_q (z_aq - z_bq)^2 / (4 l_q^2)` per pair (P).
     kz: Vec<f64>,
-    /// M ones, to take row sums with the same lane-blocked `dot`.
-    ones: Vec<f64>,
+    /// `zz_q[p] = z_aq z_bq` (Q x P row-major).
+    zz: Vec<f64>,
 }
 
 impl PsiPrep {
     pub fn new(kern: &Rbf, z: &Matrix) -> Self {
         let (m, q) = (z.rows(), z.cols());
+        let p_len = packed_len(m);
         let l2: Vec<f64> = kern.lengthscale.iter().map(|l| l * l).collect();
         let inv_l2 = kern.inv_l2();
         let mut zt = vec![0.0; q * m];
@@ -48,17 +73,13 @@ impl PsiPrep {
                 zt[d * m + i] = z.get(i, d);
             }
         }
-        let mut kz = vec![0.0; m * m];
-        for i in 0..m {
-            for j in i..m {
-                let v: f64 = (0..q)
-                    .map(|d| {
-                        let dz = z.get(i, d) - z.get(j, d);
-                        -0.25 * dz * dz * inv_l2[d]
-                    })
-                    .sum();
-                kz[i * m + j] = v;
-                kz[j * m + i] = v;
+        let mut kz = vec![0.0; p_len];
+        let mut zz = vec![0.0; q * p_len];
+        for (p, (a, b)) in pairs(m).enumerate() {
+            for d in 0..q {
+                let (za, zb) = (z.get(a, d), z.get(b, d));
+                kz[p] -= 0.25 * (za - zb) * (za - zb) * inv_l2[d];
+                zz[d * p_len + p] = za * zb;
             }
         }
         Self {
@@ -71,7 +92,7 @@ impl PsiPrep {
             z: z.data().to_vec(),
             zt,
             kz,
-            ones: vec![1.0; m],
+            zz,
         }
     }
 
@@ -81,6 +102,46 @@ impl PsiPrep {
 
     pub fn input_dim(&self) -> usize {
         self.q
+    }
+
+    /// Packed block length P.
+    pub fn num_pairs(&self) -> usize {
+        self.kz.len()
+    }
+
+    /// `d_q = 1 / (2 S_q + l_q^2)` of one point.
+    fn precision(&self, s: &[f64], d: usize) -> f64 {
+        1.0 / (2.0 * s[d] + self.l2[d])
+    }
+}
+
+/// A symmetric `dL_dpsi2` in the forms the psi2 chain rule reads: packed, and multiplied
+/// into the products `zz` (with weight 2 off the diagonal, so a packed sum is the full one).
+#[derive(Clone, Debug, Default)]
+pub struct Psi2Weights {
+    /// `g2[a, b]`, packed (P).
+    g: Vec<f64>,
+    /// `w g2[p] zz_q[p]` (Q x P row-major).
+    gzz: Vec<f64>,
+}
+
+impl Psi2Weights {
+    /// From `g2` (M x M row-major, symmetric).
+    pub fn new(prep: &PsiPrep, g2: &[f64]) -> Self {
+        let (m, p_len) = (prep.m, prep.num_pairs());
+        let mut g = vec![0.0; p_len];
+        let mut w = vec![0.0; p_len];
+        for (p, (a, b)) in pairs(m).enumerate() {
+            g[p] = g2[a * m + b];
+            w[p] = if a == b { g[p] } else { 2.0 * g[p] };
+        }
+        let mut gzz = prep.zz.clone();
+        for row in gzz.chunks_exact_mut(p_len) {
+            for (o, &wv) in row.iter_mut().zip(&w) {
+                *o *= wv;
+            }
+        }
+        Self { g, gzz }
     }
 }
 
@@ -115,47 +176,27 @@ impl SharedGrad {
     }
 }
 
-/// Per-thread buffers for one point's psi2 block and its contractions.
-#[derive(Clone, Debug, Default)]
-pub struct PointScratch {
-    /// The psi2n block (upper triangle, M x M row-major).
-    pub block: Vec<f64>,
-    h: Vec<f64>,
-    d: Vec<f64>,
-    t: Vec<f64>,
-    r: Vec<f64>,
-    /// `W'` = (T Z)' (Q x M).
-    wt: Vec<f64>,
-}
-
-impl PointScratch {
-    pub fn new(m: usize, q: usize) -> Self {
-        Self {
-            block: vec![0.0; m * m],
-            h: vec![0.0; m],
-            d: vec![0.0; q],
-            t: vec![0.0; m],
-            r: vec![0.0; m],
-            wt: vec![0.0; q * m],
-        }
-    }
-
-    fn fits(&self, m: usize, q: usize) -> bool {
-        self.block.len() == m * m && self.wt.len() == q * m
-    }
-}
-
-/// Defines `$name`, which runs `$imp` compiled for AVX2 + FMA when the CPU has them (the
-/// lane-blocked loops and `exp` then vectorise with fused multiply-adds), else portably.
+/// Defines `$name`, which runs `$imp` compiled for AVX-512 (else AVX2 + FMA) when the CPU has
+/// it, so that the lane-blocked loops and `exp` vectorise with fused multiply-adds, else
+/// portably. Every tier performs the same IEEE operations lane by lane (the lane-blocked code
+/// fixes the order of every sum), so the tiers agree bit for bit.
 macro_rules! simd_dispatch {
     ($(#[$meta:meta])* pub fn $name:ident => $imp:ident($($arg:ident: $ty:ty),* $(,)?)) => {
         $(#[$meta])*
         pub fn $name($($arg: $ty),*) {
             #[cfg(target_arch = "x86_64")]
             {
+                #[target_feature(enable = "avx512f,avx2,fma")]
+                unsafe fn wide($($arg: $ty),*) {
+                    $imp($($arg),*)
+                }
                 #[target_feature(enable = "avx2,fma")]
                 unsafe fn fast($($arg: $ty),*) {
                     $imp($($arg),*)
+                }
+                if std::arch::is_x86_feature_detected!("avx512f") {
+                    // SAFETY: the CPU supports AVX-512F (which implies AVX2 and FMA).
+                    return unsafe { wide($($arg),*) };
                 }
                 if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
                     // SAFETY: the CPU supports AVX2 and FMA, checked on the line above.
@@ -166,9 +207,6 @@ macro_rules! simd_dispatch {
         }
     };
 }
-
-/// Accumulator lanes of the dot products (two AVX2 registers).
-const LANES: usize = 8;
 
 /// `exp` of W lanes by Cody–Waite reduction and a degree-12 Taylor polynomial, branch-free
 /// and staged coefficient by coefficient so the lanes form independent FMA chains (the libm
@@ -232,7 +270,7 @@ fn exp_in_place(v: &mut [f64]) {
 }
 
 /// Where one point's gradient goes: its own mu and S rows, and (training only) the shared
-/// kernel/Z accumulator.
+/// kernel accumulator.
 pub struct PointGrad<'a> {
     pub dmu: &'a mut [f64],
     pub ds: &'a mut [f64],
@@ -308,136 +346,157 @@ fn psi1_row_grads_impl(
     }
 }
 
-simd_dispatch! {
-    /// One point's psi2 block `psi2n[m, m']` into `scratch.block` (upper triangle, m' >= m).
-    pub fn psi2_block => psi2_block_impl(prep: &PsiPrep, mu: &[f64], s: &[f64], scratch: &mut PointScratch)
+/// Scratch of [`psi2_packed`] for up to `rows` points: the GEMM's left factor, the row
+/// terms and the shifts.
+#[derive(Clone, Debug, Default)]
+pub struct Psi2Scratch {
+    coef: Vec<f64>,
+    h: Vec<f64>,
+    shift: Vec<f64>,
 }
 
-#[inline(always)]
-fn psi2_block_impl(prep: &PsiPrep, mu: &[f64], s: &[f64], scratch: &mut PointScratch) {
-    let (m, q) = (prep.m, prep.q);
-    let PointScratch {
-        block, h, d: dvec, ..
-    } = scratch;
-    let mut cst = 2.0 * prep.variance.ln();
-    for k in 0..q {
-        let dd = 1.0 / (2.0 * s[k] + prep.l2[k]);
-        dvec[k] = dd;
-        cst -= 0.5 * (2.0 * s[k] * prep.inv_l2[k]).ln_1p() + dd * mu[k] * mu[k];
-    }
-    h.fill(0.0);
-    for k in 0..q {
-        let dd = dvec[k];
-        for (hv, &zv) in h.iter_mut().zip(&prep.zt[k * m..(k + 1) * m]) {
-            *hv += dd * zv * (mu[k] - 0.25 * zv);
+impl Psi2Scratch {
+    pub fn new(rows: usize, m: usize, q: usize) -> Self {
+        Self {
+            coef: vec![0.0; rows * q],
+            h: vec![0.0; rows * m],
+            shift: vec![0.0; rows],
         }
     }
-    for i in 0..m {
-        let row = &mut block[i * m + i..(i + 1) * m];
-        let base = cst + h[i];
-        for ((o, &kz), &hv) in row
-            .iter_mut()
-            .zip(&prep.kz[i * m + i..(i + 1) * m])
-            .zip(&h[i..])
-        {
-            *o = base + kz + hv;
-        }
-        for (k, (&dd, &zik)) in dvec.iter().zip(&prep.z[i * q..(i + 1) * q]).enumerate() {
-            axpy(row, -0.5 * dd * zik, &prep.zt[k * m + i..(k + 1) * m]);
-        }
-        exp_in_place(row);
-    }
 }
 
-/// `y += a x`.
-#[inline(always)]
-fn axpy(y: &mut [f64], a: f64, x: &[f64]) {
-    for (yv, &xv) in y.iter_mut().zip(x) {
-        *yv = xv.mul_add(a, *yv);
-    }
-}
-
-/// `sum_j a_j b_j` with LANES interleaved accumulators (vectorises; fixed order).
-#[inline(always)]
-fn dot(a: &[f64], b: &[f64]) -> f64 {
-    let mut acc = [0.0; LANES];
-    let (ca, cb) = (a.chunks_exact(LANES), b.chunks_exact(LANES));
-    let tail: f64 = ca
-        .remainder()
-        .iter()
-        .zip(cb.remainder())
-        .map(|(x, y)| x * y)
-        .sum();
-    for (x, y) in ca.zip(cb) {
-        let (x, y): (&[f64; LANES], &[f64; LANES]) = (x.try_into().unwrap(), y.try_into().unwrap());
-        for l in 0..LANES {
-            acc[l] = x[l].mul_add(y[l], acc[l]);
-        }
-    }
-    acc.iter().sum::<f64>() + tail
-}
-
-simd_dispatch! {
-    /// Chain rule of a symmetric `g2 = dL_dpsi2` (M x M row-major) through the block in
-    /// `scratch.block` (`_psi2compDer` for one point).
-    pub fn psi2_block_grads => psi2_block_grads_impl(
-        prep: &PsiPrep, mu: &[f64], s: &[f64], g2: &[f64], scratch: &mut PointScratch,
-        out: &mut PointGrad<'_>,
-    )
-}
-
-#[inline(always)]
-fn psi2_block_grads_impl(
+/// The packed psi2n blocks of `k` points (`mu`, `s`: k x Q row-major) into `out` (k x P
+/// row-major): the cross terms as one GEMM against `zz`, then the rest of the exponent and
+/// `exp`.
+pub fn psi2_packed(
     prep: &PsiPrep,
     mu: &[f64],
     s: &[f64],
-    g2: &[f64],
-    scratch: &mut PointScratch,
+    scratch: &mut Psi2Scratch,
+    out: &mut [f64],
+) {
+    let (m, q, p_len) = (prep.m, prep.q, prep.num_pairs());
+    let k = mu.len() / q;
+    let Psi2Scratch { coef, h, shift } = scratch;
+    let log_sf4 = 2.0 * prep.variance.ln();
+    for (i, (mu_i, s_i)) in mu.chunks_exact(q).zip(s.chunks_exact(q)).enumerate() {
+        let h_i = &mut h[i * m..(i + 1) * m];
+        h_i.fill(0.0);
+        shift[i] = log_sf4;
+        for d in 0..q {
+            let dd = prep.precision(s_i, d);
+            coef[i * q + d] = -0.5 * dd;
+            shift[i] -= 0.5 * (2.0 * s_i[d] * prep.inv_l2[d]).ln_1p() + dd * mu_i[d] * mu_i[d];
+            for (hv, &zv) in h_i.iter_mut().zip(&prep.zt[d * m..(d + 1) * m]) {
+                *hv += dd * zv * (mu_i[d] - 0.25 * zv);
+            }
+        }
+    }
+    matmul(
+        MatMut::from_row_major_slice_mut(out, k, p_len),
+        Accum::Replace,
+        MatRef::from_row_major_slice(&coef[..k * q], k, q),
+        MatRef::from_row_major_slice(&prep.zz, q, p_len),
+        1.0,
+        Par::Seq,
+    );
+    for (i, block) in out.chunks_exact_mut(p_len).enumerate() {
+        psi2_finish(prep, &h[i * m..(i + 1) * m], shift[i], block);
+    }
+}
+
+simd_dispatch! {
+    /// `block[p] = exp(block[p] + kz[p] + h[a] + h[b] + shift)` for one point.
+    pub fn psi2_finish => psi2_finish_impl(prep: &PsiPrep, h: &[f64], shift: f64, block: &mut [f64])
+}
+
+#[inline(always)]
+fn psi2_finish_impl(prep: &PsiPrep, h: &[f64], shift: f64, block: &mut [f64]) {
+    let m = prep.m;
+    let mut start = 0;
+    for a in 0..m {
+        let span = start..start + m - a;
+        start = span.end;
+        let base = shift + h[a];
+        for ((x, &kz), &hb) in block[span.clone()]
+            .iter_mut()
+            .zip(&prep.kz[span])
+            .zip(&h[a..])
+        {
+            *x += kz + hb + base;
+        }
+    }
+    exp_in_place(block);
+}
+
+/// Contractions of one point's block with `dL_dpsi2` (full symmetric sums).
+struct BlockSums<'a> {
+    /// `sum T`.
+    total: f64,
+    /// `r[a] = sum_b T[a, b]`.
+    r: &'a [f64],
+    /// `z_q' T z_q`.
+    zw: &'a [f64],
+}
+
+simd_dispatch! {
+    /// Row sums `r` (length M, overwritten) of one point's `T = g .* block` (packed).
+    pub fn psi2_row_sums => psi2_row_sums_impl(m: usize, g: &[f64], block: &[f64], r: &mut [f64])
+}
+
+#[inline(always)]
+fn psi2_row_sums_impl(m: usize, g: &[f64], block: &[f64], r: &mut [f64]) {
+    r.fill(0.0);
+    let mut start = 0;
+    for a in 0..m {
+        let (diag, rest) = (start, start + 1..start + m - a);
+        start = rest.end;
+        let mut acc = [0.0; 8];
+        let (gc, bc) = (
+            g[rest.clone()].chunks_exact(8),
+            block[rest.clone()].chunks_exact(8),
+        );
+        let (gt, bt) = (gc.remainder(), bc.remainder());
+        let mut rc = r[a + 1..].chunks_exact_mut(8);
+        for ((gv, bv), rv) in gc.zip(bc).zip(&mut rc) {
+            for l in 0..8 {
+                let t = gv[l] * bv[l];
+                acc[l] += t;
+                rv[l] += t;
+            }
+        }
+        let mut tail = 0.0;
+        for ((&gv, &bv), rv) in gt.iter().zip(bt).zip(rc.into_remainder()) {
+            let t = gv * bv;
+            tail += t;
+            *rv += t;
+        }
+        r[a] += g[diag] * block[diag] + acc.iter().sum::<f64>() + tail;
+    }
+}
+
+/// One point's psi2 chain rule into mu, S and (training) the kernel and Z (`_psi2compDer`
+/// for one point). With `t = mu - zbar`: `sum T t = mu sum T - r'z`,
+/// `sum T t^2 = mu^2 sum T - 2 mu r'z + (r'z^2 + z'Tz) / 2`, `sum T dz^2 = 2 (r'z^2 - z'Tz)`.
+/// Z gets only its `r` part here; the `T Z` part is summed over points by [`psi_gradients`].
+fn psi2_point_grads(
+    prep: &PsiPrep,
+    mu: &[f64],
+    s: &[f64],
+    sums: &BlockSums<'_>,
     out: &mut PointGrad<'_>,
 ) {
     let (m, q) = (prep.m, prep.q);
-    let PointScratch {
-        block,
-        d: dvec,
-        r,
-        wt,
-        t,
-        ..
-    } = scratch;
-    r.fill(0.0);
-    wt.fill(0.0);
-    let mut total = 0.0;
-    // Row i of T = g2 .* psi2n: the diagonal, then the strict upper part (m' > i), whose
-    // entries also stand for the mirrored lower ones.
-    for i in 0..m {
-        let t0 = g2[i * m + i] * block[i * m + i];
-        let up = i * m + i + 1..(i + 1) * m;
-        let t = &mut t[..m - i - 1];
-        for ((tv, &g), &p) in t.iter_mut().zip(&g2[up.clone()]).zip(&block[up]) {
-            *tv = g * p;
-        }
-        let upper = dot(t, &prep.ones[..t.len()]);
-        axpy(&mut r[i + 1..], 1.0, t);
-        total += t0 + 2.0 * upper;
-        r[i] += t0 + upper;
-        for k in 0..q {
-            let zk = &prep.zt[k * m..(k + 1) * m];
-            let wk = &mut wt[k * m..(k + 1) * m];
-            wk[i] += t0 * zk[i] + dot(t, &zk[i + 1..]);
-            axpy(&mut wk[i + 1..], zk[i], t);
-        }
-    }
+    let total = sums.total;
     for d in 0..q {
-        let dd = dvec[d];
+        let dd = prep.precision(s, d);
         let zt = &prep.zt[d * m..(d + 1) * m];
-        let wrow = &wt[d * m..(d + 1) * m];
-        let (mut rz, mut rz2, mut zw) = (0.0, 0.0, 0.0);
-        for ((&rv, &zv), &wv) in r.iter().zip(zt).zip(wrow) {
+        let (mut rz, mut rz2) = (0.0, 0.0);
+        for (&rv, &zv) in sums.r.iter().zip(zt) {
             rz += rv * zv;
             rz2 += rv * zv * zv;
-            zw += zv * wv;
         }
-        // sum T t and sum T t^2 with t = mu - zbar; sum T dz^2 with dz = z_m - z_m'.
+        let zw = sums.zw[d];
         let st = mu[d] * total - rz;
         let st2 = mu[d] * mu[d] * total - 2.0 * mu[d] * rz + 0.5 * (rz2 + zw);
         out.dmu[d] += -2.0 * dd * st;
@@ -448,10 +507,9 @@ fn psi2_block_grads_impl(
             sh.kern.lengthscale[d] += total * 2.0 * s[d] * dd / l
                 + sdz2 * 0.5 * prep.inv_l2[d] / l
                 + 2.0 * l * dd * dd * st2;
-            let (cw, cr) = (prep.inv_l2[d] - dd, 2.0 * dd * mu[d]);
-            let cz = prep.inv_l2[d] + dd;
-            for (i, ((&rv, &zv), &wv)) in r.iter().zip(zt).zip(wrow).enumerate() {
-                sh.z[i * q + d] += wv * cw + rv * (cr - zv * cz);
+            let (cr, cz) = (2.0 * dd * mu[d], prep.inv_l2[d] + dd);
+            for (i, (&rv, &zv)) in sums.r.iter().zip(zt).enumerate() {
+                sh.z[i * q + d] += rv * (cr - zv * cz);
             }
         }
     }
@@ -460,47 +518,121 @@ fn psi2_block_grads_impl(
     }
 }
 
+/// Per-point buffers of the psi2 chain rule for up to `rows` points.
+#[derive(Clone, Debug, Default)]
+pub struct Psi2GradScratch {
+    /// `z_q' T z_q` per point (rows x Q).
+    zw: Vec<f64>,
+    r: Vec<f64>,
+}
+
+impl Psi2GradScratch {
+    pub fn new(rows: usize, m: usize, q: usize) -> Self {
+        Self {
+            zw: vec![0.0; rows * q],
+            r: vec![0.0; m],
+        }
+    }
+}
+
+/// psi2's chain rule for `k` points whose packed blocks are `blocks` (k x P): `zw` for all
+/// of them as one GEMM against `weights.gzz`, then point by point into `dmu`, `ds` (k x Q,
+/// added to) and `shared` (training). Returns `sum_n sum T_n`, the points' share of
+/// `sum dL_dpsi2 .* psi2`.
+pub fn psi2_grads(
+    prep: &PsiPrep,
+    (mu, s): (&[f64], &[f64]),
+    blocks: &[f64],
+    weights: &Psi2Weights,
+    scratch: &mut Psi2GradScratch,
+    (dmu, ds): (&mut [f64], &mut [f64]),
+    mut shared: Option<&mut SharedGrad>,
+) -> f64 {
+    let (q, p_len) = (prep.q, prep.num_pairs());
+    let k = blocks.len() / p_len;
+    let Psi2GradScratch { zw, r } = scratch;
+    let mut sum = 0.0;
+    matmul(
+        MatMut::from_row_major_slice_mut(&mut zw[..k * q], k, q),
+        Accum::Replace,
+        MatRef::from_row_major_slice(blocks, k, p_len),
+        MatRef::from_row_major_slice(&weights.gzz, q, p_len).transpose(),
+        1.0,
+        Par::Seq,
+    );
+    for (i, (block, (dmu_i, ds_i))) in blocks
+        .chunks_exact(p_len)
+        .zip(dmu.chunks_exact_mut(q).zip(ds.chunks_exact_mut(q)))
+        .enumerate()
+    {
+        psi2_row_sums(prep.m, &weights.g, block, r);
+        let sums = BlockSums {
+            total: r.iter().sum(),
+            r,
+            zw: &zw[i * q..(i + 1) * q],
+        };
+        let span = i * q..(i + 1) * q;
+        let mut out = PointGrad {
+            dmu: dmu_i,
+            ds: ds_i,
+            shared: shared.as_deref_mut(),
+        };
+        psi2_point_grads(prep, &mu[span.clone()], &s[span], &sums, &mut out);
+        sum += sums.total;
+    }
+    sum
+}
+
 /// One chunk of points: its scratch and partial sums.
 #[derive(Clone, Debug, Default)]
 struct Chunk {
-    scratch: PointScratch,
-    /// Partial psi2 over the chunk's points (upper triangle, M x M).
+    scratch: Psi2Scratch,
+    grad_scratch: Psi2GradScratch,
+    /// Partial packed psi2 over the chunk's points (P).
     psi2: Vec<f64>,
     shared: SharedGrad,
     t1: Vec<f64>,
 }
 
-/// Reusable buffers for the streamed psi passes of one view.
+/// Reusable buffers for the psi passes of one view, and the forward pass's blocks that the
+/// chain rule reads back.
 #[derive(Clone, Debug, Default)]
 pub struct PsiWorkspace {
     chunks: Vec<Chunk>,
-    rows_per_chunk: usize,
+    /// Every point's packed psi2n block (N x P).
+    blocks: Vec<f64>,
+    /// `1 / l_q^2 - d_nq` (N x Q), the Z-gradient GEMM's right factor.
+    cw: Vec<f64>,
+    /// `sum_n cw_nq psi2n[p]` (P x Q row-major).
+    cw_sums: Vec<f64>,
 }
 
 impl PsiWorkspace {
-    /// Sizes the buffers for `n` points, `m` inducing points and `q` latent dims. The chunking
-    /// depends on `n` only, which is what makes the reduction order fixed.
+    /// Sizes the buffers for `n` points, `m` inducing points and `q` latent dims.
     fn ensure(&mut self, n: usize, m: usize, q: usize) {
-        let rows = n.div_ceil(16).max(8);
-        let count = n.div_ceil(rows);
-        let fits = self.rows_per_chunk == rows
-            && self.chunks.len() == count
-            && self.chunks.first().is_some_and(|c| c.scratch.fits(m, q));
+        let p_len = packed_len(m);
+        let count = n.div_ceil(CHUNK_POINTS);
+        let fits =
+            self.chunks.len() == count && self.blocks.len() == n * p_len && self.cw.len() == n * q;
         if !fits {
-            self.rows_per_chunk = rows;
             self.chunks = (0..count)
                 .map(|_| Chunk {
-                    scratch: PointScratch::new(m, q),
-                    psi2: vec![0.0; m * m],
+                    scratch: Psi2Scratch::new(CHUNK_POINTS, m, q),
+                    grad_scratch: Psi2GradScratch::new(CHUNK_POINTS, m, q),
+                    psi2: vec![0.0; p_len],
                     shared: SharedGrad::zeros(m, q),
                     t1: vec![0.0; m],
                 })
                 .collect();
+            self.blocks = vec![0.0; n * p_len];
+            self.cw = vec![0.0; n * q];
+            self.cw_sums = vec![0.0; p_len * q];
         }
     }
 }
 
 /// psi1 (N x M row-major, written to `psi1`) and psi2 = sum_n psi2n (returned, M x M full).
+/// The blocks stay in `ws` for [`psi_gradients`].
 pub fn psi_statistics(
     prep: &PsiPrep,
     mu: &Matrix,
@@ -509,42 +641,54 @@ pub fn psi_statistics(
     psi1: &mut [f64],
 ) -> Vec<f64> {
     let (n, m, q) = (mu.rows(), prep.m, prep.q);
+    let p_len = prep.num_pairs();
     ws.ensure(n, m, q);
-    let rows = ws.rows_per_chunk;
     ws.chunks
         .par_iter_mut()
-        .zip(psi1.par_chunks_mut(rows * m))
+        .zip(ws.blocks.par_chunks_mut(CHUNK_POINTS * p_len))
+        .zip(psi1.par_chunks_mut(CHUNK_POINTS * m))
         .enumerate()
-        .for_each(|(c, (chunk, psi1_rows))| {
-            chunk.psi2.fill(0.0);
-            for (k, out) in psi1_rows.chunks_mut(m).enumerate() {
-                let i = c * rows + k;
-                let (mu_i, s_i) = (mu.row(i), s.row(i));
+        .for_each(|(c, ((chunk, blocks), psi1_rows))| {
+            let rows = c * CHUNK_POINTS..c * CHUNK_POINTS + psi1_rows.len() / m;
+            let (mu_c, s_c) = (
+                &mu.data()[rows.start * q..rows.end * q],
+                &s.data()[rows.start * q..rows.end * q],
+            );
+            for ((out, mu_i), s_i) in psi1_rows
+                .chunks_exact_mut(m)
+                .zip(mu_c.chunks_exact(q))
+                .zip(s_c.chunks_exact(q))
+            {
                 psi1_row(prep, mu_i, s_i, out);
-                psi2_block(prep, mu_i, s_i, &mut chunk.scratch);
-                for a in 0..m {
-                    let span = a * m + a..(a + 1) * m;
-                    for (acc, &v) in chunk.psi2[span.clone()]
-                        .iter_mut()
-                        .zip(&chunk.scratch.block[span])
-                    {
-                        *acc += v;
-                    }
-                }
+            }
+            psi2_packed(prep, mu_c, s_c, &mut chunk.scratch, blocks);
+            chunk.psi2.fill(0.0);
+            for block in blocks.chunks_exact(p_len) {
+                add_into(&mut chunk.psi2, block);
             }
         });
-    let mut psi2 = vec![0.0; m * m];
+    let mut psi2 = vec![0.0; p_len];
     for chunk in &ws.chunks {
-        for (acc, &v) in psi2.iter_mut().zip(&chunk.psi2) {
-            *acc += v;
-        }
+        add_into(&mut psi2, &chunk.psi2);
     }
-    for a in 0..m {
-        for b in 0..a {
-            psi2[a * m + b] = psi2[b * m + a];
-        }
+    unpack_symmetric(&psi2, m)
+}
+
+/// `acc += x`.
+fn add_into(acc: &mut [f64], x: &[f64]) {
+    for (a, &b) in acc.iter_mut().zip(x) {
+        *a += b;
     }
-    psi2
+}
+
+/// The full symmetric M x M matrix (row-major) of a packed upper triangle.
+pub fn unpack_symmetric(packed: &[f64], m: usize) -> Vec<f64> {
+    let mut full = vec![0.0; m * m];
+    for ((a, b), &v) in pairs(m).zip(packed) {
+        full[a * m + b] = v;
+        full[b * m + a] = v;
+    }
+    full
 }
 
 /// psi1 and the bound's partial derivatives that the psi chain rule consumes.
@@ -560,7 +704,11 @@ pub struct PsiPartials<'a> {
 
 /// Chain rule of `dL_dpsi1` (N x M row-major) and the symmetric `dL_dpsi2` (M x M row-major,
 /// the same for every point) into mu and S (written to `dmu`, `ds`, N x Q, overwritten) and
-/// the kernel and Z (returned). The psi0 part (`d sf2 += sum_n dL_dpsi0[n]`) is the caller's.
+/// the kernel and Z (returned). `ws` must hold [`psi_statistics`] of the same `prep`, `mu`
+/// and `s`. The psi0 part (`d sf2 += sum_n dL_dpsi0[n]`) is the caller's.
+///
+/// Z's `T Z` part, `sum_n (1 / l^2 - d_n) T_n z`, is `g2 .* (sum_n cw_n psi2n)` times Z:
+/// the n-sum is one GEMM over all points.
 pub fn psi_gradients(
     prep: &PsiPrep,
     (mu, s): (&Matrix, &Matrix),
@@ -575,16 +723,19 @@ pub fn psi_gradients(
         dl_dpsi2,
     } = *partials;
     let (n, m, q) = (mu.rows(), prep.m, prep.q);
+    let p_len = prep.num_pairs();
     ws.ensure(n, m, q);
-    let rows = ws.rows_per_chunk;
+    let weights = Psi2Weights::new(prep, dl_dpsi2);
     ws.chunks
         .par_iter_mut()
-        .zip(dmu.par_chunks_mut(rows * q))
-        .zip(ds.par_chunks_mut(rows * q))
+        .zip(ws.blocks.par_chunks(CHUNK_POINTS * p_len))
+        .zip(dmu.par_chunks_mut(CHUNK_POINTS * q))
+        .zip(ds.par_chunks_mut(CHUNK_POINTS * q))
+        .zip(ws.cw.par_chunks_mut(CHUNK_POINTS * q))
         .enumerate()
-        .for_each(|(c, ((chunk, dmu_rows), ds_rows))| {
+        .for_each(|(c, ((((chunk, blocks), dmu_rows), ds_rows), cw_rows))| {
             let Chunk {
-                scratch,
+                grad_scratch,
                 shared,
                 t1,
                 ..
@@ -592,12 +743,14 @@ pub fn psi_gradients(
             shared.reset();
             dmu_rows.fill(0.0);
             ds_rows.fill(0.0);
-            for (k, (dmu_i, ds_i)) in dmu_rows
-                .chunks_mut(q)
-                .zip(ds_rows.chunks_mut(q))
+            let rows = c * CHUNK_POINTS..c * CHUNK_POINTS + dmu_rows.len() / q;
+            for (j, ((dmu_i, ds_i), cw_i)) in dmu_rows
+                .chunks_exact_mut(q)
+                .zip(ds_rows.chunks_exact_mut(q))
+                .zip(cw_rows.chunks_exact_mut(q))
                 .enumerate()
             {
-                let i = c * rows + k;
+                let i = rows.start + j;
                 let (mu_i, s_i) = (mu.row(i), s.row(i));
                 let span = i * m..(i + 1) * m;
                 let mut out = PointGrad {
@@ -614,26 +767,53 @@ pub fn psi_gradients(
                     t1,
                     &mut out,
                 );
-                psi2_block(prep, mu_i, s_i, scratch);
-                psi2_block_grads(prep, mu_i, s_i, dl_dpsi2, scratch, &mut out);
+                for (d, cw) in cw_i.iter_mut().enumerate() {
+                    *cw = prep.inv_l2[d] - prep.precision(s_i, d);
+                }
             }
+            let span = rows.start * q..rows.end * q;
+            psi2_grads(
+                prep,
+                (&mu.data()[span.clone()], &s.data()[span]),
+                blocks,
+                &weights,
+                grad_scratch,
+                (dmu_rows, ds_rows),
+                Some(shared),
+            );
+        });
+    // sum_n cw_n psi2n, pair-chunk by pair-chunk (disjoint outputs).
+    let blocks = MatRef::from_row_major_slice(&ws.blocks, n, p_len);
+    let cw = MatRef::from_row_major_slice(&ws.cw, n, q);
+    ws.cw_sums
+        .par_chunks_mut(CHUNK_PAIRS * q)
+        .enumerate()
+        .for_each(|(c, out)| {
+            let rows = out.len() / q;
+            matmul(
+                MatMut::from_row_major_slice_mut(out, rows, q),
+                Accum::Replace,
+                blocks.subcols(c * CHUNK_PAIRS, rows).transpose(),
+                cw,
+                1.0,
+                Par::Seq,
+            );
         });
     let mut total = SharedGrad::zeros(m, q);
     for chunk in &ws.chunks {
         total.add(&chunk.shared);
     }
-    total
-}
-
-/// The full symmetric psi2n block of one point (for predictions at uncertain inputs).
-pub fn psi2_point_full(prep: &PsiPrep, mu: &[f64], s: &[f64], scratch: &mut PointScratch) {
-    psi2_block(prep, mu, s, scratch);
-    let m = prep.m;
-    for a in 0..m {
-        for b in 0..a {
-            scratch.block[a * m + b] = scratch.block[b * m + a];
+    // dL/dz_a += sum_b g2[a, b] (sum_n cw_n psi2n)[a, b] z_b (both entries of each pair).
+    for ((a, b), (&g, sums)) in pairs(m).zip(weights.g.iter().zip(ws.cw_sums.chunks_exact(q))) {
+        for (d, &sum) in sums.iter().enumerate() {
+            let v = g * sum;
+            total.z[a * q + d] += v * prep.z[b * q + d];
+            if a != b {
+                total.z[b * q + d] += v * prep.z[a * q + d];
+            }
         }
     }
+    total
 }
 
 #[cfg(test)]
