@@ -136,7 +136,7 @@ fn the_model_file_starts_with_a_readable_header() {
     let head = String::from_utf8_lossy(&bytes[..400]);
     assert!(head.starts_with("DRESSFLOW-MRD format=1"), "{head}");
     assert!(
-        head.contains("\"data_hash\"") || head.contains("\"config\""),
+        head.contains("\"bound\"") && head.contains("\"ard\""),
         "{head}"
     );
 }

@@ -57,18 +57,19 @@ pub struct Header {
     pub format_version: u32,
     /// `dressflow-mrd <crate version>`.
     pub written_by: String,
-    pub config: TrainConfig,
+    /// The final variational bound (ELBO) of the training data.
+    pub bound: f64,
+    /// Per view, GPy's `input_sensitivity` sf2 / l_q^2 (not normalised).
+    pub ard: Vec<Vec<f64>>,
     /// How the latent space was started (`pca seed N` or `gpy json <file>`).
     pub init: String,
     pub seed: u64,
     /// `fnv1a64:<hex>` of the training arrays ([`data_hash`]).
     pub data_hash: String,
     pub rows: usize,
-    /// The final variational bound (ELBO) of the training data.
-    pub bound: f64,
-    /// Per view, GPy's `input_sensitivity` sf2 / l_q^2 (not normalised).
-    pub ard: Vec<Vec<f64>>,
     pub phases: Vec<PhaseReport>,
+    /// The recipe, last because it is the longest part.
+    pub config: TrainConfig,
     pub body_bytes: u64,
     /// `fnv1a64:<hex>` of the body bytes.
     pub body_hash: String,

@@ -385,8 +385,13 @@ struct BenchFigures {
     eval_seconds: f64,
     nn_p50: f64,
     nn_p99: f64,
+    /// `paper` from the nearest training row, as GPy's infer_newX starts.
     paper_p50: f64,
     paper_p99: f64,
+    /// `paper` started from the previous sample's q(x*), as a streaming predictor runs it
+    /// (measured here only).
+    #[serde(default)]
+    paper_warm: Option<(f64, f64)>,
 }
 
 fn bench_ours(golden: &serde_json::Value, demo1: &Path) -> Result<BenchFigures> {
@@ -420,15 +425,19 @@ fn bench_ours(golden: &serde_json::Value, demo1: &Path) -> Result<BenchFigures> 
 
     let predictor = CrossView::new(model, 0, 1, DEFAULT_THRESHOLD)?;
     let (joints, _) = load_joints(demo1)?;
-    let (mut nn, mut paper) = (Vec::new(), Vec::new());
+    let (mut nn, mut paper, mut paper_warm) = (Vec::new(), Vec::new(), Vec::new());
     let mut warm = None;
     for i in 0..joints.rows() {
+        let y = joints.row(i);
         let t = Instant::now();
-        predictor.nn(joints.row(i))?;
+        predictor.nn(y)?;
         nn.push(t.elapsed().as_secs_f64());
         let t = Instant::now();
-        let p = predictor.paper(joints.row(i), warm.as_ref())?;
+        predictor.paper(y, None)?;
         paper.push(t.elapsed().as_secs_f64());
+        let t = Instant::now();
+        let p = predictor.paper(y, warm.as_ref())?;
+        paper_warm.push(t.elapsed().as_secs_f64());
         warm = Some(p.inferred);
     }
     Ok(BenchFigures {
@@ -440,6 +449,10 @@ fn bench_ours(golden: &serde_json::Value, demo1: &Path) -> Result<BenchFigures> 
         nn_p99: percentile(&mut nn, 99.0),
         paper_p50: percentile(&mut paper, 50.0),
         paper_p99: percentile(&mut paper, 99.0),
+        paper_warm: Some((
+            percentile(&mut paper_warm, 50.0),
+            percentile(&mut paper_warm, 99.0),
+        )),
     })
 }
 
@@ -505,67 +518,84 @@ fn print_bench(ours: &BenchFigures, gpy: Option<&BenchFigures>) {
         "{:<34} {:>14} {:>14} {:>10}",
         "", "dressflow", "GPy 1.13.2", "GPy/ours"
     );
-    let row = |name: &str, a: f64, b: Option<f64>, unit: &str, scale: f64| {
+    let counts = [
+        (
+            "evaluations",
+            ours.evaluations as f64,
+            gpy.map(|g| g.evaluations as f64),
+            0,
+        ),
+        ("final bound", ours.bound, gpy.map(|g| g.bound), 3),
+    ];
+    for (name, a, b, digits) in counts {
+        let b = b.map_or(String::new(), |b| format!("{b:.digits$}"));
+        println!("{name:<34} {a:>14.digits$} {b:>14}");
+    }
+    // GPy has no warm start; its cold `paper` figure is what a streaming user has today.
+    let warm = ours.paper_warm.unwrap_or((f64::NAN, f64::NAN));
+    let times = [
+        (
+            "training (4 phases)",
+            ours.train_seconds,
+            gpy.map(|g| g.train_seconds),
+            "s",
+            1.0,
+        ),
+        (
+            "one bound + gradient",
+            ours.eval_seconds,
+            gpy.map(|g| g.eval_seconds),
+            "ms",
+            1e3,
+        ),
+        (
+            "nn prediction p50",
+            ours.nn_p50,
+            gpy.map(|g| g.nn_p50),
+            "ms",
+            1e3,
+        ),
+        (
+            "nn prediction p99",
+            ours.nn_p99,
+            gpy.map(|g| g.nn_p99),
+            "ms",
+            1e3,
+        ),
+        (
+            "paper prediction p50",
+            ours.paper_p50,
+            gpy.map(|g| g.paper_p50),
+            "ms",
+            1e3,
+        ),
+        (
+            "paper prediction p99",
+            ours.paper_p99,
+            gpy.map(|g| g.paper_p99),
+            "ms",
+            1e3,
+        ),
+        (
+            "paper, warm-started, p50",
+            warm.0,
+            gpy.map(|g| g.paper_p50),
+            "ms",
+            1e3,
+        ),
+        (
+            "paper, warm-started, p99",
+            warm.1,
+            gpy.map(|g| g.paper_p99),
+            "ms",
+            1e3,
+        ),
+    ];
+    for (name, a, b, unit, scale) in times {
         let cell = |v: f64| format!("{:.3} {unit}", v * scale);
         match b {
             Some(b) => println!("{name:<34} {:>14} {:>14} {:>9.1}x", cell(a), cell(b), b / a),
             None => println!("{name:<34} {:>14}", cell(a)),
         }
-    };
-    row(
-        "training (4 phases)",
-        ours.train_seconds,
-        gpy.map(|g| g.train_seconds),
-        "s",
-        1.0,
-    );
-    match gpy {
-        Some(g) => println!(
-            "{:<34} {:>14} {:>14}",
-            "evaluations", ours.evaluations, g.evaluations
-        ),
-        None => println!("{:<34} {:>14}", "evaluations", ours.evaluations),
     }
-    match gpy {
-        Some(g) => println!(
-            "{:<34} {:>14.3} {:>14.3}",
-            "final bound", ours.bound, g.bound
-        ),
-        None => println!("{:<34} {:>14.3}", "final bound", ours.bound),
-    }
-    row(
-        "one bound + gradient",
-        ours.eval_seconds,
-        gpy.map(|g| g.eval_seconds),
-        "ms",
-        1e3,
-    );
-    row(
-        "nn prediction p50",
-        ours.nn_p50,
-        gpy.map(|g| g.nn_p50),
-        "ms",
-        1e3,
-    );
-    row(
-        "nn prediction p99",
-        ours.nn_p99,
-        gpy.map(|g| g.nn_p99),
-        "ms",
-        1e3,
-    );
-    row(
-        "paper prediction p50 (ours warm)",
-        ours.paper_p50,
-        gpy.map(|g| g.paper_p50),
-        "ms",
-        1e3,
-    );
-    row(
-        "paper prediction p99 (ours warm)",
-        ours.paper_p99,
-        gpy.map(|g| g.paper_p99),
-        "ms",
-        1e3,
-    );
 }
