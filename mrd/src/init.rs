@@ -4,7 +4,8 @@
 //! In GPy's RNG order: for each view, `initialize_latent("PCA", q_v, Y_v)` (which draws an
 //! N x q_v standard normal first, then overwrites it with the PCA projections of the
 //! column-standardised view); the global standardisation of X; Z = the first M rows of a
-//! random permutation of X's rows; S ~ U(0, 0.1). Every view's kernel starts at variance 1
+//! random permutation of X's rows; S ~ U(0, 0.1) (GPy's further per-view U(0, 0.1) draws,
+//! which it discards, are skipped: they only advance numpy's stream). Every view's kernel starts at variance 1
 //! and lengthscale `1 / fracs`, fracs being the concatenation of all blocks' PCA eigenvalue
 //! fractions, each block divided by its own largest. numpy's Mersenne-Twister streams cannot
 //! be reproduced, so the same seed gives the same model here but not GPy's; for a GPy-equal

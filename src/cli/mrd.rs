@@ -242,7 +242,7 @@ impl ProgressLine {
                 let _ = err.flush();
                 self.last = Some(Instant::now());
             }
-        } else if p.evaluation == 1 || p.evaluation % 50 == 0 {
+        } else if p.evaluation == 1 || p.evaluation.is_multiple_of(50) {
             let _ = writeln!(err, "{text}");
         }
     }
