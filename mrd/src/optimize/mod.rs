@@ -97,7 +97,8 @@ impl StopReason {
     }
 }
 
-/// The result of a run: the best point seen (scipy returns the last accepted iterate).
+/// The result of a run: the last accepted iterate, as scipy returns it (the line search
+/// only accepts decreases, so it is also the best point unless `dcsrch` gave up on rounding).
 #[derive(Debug, Clone)]
 pub struct Minimum {
     pub x: Vec<f64>,
