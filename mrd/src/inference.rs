@@ -17,8 +17,8 @@ use crate::matrix::Matrix;
 use crate::model::{logexp, Mrd};
 use crate::optimize::{minimize, LbfgsbOptions, Objective};
 use crate::psi::{
-    psi1_row, psi1_row_grads, psi2_block, psi2_point_grads, PointGrad, PointScratch, Psi2Weights,
-    PsiPrep,
+    pairs, psi1_row, psi1_row_grads, psi2_grads, psi2_packed, PointGrad, Psi2GradScratch,
+    Psi2Scratch, Psi2Weights, PsiPrep,
 };
 
 /// Predictive variances are clipped below at this (GPy `_raw_predict`).
@@ -185,8 +185,8 @@ impl Posterior {
         s.check_shape("uncertain input variance", mu.rows(), mu.cols())?;
         let (m, d) = (self.z.rows(), self.output_dim());
         let prep = PsiPrep::new(&self.kernel, &self.z);
-        let mut scratch = PointScratch::new(&prep);
-        let mut block = vec![0.0; prep.layout().len()];
+        let mut scratch = Psi2Scratch::new(1, m, self.input_dim());
+        let mut block = vec![0.0; prep.num_pairs()];
         let mut psi1 = vec![0.0; m];
         let mut psi2_wv = vec![0.0; d];
         let mut mean = Matrix::zeros(mu.rows(), d);
@@ -201,14 +201,13 @@ impl Posterior {
                 });
             }
             psi1_row(&prep, mu_i, s_i, &mut psi1);
-            psi2_block(&prep, mu_i, s_i, &mut scratch, &mut block, None);
+            psi2_packed(&prep, mu_i, s_i, &mut scratch, &mut block);
             self.mean_from(&psi1, mean.row_mut(i));
             // sum_{m,m'} psi2n[m,m'] wv[m,d] wv[m',d] and sum psi2n .* Winv, each off-diagonal
             // pair standing for both of its entries.
             psi2_wv.fill(0.0);
             let mut tr = 0.0;
-            for (a, b, idx) in prep.layout().entries() {
-                let p = block[idx];
+            for ((a, b), &p) in pairs(m).zip(&block) {
                 let winv = &self.woodbury_inv;
                 let (w, wi) = if a == b {
                     (p, winv.get(a, a))
@@ -306,9 +305,11 @@ impl NewPointInference {
         Ok(PointObjective {
             inf: self,
             dl_dpsi1,
-            scratch: PointScratch::new(&self.prep),
-            block: vec![0.0; self.prep.layout().len()],
+            scratch: Psi2Scratch::new(1, m, q),
+            grad_scratch: Psi2GradScratch::new(1, m, q),
+            block: vec![0.0; self.prep.num_pairs()],
             psi1: vec![0.0; m],
+            t1: vec![0.0; m],
             theta: vec![0.0; 2 * q],
         })
     }
@@ -357,10 +358,12 @@ impl NewPointInference {
 struct PointObjective<'a> {
     inf: &'a NewPointInference,
     dl_dpsi1: Vec<f64>,
-    scratch: PointScratch,
+    scratch: Psi2Scratch,
+    grad_scratch: Psi2GradScratch,
     /// psi2n, packed.
     block: Vec<f64>,
     psi1: Vec<f64>,
+    t1: Vec<f64>,
     theta: Vec<f64>,
 }
 
@@ -369,7 +372,7 @@ impl PointObjective<'_> {
     fn value_and_grad(&mut self, mu: &[f64], s: &[f64], dmu: &mut [f64], ds: &mut [f64]) -> f64 {
         let inf = self.inf;
         psi1_row(&inf.prep, mu, s, &mut self.psi1);
-        psi2_block(&inf.prep, mu, s, &mut self.scratch, &mut self.block, None);
+        psi2_packed(&inf.prep, mu, s, &mut self.scratch, &mut self.block);
         let mut out = PointGrad {
             dmu,
             ds,
@@ -381,19 +384,20 @@ impl PointObjective<'_> {
             s,
             &self.psi1,
             &self.dl_dpsi1,
-            &mut self.scratch,
+            &mut self.t1,
             &mut out,
         );
+        let PointGrad { dmu, ds, .. } = out;
         // The psi2 term, sum dL_dpsi2 .* psi2n, comes with its chain rule.
-        let psi2_term = psi2_point_grads(
+        let psi2_term = psi2_grads(
             &inf.prep,
             (mu, s),
             &self.block,
             &inf.weights,
-            &mut self.scratch,
-            &mut out,
+            &mut self.grad_scratch,
+            (&mut *dmu, &mut *ds),
+            None,
         );
-        let PointGrad { dmu, ds, .. } = out;
         let mut value = inf.dl_dpsi0 * inf.variance + psi2_term;
         value += self
             .dl_dpsi1

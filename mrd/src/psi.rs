@@ -2,97 +2,44 @@
 //! chain rule (GPy `rbf_psi_comp.py`: `psicomputations`, `_psi1compDer`, `_psi2compDer`).
 //!
 //! psi1 is formed in log space per row and exponentiated, as GPy does. psi2n, one point's
-//! M x M block, is symmetric, so only its upper triangle is kept, row by row, each row padded
-//! to whole SIMD vectors ([`PackedLayout`]). With `d_q = 1 / (2 S_q + l_q^2)` the exponent
-//! of entry `(a, b)` splits into an n-independent part `kz = -sum_q (z_aq - z_bq)^2 / (4 l_q^2)`
-//! (kept exact), per-point scalars, per-row terms `h[a] + h[b]` and a cross term
-//! `sum_q (-d_q z_aq / 2) z_bq`; one fused kernel forms the exponent lane by lane along a row,
-//! exponentiates it and adds the block into the running psi2 sum.
+//! M x M block, is symmetric, so only its upper triangle is kept, packed row by row into
+//! `P = M (M + 1) / 2` entries (pair `p = (a, b)`, `a <= b`). With `d_q = 1 / (2 S_q + l_q^2)`
+//! the exponent splits into an n-independent part `kz[p] = -sum_q (z_aq - z_bq)^2 / (4 l_q^2)`
+//! (kept exact), per-point scalars and per-row terms `h[a] + h[b]`, and a cross term
+//! `-sum_q d_q z_aq z_bq / 2`: the cross terms of a chunk of points are one GEMM against the
+//! n-independent products `zz_q[p] = z_aq z_bq`, and each entry then costs one `exp`.
 //!
-//! The chain rule needs, per point, the block `T = dL_dpsi2 .* psi2n` only through its
-//! products with the columns of `[1, Z]`: `r = T 1` and `V_q = T z_q`, which is how GPy's
-//! `Lpsi2sum / Lpsi2Z / Lpsi2Z2 / Lpsi2Z2p` contractions read when expanded (`z_q' T z_q =
-//! z_q' V_q`, and Z's `sum_n (1 / l^2 - d_n) T_n Z` is `sum_n cw_n V_n`). One sweep over the
-//! packed block gives both, the row part reduced across lanes and the column part added
-//! lane-wise.
+//! The chain rule needs, per point, the block `T = dL_dpsi2 .* psi2n` only through its row
+//! sums `r` and `zw_q = z_q' T z_q` (a GEMM against `zz` weighted by dL_dpsi2), which is how
+//! GPy's `Lpsi2sum / Lpsi2Z / Lpsi2Z2 / Lpsi2Z2p` contractions read when expanded; Z needs
+//! `sum_n (1 / l^2 - d_n) T_n`, one GEMM over the points.
 //!
 //! Every point's packed block is kept between the forward pass and the chain rule (N x P,
-//! about 8.6 MB for N = 200, M = 100), because dL_dpsi2 is known only after psi2 has been
-//! summed and rebuilding the blocks costs their `exp` again. Work is split into fixed chunks
-//! of points that do not depend on the number of threads, and partial sums are added in chunk
-//! order, so results are bit-identical run to run.
-use std::ops::Range;
-
+//! 8 MB for N = 200, M = 100), because dL_dpsi2 is known only after psi2 has been summed and
+//! rebuilding the blocks costs more than reading them back. Work is split into fixed chunks
+//! of points (or of pairs) that do not depend on the number of threads, and partial sums are
+//! added in chunk order, so results are bit-identical run to run.
+use faer::linalg::matmul::matmul;
+use faer::{Accum, MatMut, MatRef, Par};
 use rayon::prelude::*;
 
 use crate::kern::{Rbf, RbfGradient};
 use crate::matrix::Matrix;
 
-/// Points per parallel chunk. Fixed, so the chunking (and every sum's order) depends on N
-/// only.
+/// Points per chunk of the psi2 passes: a chunk's blocks (16 x P) stay in L2 between its GEMM
+/// and its `exp`. Fixed, so the chunking (and every sum's order) depends on N only.
 const CHUNK_POINTS: usize = 16;
-/// Lanes of the psi2 row kernels; every packed row is a whole number of them.
-const LANES: usize = 8;
-/// Columns of `[1, Z]` contracted per sweep of a block: their row accumulators stay in
-/// registers (3 divides Q + 1 = 9, the HSI2020 model's column count).
-const GROUP: usize = 3;
+/// Pairs per chunk of the Z-gradient GEMM (disjoint outputs, no reduction).
+const CHUNK_PAIRS: usize = 1024;
 
-/// The upper triangle of a symmetric M x M matrix, row by row: row `a` holds `b = a..m` and
-/// then padding up to a multiple of [`LANES`], so the kernels never handle a ragged tail.
-/// Padding entries are finite and carry zero weight wherever they are summed.
-#[derive(Clone, Debug)]
-pub struct PackedLayout {
-    m: usize,
-    /// Offset of each row, and the total length at the end (M + 1).
-    start: Vec<usize>,
+/// Length of a packed upper triangle of an M x M matrix.
+pub fn packed_len(m: usize) -> usize {
+    m * (m + 1) / 2
 }
 
-impl PackedLayout {
-    pub fn new(m: usize) -> Self {
-        let mut start = Vec::with_capacity(m + 1);
-        start.push(0);
-        for a in 0..m {
-            start.push(start[a] + (m - a).next_multiple_of(LANES));
-        }
-        Self { m, start }
-    }
-
-    /// Packed length P (padding included).
-    pub fn len(&self) -> usize {
-        self.start[self.m]
-    }
-
-    /// Whether M is 0.
-    pub fn is_empty(&self) -> bool {
-        self.m == 0
-    }
-
-    /// Length of the per-column arrays the kernels index by `b`: a row's lanes reach
-    /// `b < M + LANES`.
-    fn width(&self) -> usize {
-        self.m + LANES
-    }
-
-    /// Packed range of row `a`.
-    fn row(&self, a: usize) -> Range<usize> {
-        self.start[a]..self.start[a + 1]
-    }
-
-    /// `(a, b, index)` of every real entry, `a <= b`.
-    pub fn entries(&self) -> impl Iterator<Item = (usize, usize, usize)> + '_ {
-        (0..self.m).flat_map(move |a| (a..self.m).map(move |b| (a, b, self.start[a] + b - a)))
-    }
-
-    /// The full symmetric M x M matrix (row-major) of a packed one.
-    pub fn unpack(&self, packed: &[f64]) -> Vec<f64> {
-        let m = self.m;
-        let mut full = vec![0.0; m * m];
-        for (a, b, i) in self.entries() {
-            full[a * m + b] = packed[i];
-            full[b * m + a] = packed[i];
-        }
-        full
-    }
+/// The pairs `(a, b)`, `a <= b`, in packed order.
+pub fn pairs(m: usize) -> impl Iterator<Item = (usize, usize)> {
+    (0..m).flat_map(move |a| (a..m).map(move |b| (a, b)))
 }
 
 /// Quantities of one view's kernel and Z shared by every point.
@@ -104,33 +51,35 @@ pub struct PsiPrep {
     lengthscale: Vec<f64>,
     l2: Vec<f64>,
     inv_l2: Vec<f64>,
-    layout: PackedLayout,
-    /// The columns of `[1, Z]`, each padded with zeros to the layout's width, then zero
-    /// columns up to a multiple of [`GROUP`] (row-major, columns x width).
-    cols: Vec<f64>,
-    /// `-sum_q (z_aq - z_bq)^2 / (4 l_q^2)`, packed (padding 0).
+    /// Z (M x Q) row-major.
+    z: Vec<f64>,
+    /// Z transposed (Q x M), so loops over m are contiguous.
+    zt: Vec<f64>,
+    /// `-sum_q (z_aq - z_bq)^2 / (4 l_q^2)` per pair (P).
     kz: Vec<f64>,
+    /// `zz_q[p] = z_aq z_bq` (Q x P row-major).
+    zz: Vec<f64>,
 }
 
 impl PsiPrep {
     pub fn new(kern: &Rbf, z: &Matrix) -> Self {
         let (m, q) = (z.rows(), z.cols());
-        let layout = PackedLayout::new(m);
-        let width = layout.width();
+        let p_len = packed_len(m);
         let l2: Vec<f64> = kern.lengthscale.iter().map(|l| l * l).collect();
         let inv_l2 = kern.inv_l2();
-        let mut cols = vec![0.0; (q + 1).next_multiple_of(GROUP) * width];
-        cols[..m].fill(1.0);
+        let mut zt = vec![0.0; q * m];
         for i in 0..m {
             for d in 0..q {
-                cols[(d + 1) * width + i] = z.get(i, d);
+                zt[d * m + i] = z.get(i, d);
             }
         }
-        let mut kz = vec![0.0; layout.len()];
-        for (a, b, i) in layout.entries() {
-            for (d, &w) in inv_l2.iter().enumerate() {
+        let mut kz = vec![0.0; p_len];
+        let mut zz = vec![0.0; q * p_len];
+        for (p, (a, b)) in pairs(m).enumerate() {
+            for d in 0..q {
                 let (za, zb) = (z.get(a, d), z.get(b, d));
-                kz[i] -= 0.25 * (za - zb) * (za - zb) * w;
+                kz[p] -= 0.25 * (za - zb) * (za - zb) * inv_l2[d];
+                zz[d * p_len + p] = za * zb;
             }
         }
         Self {
@@ -140,9 +89,10 @@ impl PsiPrep {
             lengthscale: kern.lengthscale.clone(),
             l2,
             inv_l2,
-            layout,
-            cols,
+            z: z.data().to_vec(),
+            zt,
             kz,
+            zz,
         }
     }
 
@@ -154,24 +104,9 @@ impl PsiPrep {
         self.q
     }
 
-    pub fn layout(&self) -> &PackedLayout {
-        &self.layout
-    }
-
-    /// Column `c` of `[1, Z]`, padded (width).
-    fn col(&self, c: usize) -> &[f64] {
-        let w = self.layout.width();
-        &self.cols[c * w..(c + 1) * w]
-    }
-
-    /// `z_q` over the M inducing points.
-    fn zt(&self, d: usize) -> &[f64] {
-        &self.col(d + 1)[..self.m]
-    }
-
-    /// Number of columns in `cols` (a multiple of [`GROUP`]).
-    fn num_cols(&self) -> usize {
-        self.cols.len() / self.layout.width()
+    /// Packed block length P.
+    pub fn num_pairs(&self) -> usize {
+        self.kz.len()
     }
 
     /// `d_q = 1 / (2 S_q + l_q^2)` of one point.
@@ -180,53 +115,64 @@ impl PsiPrep {
     }
 }
 
-/// A symmetric `dL_dpsi2` in the form the psi2 chain rule reads: packed, with the diagonal
-/// halved because the contraction kernel visits each stored entry once from its row and once
-/// from its column, and zero padding.
+/// A symmetric `dL_dpsi2` in the forms the psi2 chain rule reads: packed, and multiplied
+/// into the products `zz` (with weight 2 off the diagonal, so a packed sum is the full one).
 #[derive(Clone, Debug, Default)]
 pub struct Psi2Weights {
+    /// `g2[a, b]`, packed (P).
     g: Vec<f64>,
+    /// `w g2[p] zz_q[p]` (Q x P row-major).
+    gzz: Vec<f64>,
 }
 
 impl Psi2Weights {
     /// From `g2` (M x M row-major, symmetric).
     pub fn new(prep: &PsiPrep, g2: &[f64]) -> Self {
-        let m = prep.m;
-        let mut g = vec![0.0; prep.layout.len()];
-        for (a, b, i) in prep.layout.entries() {
-            g[i] = if a == b { 0.5 } else { 1.0 } * g2[a * m + b];
+        let (m, p_len) = (prep.m, prep.num_pairs());
+        let mut g = vec![0.0; p_len];
+        let mut w = vec![0.0; p_len];
+        for (p, (a, b)) in pairs(m).enumerate() {
+            g[p] = g2[a * m + b];
+            w[p] = if a == b { g[p] } else { 2.0 * g[p] };
         }
-        Self { g }
+        let mut gzz = prep.zz.clone();
+        for row in gzz.chunks_exact_mut(p_len) {
+            for (o, &wv) in row.iter_mut().zip(&w) {
+                *o *= wv;
+            }
+        }
+        Self { g, gzz }
     }
 }
 
-/// The gradient of the parameters shared by all points: kernel and Z (M x Q row-major).
+/// Gradient accumulators for the parameters shared by all points: kernel and Z.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct SharedGrad {
     pub kern: RbfGradient,
+    /// M x Q row-major.
     pub z: Vec<f64>,
 }
 
-/// Accumulators of the shared gradient inside a chunk of points, Z transposed (Q x M) so
-/// that the per-point loops over inducing points write contiguously.
-#[derive(Clone, Debug, Default)]
-pub struct SharedSums {
-    kern: RbfGradient,
-    zt: Vec<f64>,
-}
-
-impl SharedSums {
-    fn zeros(m: usize, q: usize) -> Self {
+impl SharedGrad {
+    pub fn zeros(m: usize, q: usize) -> Self {
         Self {
             kern: RbfGradient::zeros(q),
-            zt: vec![0.0; q * m],
+            z: vec![0.0; m * q],
         }
     }
 
     fn reset(&mut self) {
         self.kern.variance = 0.0;
         self.kern.lengthscale.fill(0.0);
-        self.zt.fill(0.0);
+        self.z.fill(0.0);
+    }
+
+    /// Adds `other` (callers add chunks in a fixed order).
+    pub fn add(&mut self, other: &SharedGrad) {
+        self.kern.add(&other.kern);
+        for (a, b) in self.z.iter_mut().zip(&other.z) {
+            *a += b;
+        }
     }
 }
 
@@ -324,11 +270,11 @@ fn exp_in_place(v: &mut [f64]) {
 }
 
 /// Where one point's gradient goes: its own mu and S rows, and (training only) the shared
-/// kernel and Z accumulators.
+/// kernel accumulator.
 pub struct PointGrad<'a> {
     pub dmu: &'a mut [f64],
     pub ds: &'a mut [f64],
-    pub shared: Option<&'a mut SharedSums>,
+    pub shared: Option<&'a mut SharedGrad>,
 }
 
 simd_dispatch! {
@@ -338,11 +284,13 @@ simd_dispatch! {
 
 #[inline(always)]
 fn psi1_row_impl(prep: &PsiPrep, mu: &[f64], s: &[f64], out: &mut [f64]) {
+    let m = prep.m;
     let log_det: f64 = (0..prep.q).map(|d| (s[d] * prep.inv_l2[d]).ln_1p()).sum();
     out.fill(prep.variance.ln() - 0.5 * log_det);
     for d in 0..prep.q {
         let half_inv_den = 0.5 / (s[d] + prep.l2[d]);
-        for (o, &zv) in out.iter_mut().zip(prep.zt(d)) {
+        let zt = &prep.zt[d * m..(d + 1) * m];
+        for (o, &zv) in out.iter_mut().zip(zt) {
             let diff = mu[d] - zv;
             *o -= diff * diff * half_inv_den;
         }
@@ -351,10 +299,11 @@ fn psi1_row_impl(prep: &PsiPrep, mu: &[f64], s: &[f64], out: &mut [f64]) {
 }
 
 simd_dispatch! {
-    /// Chain rule of `dL_dpsi1[n, :]` through one point's psi1 row (`_psi1compDer`).
+    /// Chain rule of `dL_dpsi1[n, :]` through one point's psi1 row (`_psi1compDer`); `t1` is
+    /// scratch of length M.
     pub fn psi1_row_grads => psi1_row_grads_impl(
-        prep: &PsiPrep, mu: &[f64], s: &[f64], psi1: &[f64], dl_dpsi1: &[f64],
-        scratch: &mut PointScratch, out: &mut PointGrad<'_>,
+        prep: &PsiPrep, mu: &[f64], s: &[f64], psi1: &[f64], dl_dpsi1: &[f64], t1: &mut [f64],
+        out: &mut PointGrad<'_>,
     )
 }
 
@@ -365,18 +314,17 @@ fn psi1_row_grads_impl(
     s: &[f64],
     psi1: &[f64],
     dl_dpsi1: &[f64],
-    scratch: &mut PointScratch,
+    t1: &mut [f64],
     out: &mut PointGrad<'_>,
 ) {
     let m = prep.m;
-    let t1 = &mut scratch.t1;
     for ((t, p), g) in t1.iter_mut().zip(psi1).zip(dl_dpsi1) {
         *t = p * g;
     }
     let s1: f64 = t1.iter().sum();
     for d in 0..prep.q {
         let den = s[d] + prep.l2[d];
-        let zt = prep.zt(d);
+        let zt = &prep.zt[d * m..(d + 1) * m];
         let (mut a1, mut a2) = (0.0, 0.0);
         for (&t, &zv) in t1.iter().zip(zt) {
             let diff = zv - mu[d];
@@ -388,8 +336,8 @@ fn psi1_row_grads_impl(
         if let Some(sh) = out.shared.as_deref_mut() {
             sh.kern.lengthscale[d] +=
                 (a2 / den + s[d] * prep.inv_l2[d] * s1) * prep.lengthscale[d] / den;
-            for ((g, &t), &zv) in sh.zt[d * m..(d + 1) * m].iter_mut().zip(&*t1).zip(zt) {
-                *g -= t * (zv - mu[d]) / den;
+            for (i, (&t, &zv)) in t1.iter().zip(zt).enumerate() {
+                sh.z[i * prep.q + d] -= t * (zv - mu[d]) / den;
             }
         }
     }
@@ -398,162 +346,157 @@ fn psi1_row_grads_impl(
     }
 }
 
-/// One point's scratch for the psi2 kernels.
+/// Scratch of [`psi2_packed`] for up to `rows` points: the GEMM's left factor, the row
+/// terms and the shifts.
 #[derive(Clone, Debug, Default)]
-pub struct PointScratch {
-    /// Row terms `h[b]` of the exponent (width, zero padding).
-    h: Vec<f64>,
-    /// `-d_q / 2` (Q).
+pub struct Psi2Scratch {
     coef: Vec<f64>,
-    /// `-d_q z_aq / 2` of the current row (Q).
-    row_coef: Vec<f64>,
-    /// `T w_c` for the columns `w_c` of `[1, Z]` (columns x width).
-    v: Vec<f64>,
-    /// `psi1 .* dL_dpsi1` (M).
-    t1: Vec<f64>,
+    h: Vec<f64>,
+    shift: Vec<f64>,
 }
 
-impl PointScratch {
-    pub fn new(prep: &PsiPrep) -> Self {
-        let width = prep.layout.width();
+impl Psi2Scratch {
+    pub fn new(rows: usize, m: usize, q: usize) -> Self {
         Self {
-            h: vec![0.0; width],
-            coef: vec![0.0; prep.q],
-            row_coef: vec![0.0; prep.q],
-            v: vec![0.0; prep.cols.len()],
-            t1: vec![0.0; prep.m],
+            coef: vec![0.0; rows * q],
+            h: vec![0.0; rows * m],
+            shift: vec![0.0; rows],
         }
     }
 }
 
-simd_dispatch! {
-    /// One point's packed psi2n block into `block`, and added into `acc` if given (training
-    /// sums the blocks): per row, exponent, `exp` and sum lane by lane.
-    pub fn psi2_block => psi2_block_impl(
-        prep: &PsiPrep, mu: &[f64], s: &[f64], scratch: &mut PointScratch, block: &mut [f64],
-        acc: Option<&mut [f64]>,
-    )
-}
-
-#[inline(always)]
-fn psi2_block_impl(
+/// The packed psi2n blocks of `k` points (`mu`, `s`: k x Q row-major) into `out` (k x P
+/// row-major): the cross terms as one GEMM against `zz`, then the rest of the exponent and
+/// `exp`.
+pub fn psi2_packed(
     prep: &PsiPrep,
     mu: &[f64],
     s: &[f64],
-    scratch: &mut PointScratch,
-    block: &mut [f64],
-    mut acc: Option<&mut [f64]>,
+    scratch: &mut Psi2Scratch,
+    out: &mut [f64],
 ) {
-    let (m, q, width) = (prep.m, prep.q, prep.layout.width());
-    let PointScratch {
-        h, coef, row_coef, ..
-    } = scratch;
-    h.fill(0.0);
-    let mut shift = 2.0 * prep.variance.ln();
-    for d in 0..q {
-        let dd = prep.precision(s, d);
-        coef[d] = -0.5 * dd;
-        shift -= 0.5 * (2.0 * s[d] * prep.inv_l2[d]).ln_1p() + dd * mu[d] * mu[d];
-        for (hv, &zv) in h.iter_mut().zip(prep.zt(d)) {
-            *hv += dd * zv * (mu[d] - 0.25 * zv);
+    let (m, q, p_len) = (prep.m, prep.q, prep.num_pairs());
+    let k = mu.len() / q;
+    let Psi2Scratch { coef, h, shift } = scratch;
+    let log_sf4 = 2.0 * prep.variance.ln();
+    for (i, (mu_i, s_i)) in mu.chunks_exact(q).zip(s.chunks_exact(q)).enumerate() {
+        let h_i = &mut h[i * m..(i + 1) * m];
+        h_i.fill(0.0);
+        shift[i] = log_sf4;
+        for d in 0..q {
+            let dd = prep.precision(s_i, d);
+            coef[i * q + d] = -0.5 * dd;
+            shift[i] -= 0.5 * (2.0 * s_i[d] * prep.inv_l2[d]).ln_1p() + dd * mu_i[d] * mu_i[d];
+            for (hv, &zv) in h_i.iter_mut().zip(&prep.zt[d * m..(d + 1) * m]) {
+                *hv += dd * zv * (mu_i[d] - 0.25 * zv);
+            }
         }
     }
-    for a in 0..m {
-        for d in 0..q {
-            row_coef[d] = coef[d] * prep.cols[(d + 1) * width + a];
-        }
-        let base = shift + h[a];
-        let row = prep.layout.row(a);
-        let lanes = row.clone().step_by(LANES).zip((a..).step_by(LANES));
-        for (i, b) in lanes {
-            let mut x = [0.0; LANES];
-            for (d, &c) in row_coef.iter().enumerate() {
-                let zb = &prep.col(d + 1)[b..b + LANES];
-                for l in 0..LANES {
-                    x[l] = c.mul_add(zb[l], x[l]);
-                }
-            }
-            let (kz, hb) = (&prep.kz[i..i + LANES], &h[b..b + LANES]);
-            for l in 0..LANES {
-                x[l] += kz[l] + hb[l] + base;
-            }
-            exp_lanes::<LANES>(&mut x);
-            block[i..i + LANES].copy_from_slice(&x);
-            if let Some(acc) = acc.as_deref_mut() {
-                for (o, v) in acc[i..i + LANES].iter_mut().zip(x) {
-                    *o += v;
-                }
-            }
-        }
+    matmul(
+        MatMut::from_row_major_slice_mut(out, k, p_len),
+        Accum::Replace,
+        MatRef::from_row_major_slice(&coef[..k * q], k, q),
+        MatRef::from_row_major_slice(&prep.zz, q, p_len),
+        1.0,
+        Par::Seq,
+    );
+    for (i, block) in out.chunks_exact_mut(p_len).enumerate() {
+        psi2_finish(prep, &h[i * m..(i + 1) * m], shift[i], block);
     }
 }
 
 simd_dispatch! {
-    /// `v[c] = T w_c` (columns x width, overwritten) for the columns `w_c` of `[1, Z]`, with
-    /// `T = g .* block` the full symmetric matrix of one point: each stored entry adds into
-    /// its row's sum (accumulated across lanes) and its column's (lane-wise), `g`'s halved
-    /// diagonal counting the diagonal once. [`GROUP`] columns per sweep.
-    pub fn psi2_contract => psi2_contract_impl(prep: &PsiPrep, g: &[f64], block: &[f64], v: &mut [f64])
+    /// `block[p] = exp(block[p] + kz[p] + h[a] + h[b] + shift)` for one point.
+    pub fn psi2_finish => psi2_finish_impl(prep: &PsiPrep, h: &[f64], shift: f64, block: &mut [f64])
 }
 
 #[inline(always)]
-fn psi2_contract_impl(prep: &PsiPrep, g: &[f64], block: &[f64], v: &mut [f64]) {
-    let width = prep.layout.width();
-    v.fill(0.0);
-    for c0 in (0..prep.num_cols()).step_by(GROUP) {
-        let w = &prep.cols[c0 * width..(c0 + GROUP) * width];
-        let out = &mut v[c0 * width..(c0 + GROUP) * width];
-        for a in 0..prep.m {
-            let za: [f64; GROUP] = std::array::from_fn(|j| w[j * width + a]);
-            let mut row_acc = [[0.0; LANES]; GROUP];
-            let row = prep.layout.row(a);
-            for (i, b) in row.clone().step_by(LANES).zip((a..).step_by(LANES)) {
-                let mut t = [0.0; LANES];
-                for l in 0..LANES {
-                    t[l] = g[i + l] * block[i + l];
-                }
-                for j in 0..GROUP {
-                    let wb = &w[j * width + b..j * width + b + LANES];
-                    let ob = &mut out[j * width + b..j * width + b + LANES];
-                    for l in 0..LANES {
-                        row_acc[j][l] = t[l].mul_add(wb[l], row_acc[j][l]);
-                        ob[l] = t[l].mul_add(za[j], ob[l]);
-                    }
-                }
-            }
-            for (j, acc) in row_acc.iter().enumerate() {
-                out[j * width + a] += acc.iter().sum::<f64>();
+fn psi2_finish_impl(prep: &PsiPrep, h: &[f64], shift: f64, block: &mut [f64]) {
+    let m = prep.m;
+    let mut start = 0;
+    for a in 0..m {
+        let span = start..start + m - a;
+        start = span.end;
+        let base = shift + h[a];
+        for ((x, &kz), &hb) in block[span.clone()]
+            .iter_mut()
+            .zip(&prep.kz[span])
+            .zip(&h[a..])
+        {
+            *x += kz + hb + base;
+        }
+    }
+    exp_in_place(block);
+}
+
+/// Contractions of one point's block with `dL_dpsi2` (full symmetric sums).
+struct BlockSums<'a> {
+    /// `sum T`.
+    total: f64,
+    /// `r[a] = sum_b T[a, b]`.
+    r: &'a [f64],
+    /// `z_q' T z_q`.
+    zw: &'a [f64],
+}
+
+simd_dispatch! {
+    /// Row sums `r` (length M, overwritten) of one point's `T = g .* block` (packed).
+    pub fn psi2_row_sums => psi2_row_sums_impl(m: usize, g: &[f64], block: &[f64], r: &mut [f64])
+}
+
+#[inline(always)]
+fn psi2_row_sums_impl(m: usize, g: &[f64], block: &[f64], r: &mut [f64]) {
+    r.fill(0.0);
+    let mut start = 0;
+    for a in 0..m {
+        let (diag, rest) = (start, start + 1..start + m - a);
+        start = rest.end;
+        let mut acc = [0.0; 8];
+        let (gc, bc) = (
+            g[rest.clone()].chunks_exact(8),
+            block[rest.clone()].chunks_exact(8),
+        );
+        let (gt, bt) = (gc.remainder(), bc.remainder());
+        let mut rc = r[a + 1..].chunks_exact_mut(8);
+        for ((gv, bv), rv) in gc.zip(bc).zip(&mut rc) {
+            for l in 0..8 {
+                let t = gv[l] * bv[l];
+                acc[l] += t;
+                rv[l] += t;
             }
         }
+        let mut tail = 0.0;
+        for ((&gv, &bv), rv) in gt.iter().zip(bt).zip(rc.into_remainder()) {
+            let t = gv * bv;
+            tail += t;
+            *rv += t;
+        }
+        r[a] += g[diag] * block[diag] + acc.iter().sum::<f64>() + tail;
     }
 }
 
-/// One point's psi2 chain rule from its packed block into mu, S and (training) the kernel
-/// and Z (`_psi2compDer` for one point); returns `sum T`, the point's share of
-/// `sum dL_dpsi2 .* psi2`. With `t = mu - zbar`: `sum T t = mu sum T - r'z`,
+/// One point's psi2 chain rule into mu, S and (training) the kernel and Z (`_psi2compDer`
+/// for one point). With `t = mu - zbar`: `sum T t = mu sum T - r'z`,
 /// `sum T t^2 = mu^2 sum T - 2 mu r'z + (r'z^2 + z'Tz) / 2`, `sum T dz^2 = 2 (r'z^2 - z'Tz)`.
-pub fn psi2_point_grads(
+/// Z gets only its `r` part here; the `T Z` part is summed over points by [`psi_gradients`].
+fn psi2_point_grads(
     prep: &PsiPrep,
-    (mu, s): (&[f64], &[f64]),
-    block: &[f64],
-    weights: &Psi2Weights,
-    scratch: &mut PointScratch,
+    mu: &[f64],
+    s: &[f64],
+    sums: &BlockSums<'_>,
     out: &mut PointGrad<'_>,
-) -> f64 {
-    let (m, q, width) = (prep.m, prep.q, prep.layout.width());
-    psi2_contract(prep, &weights.g, block, &mut scratch.v);
-    let r = &scratch.v[..m];
-    let total: f64 = r.iter().sum();
+) {
+    let (m, q) = (prep.m, prep.q);
+    let total = sums.total;
     for d in 0..q {
         let dd = prep.precision(s, d);
-        let zt = prep.zt(d);
-        let tz = &scratch.v[(d + 1) * width..(d + 1) * width + m];
-        let (mut rz, mut rz2, mut zw) = (0.0, 0.0, 0.0);
-        for ((&rv, &zv), &tv) in r.iter().zip(zt).zip(tz) {
+        let zt = &prep.zt[d * m..(d + 1) * m];
+        let (mut rz, mut rz2) = (0.0, 0.0);
+        for (&rv, &zv) in sums.r.iter().zip(zt) {
             rz += rv * zv;
             rz2 += rv * zv * zv;
-            zw += zv * tv;
         }
+        let zw = sums.zw[d];
         let st = mu[d] * total - rz;
         let st2 = mu[d] * mu[d] * total - 2.0 * mu[d] * rz + 0.5 * (rz2 + zw);
         out.dmu[d] += -2.0 * dd * st;
@@ -564,27 +507,91 @@ pub fn psi2_point_grads(
             sh.kern.lengthscale[d] += total * 2.0 * s[d] * dd / l
                 + sdz2 * 0.5 * prep.inv_l2[d] / l
                 + 2.0 * l * dd * dd * st2;
-            // r's part, and T Z's with weight 1 / l^2 - d.
-            let (cr, cz, cw) = (2.0 * dd * mu[d], prep.inv_l2[d] + dd, prep.inv_l2[d] - dd);
-            let dz = &mut sh.zt[d * m..(d + 1) * m];
-            for (((g, &rv), &zv), &tv) in dz.iter_mut().zip(r).zip(zt).zip(tz) {
-                *g += rv * (cr - zv * cz) + cw * tv;
+            let (cr, cz) = (2.0 * dd * mu[d], prep.inv_l2[d] + dd);
+            for (i, (&rv, &zv)) in sums.r.iter().zip(zt).enumerate() {
+                sh.z[i * q + d] += rv * (cr - zv * cz);
             }
         }
     }
     if let Some(sh) = out.shared.as_deref_mut() {
         sh.kern.variance += 2.0 * total / prep.variance;
     }
-    total
+}
+
+/// Per-point buffers of the psi2 chain rule for up to `rows` points.
+#[derive(Clone, Debug, Default)]
+pub struct Psi2GradScratch {
+    /// `z_q' T z_q` per point (rows x Q).
+    zw: Vec<f64>,
+    r: Vec<f64>,
+}
+
+impl Psi2GradScratch {
+    pub fn new(rows: usize, m: usize, q: usize) -> Self {
+        Self {
+            zw: vec![0.0; rows * q],
+            r: vec![0.0; m],
+        }
+    }
+}
+
+/// psi2's chain rule for `k` points whose packed blocks are `blocks` (k x P): `zw` for all
+/// of them as one GEMM against `weights.gzz`, then point by point into `dmu`, `ds` (k x Q,
+/// added to) and `shared` (training). Returns `sum_n sum T_n`, the points' share of
+/// `sum dL_dpsi2 .* psi2`.
+pub fn psi2_grads(
+    prep: &PsiPrep,
+    (mu, s): (&[f64], &[f64]),
+    blocks: &[f64],
+    weights: &Psi2Weights,
+    scratch: &mut Psi2GradScratch,
+    (dmu, ds): (&mut [f64], &mut [f64]),
+    mut shared: Option<&mut SharedGrad>,
+) -> f64 {
+    let (q, p_len) = (prep.q, prep.num_pairs());
+    let k = blocks.len() / p_len;
+    let Psi2GradScratch { zw, r } = scratch;
+    let mut sum = 0.0;
+    matmul(
+        MatMut::from_row_major_slice_mut(&mut zw[..k * q], k, q),
+        Accum::Replace,
+        MatRef::from_row_major_slice(blocks, k, p_len),
+        MatRef::from_row_major_slice(&weights.gzz, q, p_len).transpose(),
+        1.0,
+        Par::Seq,
+    );
+    for (i, (block, (dmu_i, ds_i))) in blocks
+        .chunks_exact(p_len)
+        .zip(dmu.chunks_exact_mut(q).zip(ds.chunks_exact_mut(q)))
+        .enumerate()
+    {
+        psi2_row_sums(prep.m, &weights.g, block, r);
+        let sums = BlockSums {
+            total: r.iter().sum(),
+            r,
+            zw: &zw[i * q..(i + 1) * q],
+        };
+        let span = i * q..(i + 1) * q;
+        let mut out = PointGrad {
+            dmu: dmu_i,
+            ds: ds_i,
+            shared: shared.as_deref_mut(),
+        };
+        psi2_point_grads(prep, &mu[span.clone()], &s[span], &sums, &mut out);
+        sum += sums.total;
+    }
+    sum
 }
 
 /// One chunk of points: its scratch and partial sums.
 #[derive(Clone, Debug, Default)]
 struct Chunk {
-    scratch: PointScratch,
-    /// Partial packed psi2 over the chunk's points.
+    scratch: Psi2Scratch,
+    grad_scratch: Psi2GradScratch,
+    /// Partial packed psi2 over the chunk's points (P).
     psi2: Vec<f64>,
-    shared: SharedSums,
+    shared: SharedGrad,
+    t1: Vec<f64>,
 }
 
 /// Reusable buffers for the psi passes of one view, and the forward pass's blocks that the
@@ -594,25 +601,32 @@ pub struct PsiWorkspace {
     chunks: Vec<Chunk>,
     /// Every point's packed psi2n block (N x P).
     blocks: Vec<f64>,
+    /// `1 / l_q^2 - d_nq` (N x Q), the Z-gradient GEMM's right factor.
+    cw: Vec<f64>,
+    /// `sum_n cw_nq psi2n[p]` (P x Q row-major).
+    cw_sums: Vec<f64>,
 }
 
 impl PsiWorkspace {
-    /// Sizes the buffers for `n` points and `prep`'s shapes.
-    fn ensure(&mut self, n: usize, prep: &PsiPrep) {
-        let p_len = prep.layout.len();
+    /// Sizes the buffers for `n` points, `m` inducing points and `q` latent dims.
+    fn ensure(&mut self, n: usize, m: usize, q: usize) {
+        let p_len = packed_len(m);
         let count = n.div_ceil(CHUNK_POINTS);
-        let fits = self.chunks.len() == count
-            && self.blocks.len() == n * p_len
-            && self.chunks[0].shared.zt.len() == prep.m * prep.q;
+        let fits =
+            self.chunks.len() == count && self.blocks.len() == n * p_len && self.cw.len() == n * q;
         if !fits {
             self.chunks = (0..count)
                 .map(|_| Chunk {
-                    scratch: PointScratch::new(prep),
+                    scratch: Psi2Scratch::new(CHUNK_POINTS, m, q),
+                    grad_scratch: Psi2GradScratch::new(CHUNK_POINTS, m, q),
                     psi2: vec![0.0; p_len],
-                    shared: SharedSums::zeros(prep.m, prep.q),
+                    shared: SharedGrad::zeros(m, q),
+                    t1: vec![0.0; m],
                 })
                 .collect();
             self.blocks = vec![0.0; n * p_len];
+            self.cw = vec![0.0; n * q];
+            self.cw_sums = vec![0.0; p_len * q];
         }
     }
 }
@@ -626,41 +640,55 @@ pub fn psi_statistics(
     ws: &mut PsiWorkspace,
     psi1: &mut [f64],
 ) -> Vec<f64> {
-    let (n, m) = (mu.rows(), prep.m);
-    let p_len = prep.layout.len();
-    ws.ensure(n, prep);
+    let (n, m, q) = (mu.rows(), prep.m, prep.q);
+    let p_len = prep.num_pairs();
+    ws.ensure(n, m, q);
     ws.chunks
         .par_iter_mut()
         .zip(ws.blocks.par_chunks_mut(CHUNK_POINTS * p_len))
         .zip(psi1.par_chunks_mut(CHUNK_POINTS * m))
         .enumerate()
         .for_each(|(c, ((chunk, blocks), psi1_rows))| {
-            chunk.psi2.fill(0.0);
-            for (j, (block, out)) in blocks
-                .chunks_exact_mut(p_len)
-                .zip(psi1_rows.chunks_exact_mut(m))
-                .enumerate()
+            let rows = c * CHUNK_POINTS..c * CHUNK_POINTS + psi1_rows.len() / m;
+            let (mu_c, s_c) = (
+                &mu.data()[rows.start * q..rows.end * q],
+                &s.data()[rows.start * q..rows.end * q],
+            );
+            for ((out, mu_i), s_i) in psi1_rows
+                .chunks_exact_mut(m)
+                .zip(mu_c.chunks_exact(q))
+                .zip(s_c.chunks_exact(q))
             {
-                let i = c * CHUNK_POINTS + j;
-                let (mu_i, s_i) = (mu.row(i), s.row(i));
                 psi1_row(prep, mu_i, s_i, out);
-                psi2_block(
-                    prep,
-                    mu_i,
-                    s_i,
-                    &mut chunk.scratch,
-                    block,
-                    Some(&mut chunk.psi2),
-                );
+            }
+            psi2_packed(prep, mu_c, s_c, &mut chunk.scratch, blocks);
+            chunk.psi2.fill(0.0);
+            for block in blocks.chunks_exact(p_len) {
+                add_into(&mut chunk.psi2, block);
             }
         });
     let mut psi2 = vec![0.0; p_len];
     for chunk in &ws.chunks {
-        for (a, &b) in psi2.iter_mut().zip(&chunk.psi2) {
-            *a += b;
-        }
+        add_into(&mut psi2, &chunk.psi2);
     }
-    prep.layout.unpack(&psi2)
+    unpack_symmetric(&psi2, m)
+}
+
+/// `acc += x`.
+fn add_into(acc: &mut [f64], x: &[f64]) {
+    for (a, &b) in acc.iter_mut().zip(x) {
+        *a += b;
+    }
+}
+
+/// The full symmetric M x M matrix (row-major) of a packed upper triangle.
+pub fn unpack_symmetric(packed: &[f64], m: usize) -> Vec<f64> {
+    let mut full = vec![0.0; m * m];
+    for ((a, b), &v) in pairs(m).zip(packed) {
+        full[a * m + b] = v;
+        full[b * m + a] = v;
+    }
+    full
 }
 
 /// psi1 and the bound's partial derivatives that the psi chain rule consumes.
@@ -678,6 +706,9 @@ pub struct PsiPartials<'a> {
 /// the same for every point) into mu and S (written to `dmu`, `ds`, N x Q, overwritten) and
 /// the kernel and Z (returned). `ws` must hold [`psi_statistics`] of the same `prep`, `mu`
 /// and `s`. The psi0 part (`d sf2 += sum_n dL_dpsi0[n]`) is the caller's.
+///
+/// Z's `T Z` part, `sum_n (1 / l^2 - d_n) T_n z`, is `g2 .* (sum_n cw_n psi2n)` times Z:
+/// the n-sum is one GEMM over all points.
 pub fn psi_gradients(
     prep: &PsiPrep,
     (mu, s): (&Matrix, &Matrix),
@@ -692,29 +723,34 @@ pub fn psi_gradients(
         dl_dpsi2,
     } = *partials;
     let (n, m, q) = (mu.rows(), prep.m, prep.q);
-    let p_len = prep.layout.len();
-    ws.ensure(n, prep);
+    let p_len = prep.num_pairs();
+    ws.ensure(n, m, q);
     let weights = Psi2Weights::new(prep, dl_dpsi2);
     ws.chunks
         .par_iter_mut()
         .zip(ws.blocks.par_chunks(CHUNK_POINTS * p_len))
         .zip(dmu.par_chunks_mut(CHUNK_POINTS * q))
         .zip(ds.par_chunks_mut(CHUNK_POINTS * q))
+        .zip(ws.cw.par_chunks_mut(CHUNK_POINTS * q))
         .enumerate()
-        .for_each(|(c, (((chunk, blocks), dmu_rows), ds_rows))| {
+        .for_each(|(c, ((((chunk, blocks), dmu_rows), ds_rows), cw_rows))| {
             let Chunk {
-                scratch, shared, ..
+                grad_scratch,
+                shared,
+                t1,
+                ..
             } = chunk;
             shared.reset();
             dmu_rows.fill(0.0);
             ds_rows.fill(0.0);
-            for (j, ((dmu_i, ds_i), block)) in dmu_rows
+            let rows = c * CHUNK_POINTS..c * CHUNK_POINTS + dmu_rows.len() / q;
+            for (j, ((dmu_i, ds_i), cw_i)) in dmu_rows
                 .chunks_exact_mut(q)
                 .zip(ds_rows.chunks_exact_mut(q))
-                .zip(blocks.chunks_exact(p_len))
+                .zip(cw_rows.chunks_exact_mut(q))
                 .enumerate()
             {
-                let i = c * CHUNK_POINTS + j;
+                let i = rows.start + j;
                 let (mu_i, s_i) = (mu.row(i), s.row(i));
                 let span = i * m..(i + 1) * m;
                 let mut out = PointGrad {
@@ -728,21 +764,52 @@ pub fn psi_gradients(
                     s_i,
                     &psi1[span.clone()],
                     &dl_dpsi1[span],
-                    scratch,
+                    t1,
                     &mut out,
                 );
-                psi2_point_grads(prep, (mu_i, s_i), block, &weights, scratch, &mut out);
+                for (d, cw) in cw_i.iter_mut().enumerate() {
+                    *cw = prep.inv_l2[d] - prep.precision(s_i, d);
+                }
             }
+            let span = rows.start * q..rows.end * q;
+            psi2_grads(
+                prep,
+                (&mu.data()[span.clone()], &s.data()[span]),
+                blocks,
+                &weights,
+                grad_scratch,
+                (dmu_rows, ds_rows),
+                Some(shared),
+            );
         });
-    let mut total = SharedGrad {
-        kern: RbfGradient::zeros(q),
-        z: vec![0.0; m * q],
-    };
+    // sum_n cw_n psi2n, pair-chunk by pair-chunk (disjoint outputs).
+    let blocks = MatRef::from_row_major_slice(&ws.blocks, n, p_len);
+    let cw = MatRef::from_row_major_slice(&ws.cw, n, q);
+    ws.cw_sums
+        .par_chunks_mut(CHUNK_PAIRS * q)
+        .enumerate()
+        .for_each(|(c, out)| {
+            let rows = out.len() / q;
+            matmul(
+                MatMut::from_row_major_slice_mut(out, rows, q),
+                Accum::Replace,
+                blocks.subcols(c * CHUNK_PAIRS, rows).transpose(),
+                cw,
+                1.0,
+                Par::Seq,
+            );
+        });
+    let mut total = SharedGrad::zeros(m, q);
     for chunk in &ws.chunks {
-        total.kern.add(&chunk.shared.kern);
-        for (i, row) in total.z.chunks_exact_mut(q).enumerate() {
-            for (d, g) in row.iter_mut().enumerate() {
-                *g += chunk.shared.zt[d * m + i];
+        total.add(&chunk.shared);
+    }
+    // dL/dz_a += sum_b g2[a, b] (sum_n cw_n psi2n)[a, b] z_b (both entries of each pair).
+    for ((a, b), (&g, sums)) in pairs(m).zip(weights.g.iter().zip(ws.cw_sums.chunks_exact(q))) {
+        for (d, &sum) in sums.iter().enumerate() {
+            let v = g * sum;
+            total.z[a * q + d] += v * prep.z[b * q + d];
+            if a != b {
+                total.z[b * q + d] += v * prep.z[a * q + d];
             }
         }
     }
