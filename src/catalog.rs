@@ -35,10 +35,16 @@ pub struct ParamError {
 
 impl OperatorKind {
     pub fn input(&self, port: &str) -> Option<MsgType> {
-        self.inputs.iter().find(|(n, _)| *n == port).map(|(_, t)| *t)
+        self.inputs
+            .iter()
+            .find(|(n, _)| *n == port)
+            .map(|(_, t)| *t)
     }
     pub fn output(&self, port: &str) -> Option<MsgType> {
-        self.outputs.iter().find(|(n, _)| *n == port).map(|(_, t)| *t)
+        self.outputs
+            .iter()
+            .find(|(n, _)| *n == port)
+            .map(|(_, t)| *t)
     }
     pub fn check_params(&self, params: &serde_yaml::Value) -> Result<(), ParamError> {
         (self.check_params)(params)
@@ -118,7 +124,10 @@ impl Default for BaxterBridgeParams {
 impl Params for BaxterBridgeParams {
     fn check(&self) -> Result<(), (String, String)> {
         if self.backend == Backend::Serial {
-            return Err(("backend".into(), "Baxter has no serial backend: use sim or ros1".into()));
+            return Err((
+                "backend".into(),
+                "Baxter has no serial backend: use sim or ros1".into(),
+            ));
         }
         positive("rate_hz", self.rate_hz)?;
         if !(self.noise_std >= 0.0 && self.noise_std.is_finite()) {
@@ -155,7 +164,10 @@ impl Default for WhillBridgeParams {
 impl Params for WhillBridgeParams {
     fn check(&self) -> Result<(), (String, String)> {
         if self.backend == Backend::Ros1 {
-            return Err(("backend".into(), "the WHILL has no ros1 backend: use sim or serial".into()));
+            return Err((
+                "backend".into(),
+                "the WHILL has no ros1 backend: use sim or serial".into(),
+            ));
         }
         positive("rate_hz", self.rate_hz)?;
         positive("max_speed_mps", self.max_speed_mps)?;
@@ -190,8 +202,15 @@ pub struct LatentSamplerParams {
     pub model: PathBuf,
     /// Length of the played trajectory (s).
     pub duration_s: f64,
-    /// Command rate.
+    /// Command rate (≥ 10 Hz keeps Baxter's 0.2 s command timeout from firing).
     pub rate_hz: f64,
+    /// Latent dims that follow the training trajectory; the others stay at their training
+    /// mean. Default: the dims shared by both views, as the authors play it.
+    pub dims: Option<Vec<usize>>,
+    /// Moving-average window (training rows) that smooths the trajectory.
+    pub smoothing: usize,
+    /// Time spent moving to the trajectory's first pose before playing it (s).
+    pub home_s: f64,
 }
 impl Default for LatentSamplerParams {
     fn default() -> Self {
@@ -199,13 +218,23 @@ impl Default for LatentSamplerParams {
             model: PathBuf::from("models/demo.mrd"),
             duration_s: 40.0,
             rate_hz: 10.0,
+            dims: None,
+            smoothing: 5,
+            home_s: 4.0,
         }
     }
 }
 impl Params for LatentSamplerParams {
     fn check(&self) -> Result<(), (String, String)> {
         positive("duration_s", self.duration_s)?;
-        positive("rate_hz", self.rate_hz)
+        positive("rate_hz", self.rate_hz)?;
+        if !(self.home_s >= 0.0 && self.home_s.is_finite()) {
+            return Err(("home_s".into(), "must be ≥ 0".into()));
+        }
+        if self.smoothing == 0 {
+            return Err(("smoothing".into(), "must be ≥ 1".into()));
+        }
+        Ok(())
     }
 }
 

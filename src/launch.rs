@@ -40,7 +40,11 @@ pub enum LaunchError {
         tail: String,
     },
     #[error("node `{node}` did not become live within {secs} s; its last output:\n{tail}")]
-    NotLive { node: String, secs: u64, tail: String },
+    NotLive {
+        node: String,
+        secs: u64,
+        tail: String,
+    },
     #[error(transparent)]
     Session(#[from] SessionError),
     #[error("{0}")]
@@ -159,9 +163,16 @@ impl Launched {
         let g = &graph.graph;
         let session = session::open(g, Role::Launcher, &[])?;
         let (graph_path, temp) = if graph.path.is_file() {
-            (std::fs::canonicalize(&graph.path).unwrap_or(graph.path.clone()), None)
+            (
+                std::fs::canonicalize(&graph.path).unwrap_or(graph.path.clone()),
+                None,
+            )
         } else {
-            let p = std::env::temp_dir().join(format!("dressflow-{}-{}.yaml", g.graph, std::process::id()));
+            let p = std::env::temp_dir().join(format!(
+                "dressflow-{}-{}.yaml",
+                g.graph,
+                std::process::id()
+            ));
             std::fs::write(&p, &graph.text).map_err(|source| LaunchError::GraphFile {
                 path: p.clone(),
                 source,
@@ -278,7 +289,12 @@ impl Launched {
         let want = self.nodes.len();
         let start = Instant::now();
         loop {
-            let statuses = query_status(&self.session, &self.graph.graph.graph, Duration::from_millis(500)).await;
+            let statuses = query_status(
+                &self.session,
+                &self.graph.graph.graph,
+                Duration::from_millis(500),
+            )
+            .await;
             let short: Vec<&str> = self
                 .nodes
                 .iter()
@@ -399,7 +415,12 @@ impl Launched {
     }
 }
 
-fn spawn(spec: &NodeSpec, program: &Path, args: &[String], echo: bool) -> Result<NodeProcess, LaunchError> {
+fn spawn(
+    spec: &NodeSpec,
+    program: &Path,
+    args: &[String],
+    echo: bool,
+) -> Result<NodeProcess, LaunchError> {
     let mut child = Command::new(program)
         .args(args)
         .stdin(Stdio::null())
@@ -443,7 +464,11 @@ fn spawn(spec: &NodeSpec, program: &Path, args: &[String], echo: bool) -> Result
 }
 
 /// Asks every live node of `graph` for its status.
-pub async fn query_status(session: &zenoh::Session, graph: &str, timeout: Duration) -> Vec<NodeStatus> {
+pub async fn query_status(
+    session: &zenoh::Session,
+    graph: &str,
+    timeout: Duration,
+) -> Vec<NodeStatus> {
     let selector = format!("dressflow/{graph}/*/_status/*");
     let Ok(replies) = session.get(selector).timeout(timeout).await else {
         return vec![];

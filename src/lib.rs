@@ -6,8 +6,10 @@
 //! as `mrd`); each operator is its own crate under `operators/`.
 pub mod catalog;
 pub mod cli;
+pub mod dataset;
 pub mod graph;
 pub mod launch;
+pub mod model;
 pub mod msg;
 pub mod record;
 pub mod replay;

@@ -145,7 +145,9 @@ pub enum SafetyState {
 }
 
 /// Why the safety gate intervened.
-#[derive(Serialize, Deserialize, JsonSchema, Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
+#[derive(
+    Serialize, Deserialize, JsonSchema, Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum SafetyReason {
     StaleJointState,
@@ -211,7 +213,9 @@ pub struct Barrier {
 }
 
 /// A message type, as named in dataflow.yaml and in MCAP schemas.
-#[derive(Serialize, Deserialize, JsonSchema, Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+#[derive(
+    Serialize, Deserialize, JsonSchema, Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord,
+)]
 pub enum MsgType {
     JointState,
     JointCommand,

@@ -90,14 +90,26 @@ pub struct ReplayReport {
 }
 
 enum Incoming {
-    Ack { node: String, epoch: u64, sent: BTreeMap<String, u64> },
-    Produced { key: String, sample: Sample, bytes: Vec<u8> },
+    Ack {
+        node: String,
+        epoch: u64,
+        sent: BTreeMap<String, u64>,
+    },
+    Produced {
+        key: String,
+        sample: Sample,
+        bytes: Vec<u8>,
+    },
 }
 
 /// The graph to run: the given file or the recording's, on a private loopback port so a
 /// replay never talks to a live graph.
 /// Also returns the original text, which is what the output recording stores.
-fn replay_graph(opts: &ReplayOptions, reader: &RecordingReader, dir: &Path) -> Result<(LoadedGraph, String), ReplayError> {
+fn replay_graph(
+    opts: &ReplayOptions,
+    reader: &RecordingReader,
+    dir: &Path,
+) -> Result<(LoadedGraph, String), ReplayError> {
     let text = match &opts.graph {
         Some(p) => std::fs::read_to_string(p).map_err(|e| ReplayError::Graph {
             path: p.clone(),
@@ -110,11 +122,17 @@ fn replay_graph(opts: &ReplayOptions, reader: &RecordingReader, dir: &Path) -> R
         path: origin.clone(),
         problem: e.to_string(),
     })?;
-    let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
+    let port = std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port();
     graph.zenoh.listen = vec![format!("tcp/127.0.0.1:{port}")];
     graph.zenoh.connect.clear();
     graph.zenoh.multicast_scouting = false;
-    let path = dir.join(format!("replay-{}-{}.yaml", graph.graph, std::process::id()));
+    let path = dir.join(format!(
+        "replay-{}-{}.yaml",
+        graph.graph,
+        std::process::id()
+    ));
     let yaml = serde_yaml::to_string(&graph).map_err(|e| ReplayError::Graph {
         path: origin,
         problem: e.to_string(),
@@ -151,16 +169,28 @@ pub async fn replay(opts: ReplayOptions) -> Result<ReplayReport, ReplayError> {
         .filter(|n| replaced.contains(&n.id) || n.kind().records_all)
         .map(|n| n.id.clone())
         .collect();
-    let running: Vec<String> = g.nodes.iter().map(|n| n.id.clone()).filter(|n| !idle.contains(n)).collect();
+    let running: Vec<String> = g
+        .nodes
+        .iter()
+        .map(|n| n.id.clone())
+        .filter(|n| !idle.contains(n))
+        .collect();
 
     // What to play: every recorded sample of a replaced node, in stamp order.
     let prefix = g.prefix();
-    let recorded_prefix = reader.graph().map(|m| format!("dressflow/{}", m.name)).unwrap_or(prefix.clone());
+    let recorded_prefix = reader
+        .graph()
+        .map(|m| format!("dressflow/{}", m.name))
+        .unwrap_or(prefix.clone());
     let plays: Vec<(String, RecordedMessage)> = reader
         .messages_by_time()?
         .into_iter()
         .filter_map(|m| {
-            let rel = m.channel.key.strip_prefix(&recorded_prefix)?.strip_prefix('/')?;
+            let rel = m
+                .channel
+                .key
+                .strip_prefix(&recorded_prefix)?
+                .strip_prefix('/')?;
             let node = rel.split('/').next()?;
             let key = format!("{prefix}/{rel}");
             replaced.iter().any(|r| r == node).then_some((key, m))
@@ -183,7 +213,16 @@ pub async fn replay(opts: ReplayOptions) -> Result<ReplayReport, ReplayError> {
     };
     let session_graph = loaded.clone();
     let mut launched = Launched::start(session_graph, &launch_opts).await?;
-    let result = drive(&opts, &g, &mut launched, &running, &plays, &barrier_keys, &original_yaml).await;
+    let result = drive(
+        &opts,
+        &g,
+        &mut launched,
+        &running,
+        &plays,
+        &barrier_keys,
+        &original_yaml,
+    )
+    .await;
     launched.shutdown().await;
     drop(graph_file);
     result
@@ -273,7 +312,11 @@ async fn drive(
         _ => (0, 0),
     };
     let base = first / epoch_ns * epoch_ns;
-    let epochs = if plays.is_empty() { 0 } else { (last - base) / epoch_ns + 1 };
+    let epochs = if plays.is_empty() {
+        0
+    } else {
+        (last - base) / epoch_ns + 1
+    };
 
     let mut col = Collector {
         acks: HashMap::new(),
@@ -314,7 +357,10 @@ async fn drive(
                 instance: 0,
                 generation: 0,
             },
-            body: Body::Barrier(Barrier { epoch, until_ns: until }),
+            body: Body::Barrier(Barrier {
+                epoch,
+                until_ns: until,
+            }),
         }
         .encode();
         for key in barrier_keys.iter().chain(std::iter::once(&clock_key)) {
@@ -344,7 +390,11 @@ async fn drive(
     }
     let sent: u64 = running
         .iter()
-        .filter_map(|n| col.acks.get(n).and_then(|a| a.get(&(epochs.saturating_sub(1)))))
+        .filter_map(|n| {
+            col.acks
+                .get(n)
+                .and_then(|a| a.get(&(epochs.saturating_sub(1))))
+        })
         .map(|s| s.values().sum::<u64>())
         .sum();
     let stats = writer.finish()?;
@@ -416,11 +466,14 @@ impl Collector {
     /// acknowledgements count has arrived.
     fn complete(&self, k: u64, running: &[String], g: &Graph) -> bool {
         running.iter().all(|n| {
-            self.acks.get(n).and_then(|a| a.get(&k)).is_some_and(|sent| {
-                sent.iter().all(|(port, &count)| {
-                    self.received.get(&g.key(n, port)).copied().unwrap_or(0) >= count
+            self.acks
+                .get(n)
+                .and_then(|a| a.get(&k))
+                .is_some_and(|sent| {
+                    sent.iter().all(|(port, &count)| {
+                        self.received.get(&g.key(n, port)).copied().unwrap_or(0) >= count
+                    })
                 })
-            })
         })
     }
 
@@ -475,11 +528,23 @@ impl Collector {
             }
         }
         self.produced += batch.len() as u64;
-        let (lo, hi) = (base + from * epoch_ns, base.saturating_add(to.saturating_mul(epoch_ns)));
+        let (lo, hi) = (
+            base + from * epoch_ns,
+            base.saturating_add(to.saturating_mul(epoch_ns)),
+        );
         let start = plays.partition_point(|(_, m)| m.log_time_ns < lo);
-        for (key, m) in plays[start..].iter().take_while(|(_, m)| m.log_time_ns < hi) {
+        for (key, m) in plays[start..]
+            .iter()
+            .take_while(|(_, m)| m.log_time_ns < hi)
+        {
             let s = m.sample()?;
-            batch.push((s.header.stamp_ns, key.clone(), s.header.seq, m.data.clone(), s));
+            batch.push((
+                s.header.stamp_ns,
+                key.clone(),
+                s.header.seq,
+                m.data.clone(),
+                s,
+            ));
         }
         batch.sort_by(|a, b| (a.0, &a.1, a.2).cmp(&(b.0, &b.1, b.2)));
         for (stamp, key, _, bytes, sample) in &batch {

@@ -62,10 +62,7 @@ pub fn median_filter(rows: &[Vec<f64>], window: usize) -> Vec<Vec<f64>> {
 pub fn cubic_resample(t: &[f64], y: &[f64], at: &[f64]) -> Vec<f64> {
     let n = t.len();
     if n < 3 {
-        return at
-            .iter()
-            .map(|&x| linear(t, y, x))
-            .collect();
+        return at.iter().map(|&x| linear(t, y, x)).collect();
     }
     // Second derivatives by the tridiagonal system of a natural spline (Thomas algorithm).
     let mut m = vec![0.0; n];
@@ -94,7 +91,9 @@ pub fn cubic_resample(t: &[f64], y: &[f64], at: &[f64]) -> Vec<f64> {
             let h = t[k + 1] - t[k];
             let a = (t[k + 1] - x) / h;
             let b = (x - t[k]) / h;
-            a * y[k] + b * y[k + 1] + ((a * a * a - a) * m[k] + (b * b * b - b) * m[k + 1]) * h * h / 6.0
+            a * y[k]
+                + b * y[k + 1]
+                + ((a * a * a - a) * m[k] + (b * b * b - b) * m[k + 1]) * h * h / 6.0
         })
         .collect()
 }
@@ -119,7 +118,10 @@ mod tests {
     fn median_removes_a_spike_causally() {
         let rows: Vec<Vec<f64>> = [1.0, 1.0, 9.0, 1.0, 1.0].iter().map(|&x| vec![x]).collect();
         let out = median_filter(&rows, 3);
-        assert_eq!(out.iter().map(|r| r[0]).collect::<Vec<_>>(), vec![1.0, 1.0, 1.0, 1.0, 1.0]);
+        assert_eq!(
+            out.iter().map(|r| r[0]).collect::<Vec<_>>(),
+            vec![1.0, 1.0, 1.0, 1.0, 1.0]
+        );
     }
 
     #[test]

@@ -46,19 +46,37 @@ pub fn pose(s: &Subject, u: f64) -> ([f64; 14], f64) {
         (0.15, [0.20 + w, -0.70, -0.30, 2.10, -0.60, 0.90, 0.20]),
         (0.40, [0.35 + w, -0.35 - h, -0.20, 1.30, -0.40, 0.70, 0.25]),
         (0.55, [0.25 + w, -0.95 - h, -0.10, 1.10, -0.30, 0.50, 0.25]),
-        (0.80, [0.15 + w, -0.25 - h * 0.5, -0.25, 1.60, -0.45, 0.80, 0.20]),
+        (
+            0.80,
+            [0.15 + w, -0.25 - h * 0.5, -0.25, 1.60, -0.45, 0.80, 0.20],
+        ),
         (1.00, [0.10 + w, 0.15, -0.35, 2.00, -0.55, 1.00, 0.20]),
     ];
-    let k = keys.iter().rposition(|(t, _)| *t <= u).unwrap_or(0).min(keys.len() - 2);
+    // Down the torso the arms pull while the chair rolls: their progress there is the
+    // integral of the joystick pulses, so arms and chair move together.
+    let v = if u >= TORSO_START {
+        TORSO_START + (1.0 - TORSO_START) * pulse_progress(u)
+    } else {
+        u
+    };
+    let k = keys
+        .iter()
+        .rposition(|(t, _)| *t <= v)
+        .unwrap_or(0)
+        .min(keys.len() - 2);
     let (t0, a) = keys[k];
     let (t1, b) = keys[k + 1];
-    let x = ((u - t0) / (t1 - t0)).clamp(0.0, 1.0);
+    let x = ((v - t0) / (t1 - t0)).clamp(0.0, 1.0);
     let e = x * x * (3.0 - 2.0 * x); // smoothstep: zero velocity at the key poses
     let mut q = [0.0; 14];
     for j in 0..ARM_JOINTS {
         let left = a[j] + (b[j] - a[j]) * e;
         // The right arm mirrors the left: s0, e0, w0, w2 change sign.
-        let right = if matches!(j, 0 | 2 | 4 | 6) { -left } else { left };
+        let right = if matches!(j, 0 | 2 | 4 | 6) {
+            -left
+        } else {
+            left
+        };
         let (lo, hi) = JOINT_LIMITS[j];
         q[j] = left.clamp(lo, hi);
         q[j + ARM_JOINTS] = right.clamp(lo, hi);
@@ -66,20 +84,39 @@ pub fn pose(s: &Subject, u: f64) -> ([f64; 14], f64) {
     (q, tilt(s, u))
 }
 
+/// Where the torso phase starts (normalised time).
+const TORSO_START: f64 = 0.55;
+/// Centre and half-width of each joystick pulse (normalised time).
+const PULSES: [(f64, f64); 3] = [(0.62, 0.05), (0.75, 0.05), (0.88, 0.06)];
+
+/// A raised-cosine bump of height 1.
+fn bump(u: f64, c: f64, half: f64) -> f64 {
+    let d = (u - c) / half;
+    if d.abs() < 1.0 {
+        0.5 * (1.0 + (std::f64::consts::PI * d).cos())
+    } else {
+        0.0
+    }
+}
+
 /// Joystick pulses in the torso phase; a subject further away needs larger pulses.
 fn tilt(s: &Subject, u: f64) -> f64 {
     let gain = 8.0 * s.start_distance_m;
-    [(0.60, 0.05), (0.72, 0.05), (0.84, 0.06)]
+    PULSES
         .iter()
-        .map(|&(c, half)| {
-            let d = (u - c) / half;
-            if d.abs() < 1.0 {
-                gain * 0.5 * (1.0 + (std::f64::consts::PI * d).cos())
-            } else {
-                0.0
-            }
-        })
+        .map(|&(c, half)| gain * bump(u, c, half))
         .sum()
+}
+
+/// Fraction of the pulses' total integral given by time `u` (0 before, 1 after them all).
+fn pulse_progress(u: f64) -> f64 {
+    // The integral of a raised cosine of half-width h is h (its mean over [c-h, c+h] is 1/2).
+    let part = |&(c, h): &(f64, f64)| {
+        let d = ((u - c) / h).clamp(-1.0, 1.0);
+        h * (d + 1.0 + (std::f64::consts::PI * d).sin() / std::f64::consts::PI)
+    };
+    let total: f64 = PULSES.iter().map(|&(_, h)| 2.0 * h).sum();
+    PULSES.iter().map(part).sum::<f64>() / total
 }
 
 /// Options of one synthetic demonstration.
@@ -123,7 +160,13 @@ pub fn write_demo(path: &Path, o: &DemoOptions, graph_yaml: &str) -> Result<Subj
             flush_after_ns: u64::MAX,
         },
     )?;
-    w.add_note(0, &format!("synthetic demonstration (dressflow synth-demo, seed {}): {subject:?}", o.seed))?;
+    w.add_note(
+        0,
+        &format!(
+            "synthetic demonstration (dressflow synth-demo, seed {}): {subject:?}",
+            o.seed
+        ),
+    )?;
     let n = (o.duration_s * o.rate_hz).round() as u64;
     let period_ns = (1e9 / o.rate_hz) as u64;
     // Stamps start at a fixed epoch so the same seed writes the same bytes.
@@ -137,7 +180,17 @@ pub fn write_demo(path: &Path, o: &DemoOptions, graph_yaml: &str) -> Result<Subj
             *x += o.noise_std * rng.normal();
         }
         let key = format!("dressflow/{}/baxter-bridge/joint_state", o.graph);
-        write(&mut w, &key, "baxter-bridge", i, stamp, Body::JointState(JointState { positions: q, velocities: None }))?;
+        write(
+            &mut w,
+            &key,
+            "baxter-bridge",
+            i,
+            stamp,
+            Body::JointState(JointState {
+                positions: q,
+                velocities: None,
+            }),
+        )?;
         // The chair follows the joystick (1 m/s at full tilt, 0.5 m/s² limit).
         let dt = period_ns as f64 * 1e-9;
         let target = tilt / 100.0;
@@ -149,19 +202,36 @@ pub fn write_demo(path: &Path, o: &DemoOptions, graph_yaml: &str) -> Result<Subj
                 speed_mps: speed,
                 travelled_m: travelled,
                 distance_to_robot_m: Some(subject.start_distance_m - travelled),
-                applied: WheelchairCommand { forward, sideways: 0 },
+                applied: WheelchairCommand {
+                    forward,
+                    sideways: 0,
+                },
                 powered: true,
                 host_control: false,
             };
             let key = format!("dressflow/{}/whill-bridge/state", o.graph);
-            write(&mut w, &key, "whill-bridge", i / 2, stamp, Body::WheelchairState(state))?;
+            write(
+                &mut w,
+                &key,
+                "whill-bridge",
+                i / 2,
+                stamp,
+                Body::WheelchairState(state),
+            )?;
         }
     }
     w.finish()?;
     Ok(subject)
 }
 
-fn write(w: &mut RecordingWriter, key: &str, source: &str, seq: u64, stamp_ns: u64, body: Body) -> Result<(), RecordError> {
+fn write(
+    w: &mut RecordingWriter,
+    key: &str,
+    source: &str,
+    seq: u64,
+    stamp_ns: u64,
+    body: Body,
+) -> Result<(), RecordError> {
     let sample = Sample {
         header: Header {
             seq,

@@ -52,7 +52,12 @@ fn three_nodes_deliver_every_message_in_order_and_drop_bad_samples() {
     let (path, g) = write_graph(dir.path(), "chain", CHAIN, free_port());
     let mut launcher = launch(&path, &[]);
     let session = peer(&g);
-    wait_ready(&session, &g, &["pre-a", "pre-b", "pre-c"], Duration::from_secs(60));
+    wait_ready(
+        &session,
+        &g,
+        &["pre-a", "pre-b", "pre-c"],
+        Duration::from_secs(60),
+    );
 
     let seen = Arc::new(Mutex::new(Vec::<(u64, f64)>::new()));
     let sink = seen.clone();
@@ -61,7 +66,9 @@ fn three_nodes_deliver_every_message_in_order_and_drop_bad_samples() {
         .callback(move |s| {
             let sample = Sample::decode(&s.payload().to_bytes()).expect("pre-c output decodes");
             if let Body::JointState(js) = sample.body {
-                sink.lock().unwrap().push((sample.header.seq, js.positions[0]));
+                sink.lock()
+                    .unwrap()
+                    .push((sample.header.seq, js.positions[0]));
             }
         })
         .wait()
@@ -96,7 +103,10 @@ fn three_nodes_deliver_every_message_in_order_and_drop_bad_samples() {
     assert_eq!(joints.malformed, 1, "garbage counted: {joints:?}");
     assert_eq!(joints.wrong_version, 1, "wrong version counted: {joints:?}");
     assert_eq!(joints.received, N, "{joints:?}");
-    let counts: HashMap<_, _> = st.iter().map(|s| (s.node.clone(), s.outputs["joint_state"].sent)).collect();
+    let counts: HashMap<_, _> = st
+        .iter()
+        .map(|s| (s.node.clone(), s.outputs["joint_state"].sent))
+        .collect();
     assert_eq!(counts["pre-c"], N);
     assert!(launcher.terminate().success());
 }
@@ -106,7 +116,11 @@ fn launch_fails_clearly_when_a_node_binary_is_missing() {
     let dir = TempDir::new("missing");
     let body = "nodes:\n  - id: pre\n    operator: preprocessor\n    exec: /nonexistent/dressflow-preprocessor\n    outputs: [joint_state]\n";
     let (path, _) = write_graph(dir.path(), "missing", body, free_port());
-    let out = Command::new(dressflow()).arg("launch").arg(&path).output().unwrap();
+    let out = Command::new(dressflow())
+        .arg("launch")
+        .arg(&path)
+        .output()
+        .unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
@@ -120,14 +134,22 @@ fn launch_reports_the_reason_of_a_node_that_fails_to_start() {
     let dir = TempDir::new("failstart");
     // A node program that refuses to start and says why, as an operator with a missing model does.
     let script = dir.path().join("refuse.sh");
-    std::fs::write(&script, "#!/bin/sh\necho 'model.mrd: no such file' >&2\nexit 3\n").unwrap();
+    std::fs::write(
+        &script,
+        "#!/bin/sh\necho 'model.mrd: no such file' >&2\nexit 3\n",
+    )
+    .unwrap();
     std::fs::set_permissions(&script, std::os::unix::fs::PermissionsExt::from_mode(0o755)).unwrap();
     let body = format!(
         "nodes:\n  - id: pre\n    operator: preprocessor\n    exec: {}\n    outputs: [joint_state]\n",
         script.display()
     );
     let (path, _) = write_graph(dir.path(), "failstart", &body, free_port());
-    let out = Command::new(dressflow()).arg("launch").arg(&path).output().unwrap();
+    let out = Command::new(dressflow())
+        .arg("launch")
+        .arg(&path)
+        .output()
+        .unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("node `pre` failed to start"), "{err}");

@@ -39,7 +39,11 @@ fn replay(rec: &Path, out: &Path, pace: &[&str]) -> serde_json::Value {
         .arg(out)
         .output()
         .unwrap();
-    assert!(o.status.success(), "replay failed: {}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        o.status.success(),
+        "replay failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
     serde_json::from_slice(&o.stdout).expect("replay prints a JSON report")
 }
 
@@ -55,7 +59,13 @@ fn count(path: &Path, key_suffix: &str) -> u64 {
 
 #[test]
 fn replay_max_twice_and_rate_1_are_identical_and_lossless() {
-    for b in ["dressflow-baxter-bridge", "dressflow-whill-bridge", "dressflow-preprocessor", "dressflow-safety-gate", "dressflow-recorder"] {
+    for b in [
+        "dressflow-baxter-bridge",
+        "dressflow-whill-bridge",
+        "dressflow-preprocessor",
+        "dressflow-safety-gate",
+        "dressflow-recorder",
+    ] {
         operator_binary(b);
     }
     let dir = TempDir::new("replay");
@@ -74,9 +84,15 @@ fn replay_max_twice_and_rate_1_are_identical_and_lossless() {
         .find(|p| p.extension().is_some_and(|x| x == "mcap"))
         .expect("the recorder wrote a file");
     let recorded = count(&rec, "baxter-bridge/joint_state");
-    assert!(recorded >= 300, "4 s at 100 Hz should record ~400 joint states, got {recorded}");
+    assert!(
+        recorded >= 300,
+        "4 s at 100 Hz should record ~400 joint states, got {recorded}"
+    );
 
-    let outs: Vec<_> = ["max-1", "max-2", "rate-1"].iter().map(|n| dir.path().join(format!("{n}.mcap"))).collect();
+    let outs: Vec<_> = ["max-1", "max-2", "rate-1"]
+        .iter()
+        .map(|n| dir.path().join(format!("{n}.mcap")))
+        .collect();
     let reports = [
         replay(&rec, &outs[0], &["--max"]),
         replay(&rec, &outs[1], &["--max"]),
@@ -84,7 +100,10 @@ fn replay_max_twice_and_rate_1_are_identical_and_lossless() {
     ];
     for r in &reports {
         assert_eq!(r["lost"], 0, "{r}");
-        assert_eq!(r["replayed"].as_u64().unwrap(), recorded + count(&rec, "whill-bridge/state"));
+        assert_eq!(
+            r["replayed"].as_u64().unwrap(),
+            recorded + count(&rec, "whill-bridge/state")
+        );
     }
     // Every replayed joint state went through the preprocessor: nothing dropped at --max.
     assert_eq!(count(&outs[0], "preprocessor/joint_state"), recorded);

@@ -34,7 +34,10 @@ fn validate(text: &str) -> (bool, String) {
         .arg(&path)
         .output()
         .unwrap();
-    (out.status.success(), String::from_utf8_lossy(&out.stderr).into_owned())
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
 }
 
 fn assert_rejected(text: &str, line: usize, needle: &str) {
@@ -51,14 +54,18 @@ fn assert_rejected(text: &str, line: usize, needle: &str) {
 fn accepts_a_good_graph_and_the_default_one() {
     let (ok, err) = validate(GOOD);
     assert!(ok, "{err}");
-    let default = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/dataflow.yaml")).unwrap();
+    let default =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/dataflow.yaml")).unwrap();
     let (ok, err) = validate(&default);
     assert!(ok, "{err}");
 }
 
 #[test]
 fn unknown_input_node() {
-    let bad = GOOD.replace("joints: baxter-bridge/joint_state", "joints: baxter/joint_state");
+    let bad = GOOD.replace(
+        "joints: baxter-bridge/joint_state",
+        "joints: baxter/joint_state",
+    );
     assert_rejected(&bad, 9, "names node `baxter`, which is not in the graph");
 }
 
@@ -79,7 +86,10 @@ fn duplicate_id() {
 
 #[test]
 fn unknown_field() {
-    let bad = GOOD.replace("    outputs: [joint_state]\n  - id: preprocessor", "    outputz: [joint_state]\n  - id: preprocessor");
+    let bad = GOOD.replace(
+        "    outputs: [joint_state]\n  - id: preprocessor",
+        "    outputz: [joint_state]\n  - id: preprocessor",
+    );
     assert_rejected(&bad, 5, "unknown field `outputz`");
 }
 
@@ -99,5 +109,8 @@ fn unreadable_file_is_named() {
         .unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("/nonexistent/dataflow.yaml: cannot read the graph file"), "{err}");
+    assert!(
+        err.contains("/nonexistent/dataflow.yaml: cannot read the graph file"),
+        "{err}"
+    );
 }

@@ -67,6 +67,9 @@ pub struct Header {
     /// `fnv1a64:<hex>` of the training arrays ([`data_hash`]).
     pub data_hash: String,
     pub rows: usize,
+    /// View-0 column names (the joints), in column order, so users of the model can map
+    /// joint states onto its columns whatever order it was trained in.
+    pub joint_names: Vec<String>,
     pub phases: Vec<PhaseReport>,
     /// The recipe, last because it is the longest part.
     pub config: TrainConfig,

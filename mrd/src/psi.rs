@@ -145,7 +145,7 @@ impl Psi2Weights {
     }
 }
 
-/// Gradient accumulators for the parameters shared by all points: kernel and Z.
+/// The gradient of the parameters shared by all points: kernel and Z.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct SharedGrad {
     pub kern: RbfGradient,
@@ -160,18 +160,42 @@ impl SharedGrad {
             z: vec![0.0; m * q],
         }
     }
+}
+
+/// Accumulators of the shared gradient inside one chunk of points, Z transposed (Q x M) so
+/// that the per-point loops over inducing points write contiguously instead of with stride Q.
+#[derive(Clone, Debug, Default)]
+pub struct SharedSums {
+    kern: RbfGradient,
+    zt: Vec<f64>,
+}
+
+impl SharedSums {
+    fn zeros(m: usize, q: usize) -> Self {
+        Self {
+            kern: RbfGradient::zeros(q),
+            zt: vec![0.0; q * m],
+        }
+    }
 
     fn reset(&mut self) {
         self.kern.variance = 0.0;
         self.kern.lengthscale.fill(0.0);
-        self.z.fill(0.0);
+        self.zt.fill(0.0);
     }
 
-    /// Adds `other` (callers add chunks in a fixed order).
-    pub fn add(&mut self, other: &SharedGrad) {
-        self.kern.add(&other.kern);
-        for (a, b) in self.z.iter_mut().zip(&other.z) {
-            *a += b;
+    /// Adds these sums into `total` (callers add chunks in a fixed order).
+    fn add_to(&self, total: &mut SharedGrad) {
+        total.kern.add(&self.kern);
+        let m = self.zt.len() / self.kern.lengthscale.len();
+        for (i, row) in total
+            .z
+            .chunks_exact_mut(self.kern.lengthscale.len())
+            .enumerate()
+        {
+            for (d, g) in row.iter_mut().enumerate() {
+                *g += self.zt[d * m + i];
+            }
         }
     }
 }
@@ -274,7 +298,7 @@ fn exp_in_place(v: &mut [f64]) {
 pub struct PointGrad<'a> {
     pub dmu: &'a mut [f64],
     pub ds: &'a mut [f64],
-    pub shared: Option<&'a mut SharedGrad>,
+    pub shared: Option<&'a mut SharedSums>,
 }
 
 simd_dispatch! {
@@ -336,8 +360,8 @@ fn psi1_row_grads_impl(
         if let Some(sh) = out.shared.as_deref_mut() {
             sh.kern.lengthscale[d] +=
                 (a2 / den + s[d] * prep.inv_l2[d] * s1) * prep.lengthscale[d] / den;
-            for (i, (&t, &zv)) in t1.iter().zip(zt).enumerate() {
-                sh.z[i * prep.q + d] -= t * (zv - mu[d]) / den;
+            for ((g, &t), &zv) in sh.zt[d * m..(d + 1) * m].iter_mut().zip(&*t1).zip(zt) {
+                *g -= t * (zv - mu[d]) / den;
             }
         }
     }
@@ -508,8 +532,8 @@ fn psi2_point_grads(
                 + sdz2 * 0.5 * prep.inv_l2[d] / l
                 + 2.0 * l * dd * dd * st2;
             let (cr, cz) = (2.0 * dd * mu[d], prep.inv_l2[d] + dd);
-            for (i, (&rv, &zv)) in sums.r.iter().zip(zt).enumerate() {
-                sh.z[i * q + d] += rv * (cr - zv * cz);
+            for ((g, &rv), &zv) in sh.zt[d * m..(d + 1) * m].iter_mut().zip(sums.r).zip(zt) {
+                *g += rv * (cr - zv * cz);
             }
         }
     }
@@ -546,7 +570,7 @@ pub fn psi2_grads(
     weights: &Psi2Weights,
     scratch: &mut Psi2GradScratch,
     (dmu, ds): (&mut [f64], &mut [f64]),
-    mut shared: Option<&mut SharedGrad>,
+    mut shared: Option<&mut SharedSums>,
 ) -> f64 {
     let (q, p_len) = (prep.q, prep.num_pairs());
     let k = blocks.len() / p_len;
@@ -590,7 +614,7 @@ struct Chunk {
     grad_scratch: Psi2GradScratch,
     /// Partial packed psi2 over the chunk's points (P).
     psi2: Vec<f64>,
-    shared: SharedGrad,
+    shared: SharedSums,
     t1: Vec<f64>,
 }
 
@@ -620,7 +644,7 @@ impl PsiWorkspace {
                     scratch: Psi2Scratch::new(CHUNK_POINTS, m, q),
                     grad_scratch: Psi2GradScratch::new(CHUNK_POINTS, m, q),
                     psi2: vec![0.0; p_len],
-                    shared: SharedGrad::zeros(m, q),
+                    shared: SharedSums::zeros(m, q),
                     t1: vec![0.0; m],
                 })
                 .collect();
@@ -801,7 +825,7 @@ pub fn psi_gradients(
         });
     let mut total = SharedGrad::zeros(m, q);
     for chunk in &ws.chunks {
-        total.add(&chunk.shared);
+        chunk.shared.add_to(&mut total);
     }
     // dL/dz_a += sum_b g2[a, b] (sum_n cw_n psi2n)[a, b] z_b (both entries of each pair).
     for ((a, b), (&g, sums)) in pairs(m).zip(weights.g.iter().zip(ws.cw_sums.chunks_exact(q))) {

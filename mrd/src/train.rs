@@ -71,6 +71,26 @@ pub struct TrainConfig {
     /// Standard deviation of the noise added to each WHILL copy.
     pub whill_noise_std: f64,
     pub phases: Vec<Phase>,
+    /// How recordings become training rows (`dressflow train REC.mcap`).
+    pub preprocess: Preprocess,
+}
+
+/// The preprocessor's offline path: the live causal median filter, then cubic resampling of
+/// each recording to `samples` rows (the HSI2020 data were prepared the same way).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Preprocess {
+    pub median_window: usize,
+    pub samples: usize,
+}
+
+impl Default for Preprocess {
+    fn default() -> Self {
+        Self {
+            median_window: 5,
+            samples: 200,
+        }
+    }
 }
 
 impl Default for TrainConfig {
@@ -137,6 +157,7 @@ impl Default for TrainConfig {
                 ),
                 phase("free", 200, vec![]),
             ],
+            preprocess: Preprocess::default(),
         }
     }
 }

@@ -172,6 +172,7 @@ fn sample_model(dir: &Path) -> (PathBuf, Header, MrdParams) {
         seed: 1,
         data_hash: file::data_hash(&[&y]),
         rows: 3,
+        joint_names: vec!["a".into(), "b".into()],
         bound: -1.5,
         ard: vec![vec![1.0, 0.25]],
         phases: vec![],

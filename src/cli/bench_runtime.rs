@@ -40,13 +40,20 @@ pub struct EchoArgs {
 pub fn bare_echo(a: EchoArgs) -> anyhow::Result<()> {
     let mut config = zenoh::Config::default();
     let set = |c: &mut zenoh::Config, k: &str, v: &str| {
-        c.insert_json5(k, v).map_err(|e| anyhow::anyhow!("{k}: {e}"))
+        c.insert_json5(k, v)
+            .map_err(|e| anyhow::anyhow!("{k}: {e}"))
     };
     set(&mut config, "mode", "\"peer\"")?;
-    set(&mut config, "connect/endpoints", &format!("[\"{}\"]", a.connect))?;
+    set(
+        &mut config,
+        "connect/endpoints",
+        &format!("[\"{}\"]", a.connect),
+    )?;
     set(&mut config, "listen/endpoints", "[\"tcp/127.0.0.1:0\"]")?;
     set(&mut config, "scouting/multicast/enabled", "false")?;
-    let session = zenoh::open(config).wait().map_err(|e| anyhow::anyhow!("{e}"))?;
+    let session = zenoh::open(config)
+        .wait()
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
     let publisher = session
         .declare_publisher(a.out)
         .congestion_control(CongestionControl::Block)
@@ -81,10 +88,17 @@ impl Probe {
     }
     fn on_reply(&self, bytes: &[u8]) {
         let now = Instant::now();
-        if let Ok(Sample { body: Body::JointState(js), .. }) = Sample::decode(bytes) {
+        if let Ok(Sample {
+            body: Body::JointState(js),
+            ..
+        }) = Sample::decode(bytes)
+        {
             let i = js.positions[0] as usize;
             if let Some(Some(t)) = self.sent.lock().unwrap_or_else(|e| e.into_inner()).get(i) {
-                self.rtt_us.lock().unwrap_or_else(|e| e.into_inner()).push((now - *t).as_secs_f64() * 1e6);
+                self.rtt_us
+                    .lock()
+                    .unwrap_or_else(|e| e.into_inner())
+                    .push((now - *t).as_secs_f64() * 1e6);
             }
         }
     }
@@ -134,14 +148,23 @@ async fn round(
         }
         let bytes = joint_sample(i);
         probe.sent.lock().unwrap_or_else(|e| e.into_inner())[i] = Some(Instant::now());
-        publisher.put(bytes).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+        publisher
+            .put(bytes)
+            .await
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
     }
     let deadline = Instant::now() + Duration::from_secs(10);
-    while probe.rtt_us.lock().unwrap_or_else(|e| e.into_inner()).len() < n && Instant::now() < deadline {
+    while probe.rtt_us.lock().unwrap_or_else(|e| e.into_inner()).len() < n
+        && Instant::now() < deadline
+    {
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
     drop(sub);
-    let rtt = probe.rtt_us.lock().unwrap_or_else(|e| e.into_inner()).clone();
+    let rtt = probe
+        .rtt_us
+        .lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .clone();
     if rtt.len() < n {
         bail!("{} of {n} samples came back", rtt.len());
     }
@@ -208,7 +231,9 @@ pub struct ReplayBenchArgs {
 pub fn replay(a: ReplayBenchArgs) -> anyhow::Result<()> {
     let dir = std::env::temp_dir().join(format!("dressflow-bench-replay-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
-    let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
+    let port = std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port();
     let rec = dir.join("session.mcap");
     let graph = dir.join("graph.yaml");
     std::fs::write(
@@ -228,8 +253,15 @@ pub fn replay(a: ReplayBenchArgs) -> anyhow::Result<()> {
     if !status.success() {
         bail!("recording the simulated session failed");
     }
-    println!("replay --max of a {:.0} s simulated session ({})", a.seconds, rec.display());
-    println!("{:<6} {:>12} {:>12} {:>10} {:>8}", "run", "graph s", "wall s", "x real", "lost");
+    println!(
+        "replay --max of a {:.0} s simulated session ({})",
+        a.seconds,
+        rec.display()
+    );
+    println!(
+        "{:<6} {:>12} {:>12} {:>10} {:>8}",
+        "run", "graph s", "wall s", "x real", "lost"
+    );
     for run in 0..a.runs {
         let out: PathBuf = dir.join(format!("out-{run}.mcap"));
         let o = std::process::Command::new(&exe)
@@ -243,8 +275,15 @@ pub fn replay(a: ReplayBenchArgs) -> anyhow::Result<()> {
             bail!("replay failed");
         }
         let r: serde_json::Value = serde_json::from_slice(&o.stdout)?;
-        let (gs, ws) = (r["graph_seconds"].as_f64().unwrap_or(0.0), r["wall_seconds"].as_f64().unwrap_or(1.0));
-        println!("{run:<6} {gs:>12.2} {ws:>12.3} {:>10.0} {:>8}", gs / ws, r["lost"]);
+        let (gs, ws) = (
+            r["graph_seconds"].as_f64().unwrap_or(0.0),
+            r["wall_seconds"].as_f64().unwrap_or(1.0),
+        );
+        println!(
+            "{run:<6} {gs:>12.2} {ws:>12.3} {:>10.0} {:>8}",
+            gs / ws,
+            r["lost"]
+        );
     }
     let _ = std::fs::remove_dir_all(&dir);
     Ok(())

@@ -112,7 +112,11 @@ pub fn ps(a: PsArgs) -> anyhow::Result<()> {
     let rt = tokio::runtime::Runtime::new()?;
     // Give the session a moment to link to the graph before asking.
     std::thread::sleep(Duration::from_millis(300));
-    let statuses = rt.block_on(launch::query_status(&session, &g.graph.graph, Duration::from_secs(2)));
+    let statuses = rt.block_on(launch::query_status(
+        &session,
+        &g.graph.graph,
+        Duration::from_secs(2),
+    ));
     let mut out = std::io::stdout().lock();
     if a.json {
         for s in &statuses {
@@ -130,7 +134,11 @@ pub fn ps(a: PsArgs) -> anyhow::Result<()> {
             .inputs
             .iter()
             .map(|(k, c)| format!("in:{k}={:.1}", c.rate_hz))
-            .chain(s.outputs.iter().map(|(k, c)| format!("out:{k}={:.1}", c.rate_hz)))
+            .chain(
+                s.outputs
+                    .iter()
+                    .map(|(k, c)| format!("out:{k}={:.1}", c.rate_hz)),
+            )
             .collect();
         writeln!(
             out,
@@ -185,7 +193,9 @@ pub fn echo(a: EchoArgs) -> anyhow::Result<()> {
         .declare_subscriber(&key)
         .wait()
         .map_err(|e| anyhow::anyhow!("cannot subscribe to `{key}`: {e}"))?;
-    let deadline = a.timeout.map(|t| Instant::now() + Duration::from_secs_f64(t));
+    let deadline = a
+        .timeout
+        .map(|t| Instant::now() + Duration::from_secs_f64(t));
     let mut n = 0;
     let mut out = std::io::stdout().lock();
     while a.count.is_none_or(|c| n < c) {
@@ -234,7 +244,10 @@ pub struct PubArgs {
 
 pub fn publish(a: PubArgs) -> anyhow::Result<()> {
     let g = LoadedGraph::load_default(a.graph.as_deref())?;
-    let rel = a.key.strip_prefix(&format!("{}/", g.graph.prefix())).unwrap_or(&a.key);
+    let rel = a
+        .key
+        .strip_prefix(&format!("{}/", g.graph.prefix()))
+        .unwrap_or(&a.key);
     let (node, port) = rel
         .split_once('/')
         .with_context(|| format!("key `{rel}` must be `node/output` or `external/name`"))?;
@@ -248,7 +261,10 @@ pub fn publish(a: PubArgs) -> anyhow::Result<()> {
         })
     });
     let Some(ty) = ty else {
-        bail!("no node of graph `{}` produces or consumes `{rel}`", g.graph.graph);
+        bail!(
+            "no node of graph `{}` produces or consumes `{rel}`",
+            g.graph.graph
+        );
     };
     let tagged = format!("{{\"{}\": {}}}", snake(ty.name()), a.body);
     let body: Body = serde_json::from_str(&tagged)

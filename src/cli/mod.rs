@@ -10,7 +10,11 @@ pub mod record;
 pub mod replay;
 
 #[derive(Parser)]
-#[command(name = "dressflow", version, about = "Robot + wheelchair dressing assistance over zenoh")]
+#[command(
+    name = "dressflow",
+    version,
+    about = "Robot + wheelchair dressing assistance over zenoh"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -85,8 +89,9 @@ pub fn main() -> ExitCode {
 
 /// Logs go to stderr so that stdout stays machine-readable (CSV, JSON lines).
 pub fn init_tracing() {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn,zenoh_transport=warn"));
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
+        tracing_subscriber::EnvFilter::new("info,zenoh=warn,zenoh_transport=warn")
+    });
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)

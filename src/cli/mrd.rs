@@ -24,7 +24,7 @@ const DEFAULT_THRESHOLD: f64 = 0.05;
 
 #[derive(Args)]
 pub struct TrainArgs {
-    /// Recordings (.mcap) to train from. Not supported yet: use --joints/--whill.
+    /// Recordings (.mcap) to train from, through the preprocessor's offline path.
     pub recordings: Vec<PathBuf>,
     /// Joint-angle CSV (timestamp + 14 joints, HSI2020 layout).
     #[arg(long, requires = "whill")]
@@ -119,21 +119,35 @@ struct BenchMrdArgs {
 }
 
 pub fn train(args: TrainArgs) -> Result<()> {
-    if !args.recordings.is_empty() {
-        bail!(
-            "training from recordings ({}) is not supported yet; export the joint angles and \
-             WHILL movement as a CSV pair and pass --joints and --whill",
-            args.recordings[0].display()
-        );
-    }
-    let (Some(joints), Some(whill)) = (&args.joints, &args.whill) else {
-        bail!("give --joints J.csv --whill W.csv (the demonstration to train on)");
-    };
     let config = match &args.config {
         Some(path) => TrainConfig::from_yaml_file(path)?,
         None => TrainConfig::default(),
     };
-    let demo = load_demonstration(joints, whill, config.inducing)?;
+    let demo = match (&args.joints, &args.whill) {
+        (Some(joints), Some(whill)) if args.recordings.is_empty() => {
+            load_demonstration(joints, whill, config.inducing)?
+        }
+        (None, None) if !args.recordings.is_empty() => {
+            let pre = &config.preprocess;
+            let demo = crate::dataset::demonstrations(
+                &args.recordings,
+                &crate::dataset::OfflinePreprocess {
+                    median_window: pre.median_window,
+                    samples: pre.samples,
+                },
+            )?;
+            ensure!(
+                demo.whill.len() >= config.inducing,
+                "the recordings give {} rows, fewer than the {} inducing points of the recipe; raise `preprocess.samples` in the config",
+                demo.whill.len(),
+                config.inducing
+            );
+            demo
+        }
+        _ => {
+            bail!("give either recordings (REC.mcap ...) or --joints J.csv --whill W.csv, not both")
+        }
+    };
     let views = config.views(&demo, args.seed);
     let (init, how) = match &args.init_from {
         Some(path) => {
@@ -167,7 +181,7 @@ pub fn train(args: TrainArgs) -> Result<()> {
     let mut progress = ProgressLine::new();
     let mut trained = run_recipe(&config, model, &mut |p| progress.update(p))?;
     progress.finish();
-    let header = header_for(&mut trained, &config, how, args.seed)?;
+    let header = header_for(&mut trained, &config, how, args.seed, &demo.joint_names)?;
     file::write(&args.output, header, trained.model.params())?;
     let evaluations: usize = trained.phases.iter().map(|p| p.evaluations).sum();
     println!(
@@ -184,6 +198,7 @@ fn header_for(
     config: &TrainConfig,
     init: String,
     seed: u64,
+    joint_names: &[String],
 ) -> Result<Header> {
     let model = &trained.model;
     let ys: Vec<&Matrix> = model.params().views.iter().map(|v| &v.y).collect();
@@ -199,6 +214,7 @@ fn header_for(
         seed,
         data_hash: file::data_hash(&ys),
         rows: model.params().num_data(),
+        joint_names: joint_names.to_vec(),
         bound: trained.bound,
         ard,
         phases: trained.phases.clone(),

@@ -38,7 +38,9 @@ pub fn replay(a: ReplayArgs) -> anyhow::Result<()> {
         (false, Some(r)) => bail!("--rate must be a positive number, got {r}"),
         (false, None) => Pace::Rate(1.0),
     };
-    let out = a.out.unwrap_or_else(|| a.recording.with_extension("replay.mcap"));
+    let out = a
+        .out
+        .unwrap_or_else(|| a.recording.with_extension("replay.mcap"));
     let opts = ReplayOptions {
         recording: a.recording,
         graph: a.graph,

@@ -204,8 +204,7 @@ fn describe_serde_error(msg: &str) -> String {
 
 fn valid_name(s: &str) -> bool {
     !s.is_empty()
-        && s
-            .chars()
+        && s.chars()
             .all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || c == '-' || c == '_')
 }
 
@@ -311,7 +310,13 @@ fn port_list(ports: &[(&str, MsgType)]) -> String {
         .join(", ")
 }
 
-fn check_source(g: &Graph, id: &str, port: &str, source: &str, want: MsgType) -> Result<(), String> {
+fn check_source(
+    g: &Graph,
+    id: &str,
+    port: &str,
+    source: &str,
+    want: MsgType,
+) -> Result<(), String> {
     let Some((node, output)) = source.split_once('/') else {
         return Err(format!(
             "input `{port}` of `{id}` is `{source}`; write it as `node/output`"
@@ -321,7 +326,9 @@ fn check_source(g: &Graph, id: &str, port: &str, source: &str, want: MsgType) ->
         return if valid_name(output) {
             Ok(())
         } else {
-            Err(format!("external input name `{output}` must be lowercase letters, digits, '-' or '_'"))
+            Err(format!(
+                "external input name `{output}` must be lowercase letters, digits, '-' or '_'"
+            ))
         };
     }
     let Some(up) = g.nodes.iter().find(|n| n.id == node) else {

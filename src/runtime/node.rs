@@ -60,9 +60,11 @@ pub struct NodeInit<'a> {
 impl NodeInit<'_> {
     /// This node's typed params.
     pub fn params<P: Params>(&self) -> Result<P, StepError> {
-        self.node.params::<P>().map_err(|ParamError { path, message }| {
-            format!("bad param `{path}` of node `{}`: {message}", self.node.id).into()
-        })
+        self.node
+            .params::<P>()
+            .map_err(|ParamError { path, message }| {
+                format!("bad param `{path}` of node `{}`: {message}", self.node.id).into()
+            })
     }
     /// A param path made absolute against the graph file's directory.
     pub fn resolve(&self, p: &Path) -> PathBuf {
@@ -94,10 +96,20 @@ where
 
 /// What a zenoh callback hands to the node.
 enum Msg<'a> {
-    Data { port: usize, bytes: &'a [u8] },
-    Observed { key: &'a str, bytes: &'a [u8] },
+    Data {
+        port: usize,
+        bytes: &'a [u8],
+    },
+    Observed {
+        key: &'a str,
+        bytes: &'a [u8],
+    },
     Clock(&'a [u8]),
-    Live { node: &'a str, instance: u64, alive: bool },
+    Live {
+        node: &'a str,
+        instance: u64,
+        alive: bool,
+    },
 }
 
 struct InputPort {
@@ -121,7 +133,12 @@ where
             "node `{}` is not in {}; nodes: {}",
             args.node,
             loaded.path.display(),
-            graph.nodes.iter().map(|n| n.id.as_str()).collect::<Vec<_>>().join(", ")
+            graph
+                .nodes
+                .iter()
+                .map(|n| n.id.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
         )
     })?;
     let span = info_span!("node", id = %spec.id);
@@ -363,7 +380,11 @@ where
         .liveliness()
         .declare_token(keys::live(graph, &spec.id, instance))
         .wait()?;
-    info!(instance = format!("{instance:016x}"), generation = args.generation, "live");
+    info!(
+        instance = format!("{instance:016x}"),
+        generation = args.generation,
+        "live"
+    );
 
     // This thread only keeps wall-clock ticks and waits for the stop signal; events are
     // handled in the callbacks.
@@ -371,10 +392,14 @@ where
         let wait = lock(&core)
             .next_tick
             .filter(|_| !follows_clock)
-            .map_or(Duration::from_millis(100), |t| Duration::from_nanos(t.saturating_sub(wall_ns())));
+            .map_or(Duration::from_millis(100), |t| {
+                Duration::from_nanos(t.saturating_sub(wall_ns()))
+            });
         match stop_rx.recv_timeout(wait) {
             Ok(()) | Err(RecvTimeoutError::Disconnected) => break,
-            Err(RecvTimeoutError::Timeout) if !follows_clock => lock(&core).fire_ticks_until(wall_ns()),
+            Err(RecvTimeoutError::Timeout) if !follows_clock => {
+                lock(&core).fire_ticks_until(wall_ns())
+            }
             Err(RecvTimeoutError::Timeout) => {}
         }
     }
@@ -459,7 +484,11 @@ impl<O: Operator> Core<O> {
                 if self.lockstep && !self.ports[port].external {
                     // A sample belongs to the epoch whose barrier its port has not yet passed.
                     let epoch = self.ports[port].reached.map_or(0, |e| e + 1);
-                    self.pending.push(Pending { epoch, port, sample });
+                    self.pending.push(Pending {
+                        epoch,
+                        port,
+                        sample,
+                    });
                     return;
                 }
                 if !self.follows_clock {
@@ -686,7 +715,8 @@ impl<O: Operator> Core<O> {
                     .cloned()
                     .zip(self.seqs.iter().copied())
                     .collect();
-                let doc = serde_json::json!({ "node": self.node, "epoch": clock.epoch, "sent": sent });
+                let doc =
+                    serde_json::json!({ "node": self.node, "epoch": clock.epoch, "sent": sent });
                 if let Err(e) = ack.put(doc.to_string()).wait() {
                     error!("ack failed: {e}");
                 }

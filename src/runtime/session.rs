@@ -19,17 +19,24 @@ pub enum Role {
 }
 
 /// Opens a session configured from the graph's `zenoh` settings.
-pub fn open(graph: &Graph, role: Role, extra_connect: &[String]) -> Result<zenoh::Session, SessionError> {
+pub fn open(
+    graph: &Graph,
+    role: Role,
+    extra_connect: &[String],
+) -> Result<zenoh::Session, SessionError> {
     let z = &graph.zenoh;
     let (listen, mut connect) = match role {
         Role::Launcher => (z.listen.clone(), z.connect.clone()),
         Role::Peer => {
-            let loopback = z
-                .listen
-                .iter()
-                .chain(&z.connect)
-                .all(|e| e.contains("127.0.0.1") || e.contains("localhost") || e.contains("[::1]"));
-            let any = if loopback { "tcp/127.0.0.1:0" } else { "tcp/0.0.0.0:0" };
+            let loopback =
+                z.listen.iter().chain(&z.connect).all(|e| {
+                    e.contains("127.0.0.1") || e.contains("localhost") || e.contains("[::1]")
+                });
+            let any = if loopback {
+                "tcp/127.0.0.1:0"
+            } else {
+                "tcp/0.0.0.0:0"
+            };
             let mut c = z.listen.clone();
             c.extend(z.connect.iter().cloned());
             (vec![any.to_string()], c)
@@ -48,9 +55,21 @@ pub fn open(graph: &Graph, role: Role, extra_connect: &[String]) -> Result<zenoh
         })
     };
     set(&mut config, "mode", format!("\"{mode}\""))?;
-    set(&mut config, "listen/endpoints", serde_json::to_string(&listen).unwrap_or_default())?;
-    set(&mut config, "connect/endpoints", serde_json::to_string(&connect).unwrap_or_default())?;
-    set(&mut config, "scouting/multicast/enabled", z.multicast_scouting.to_string())?;
+    set(
+        &mut config,
+        "listen/endpoints",
+        serde_json::to_string(&listen).unwrap_or_default(),
+    )?;
+    set(
+        &mut config,
+        "connect/endpoints",
+        serde_json::to_string(&connect).unwrap_or_default(),
+    )?;
+    set(
+        &mut config,
+        "scouting/multicast/enabled",
+        z.multicast_scouting.to_string(),
+    )?;
     set(&mut config, "scouting/gossip/enabled", "true".into())?;
     // Peers retry the launcher's endpoint instead of failing when it is not up yet.
     set(&mut config, "connect/exit_on_failure", "false".into())?;

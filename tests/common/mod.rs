@@ -57,9 +57,7 @@ impl Drop for TempDir {
 
 /// Writes a graph file whose launcher listens on `port`, and loads it.
 pub fn write_graph(dir: &Path, name: &str, body: &str, port: u16) -> (PathBuf, LoadedGraph) {
-    let text = format!(
-        "graph: {name}\nzenoh:\n  listen: [tcp/127.0.0.1:{port}]\n{body}"
-    );
+    let text = format!("graph: {name}\nzenoh:\n  listen: [tcp/127.0.0.1:{port}]\n{body}");
     let path = dir.join(format!("{name}.yaml"));
     std::fs::write(&path, text).expect("write graph");
     let g = LoadedGraph::load(&path).unwrap_or_else(|e| panic!("test graph invalid: {e}"));

@@ -67,7 +67,10 @@ impl SimBaxter {
     }
 
     fn advance(&mut self, now: u64) {
-        if self.last_command_ns.is_none_or(|t| now.saturating_sub(t) > COMMAND_TIMEOUT_NS) {
+        if self
+            .last_command_ns
+            .is_none_or(|t| now.saturating_sub(t) > COMMAND_TIMEOUT_NS)
+        {
             self.target = self.position;
         }
         let dt = self.period_ns as f64 * 1e-9;

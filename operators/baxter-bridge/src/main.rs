@@ -1,5 +1,7 @@
 use dressflow::catalog::BaxterBridgeParams;
 
 fn main() -> std::process::ExitCode {
-    dressflow::runtime::run_node(|init| baxter_bridge::SimBaxter::new(&init.params::<BaxterBridgeParams>()?))
+    dressflow::runtime::run_node(|init| {
+        baxter_bridge::SimBaxter::new(&init.params::<BaxterBridgeParams>()?)
+    })
 }

@@ -52,12 +52,15 @@ impl SafetyGate {
     fn take(&mut self, port: &str, s: &Sample) {
         let stamp = s.header.stamp_ns;
         match &s.body {
-            Body::JointState(js) if port == "joints" && Self::newer(self.joints.map(|j| j.0), stamp) => {
+            Body::JointState(js)
+                if port == "joints" && Self::newer(self.joints.map(|j| j.0), stamp) =>
+            {
                 self.joints = Some((stamp, js.positions.iter().all(|q| q.is_finite())));
             }
             Body::WheelchairPrediction(pr) if Self::newer(self.prediction.map(|p| p.0), stamp) => {
                 // A prediction is as old as the joint state it was computed from.
-                self.prediction = Some((stamp.min(pr.input_stamp_ns), pr.tilt_mean, pr.tilt_variance));
+                self.prediction =
+                    Some((stamp.min(pr.input_stamp_ns), pr.tilt_mean, pr.tilt_variance));
             }
             Body::WheelchairState(ws) if Self::newer(self.wheelchair.map(|w| w.0), stamp) => {
                 self.wheelchair = Some((stamp, ws.distance_to_robot_m, ws.speed_mps));
@@ -95,7 +98,11 @@ impl SafetyGate {
             None => r.push(NoInput),
             Some((t, ..)) if self.stale(now, t) => r.push(NoInput),
             Some((_, d, v)) => {
-                let v = if v.is_finite() { v.max(0.0) } else { f64::INFINITY };
+                let v = if v.is_finite() {
+                    v.max(0.0)
+                } else {
+                    f64::INFINITY
+                };
                 // Where the chair would come to rest if we stopped after this control period.
                 let rest = d.map(|d| {
                     d - v * self.period_ns as f64 * 1e-9 - v * v / (2.0 * self.p.braking_mps2)
@@ -145,14 +152,20 @@ impl SafetyGate {
                 sideways: 0,
             }),
         )?;
-        ctx.emit("status", Body::SafetyStatus(SafetyStatus { state, reasons }))?;
+        ctx.emit(
+            "status",
+            Body::SafetyStatus(SafetyStatus { state, reasons }),
+        )?;
         Ok(())
     }
 
     /// Clamps an arm command into Baxter's joint limits and, against the previous command,
     /// its velocity limits.
     fn clamp_arms(&mut self, now: u64, cmd: &JointCommand) -> (JointCommand, bool) {
-        let dt = self.last_arm.as_ref().map(|(t, _)| now.saturating_sub(*t) as f64 * 1e-9);
+        let dt = self
+            .last_arm
+            .as_ref()
+            .map(|(t, _)| now.saturating_sub(*t) as f64 * 1e-9);
         let mut clamped = false;
         let mut sent = BTreeMap::new();
         let mut arm = |a: &ArmCommand| -> ArmCommand {
@@ -164,8 +177,15 @@ impl SafetyGate {
                     continue;
                 };
                 let (lo, hi) = JOINT_LIMITS[j % ARM_JOINTS];
-                let prev = self.last_arm.as_ref().and_then(|(_, m)| m.get(name).copied());
-                let mut v = if q.is_finite() { q.clamp(lo, hi) } else { prev.unwrap_or(f64::NAN) };
+                let prev = self
+                    .last_arm
+                    .as_ref()
+                    .and_then(|(_, m)| m.get(name).copied());
+                let mut v = if q.is_finite() {
+                    q.clamp(lo, hi)
+                } else {
+                    prev.unwrap_or(f64::NAN)
+                };
                 if let (Some(prev), Some(dt)) = (prev, dt) {
                     let step = JOINT_VELOCITY_LIMITS[j % ARM_JOINTS] * dt;
                     v = v.clamp(prev - step, prev + step);
@@ -205,7 +225,10 @@ impl Operator for SafetyGate {
                 if let (Body::JointCommand(cmd), "arm_command") = (&sample.body, port) {
                     let (out, clamped) = self.clamp_arms(ctx.now_ns(), cmd);
                     if clamped {
-                        *self.interventions.entry(SafetyReason::ArmClamped).or_default() += 1;
+                        *self
+                            .interventions
+                            .entry(SafetyReason::ArmClamped)
+                            .or_default() += 1;
                     }
                     ctx.emit("arm_command", Body::JointCommand(out))?;
                 } else {

@@ -1,0 +1,96 @@
+//! MRD inferencer: each preprocessed joint state becomes a wheelchair-tilt prediction.
+//!
+//! `paper` (default) infers q(x*) from the joints, warm-started from the previous sample's
+//! solution, and takes the WHILL-private latent dims from the training point nearest in the
+//! shared dims; `nn` uses the latent mean of the nearest training row in joint space. The
+//! tilt is the mean over the model's WHILL columns.
+use dressflow::catalog::{Method, MrdInferencerParams};
+use dressflow::model::LoadedModel;
+use dressflow::msg::{Body, PredictionMethod, WheelchairPrediction};
+use dressflow::runtime::{Context, Event, Operator, StepError};
+use mrd::inference::{CrossView, InferredX, Posterior};
+use mrd::matrix::Matrix;
+use std::path::Path;
+
+/// The paper's threshold on max-normalised ARD weights for the shared/private split.
+const ARD_THRESHOLD: f64 = 0.05;
+
+pub struct Inferencer {
+    model: LoadedModel,
+    cross: CrossView,
+    whill: Posterior,
+    method: Method,
+    warm: Option<InferredX>,
+    y: Vec<f64>,
+}
+
+impl Inferencer {
+    pub fn new(model_path: &Path, p: &MrdInferencerParams) -> Result<Inferencer, StepError> {
+        let mut model = LoadedModel::load(model_path)?;
+        let cross = CrossView::new(&mut model.mrd, 0, 1, ARD_THRESHOLD)?;
+        let whill = model.mrd.posterior(1)?;
+        Ok(Inferencer {
+            y: vec![0.0; model.columns.len()],
+            model,
+            cross,
+            whill,
+            method: p.method,
+            warm: None,
+        })
+    }
+
+    /// (tilt mean, tilt variance) for one joint state.
+    pub fn predict(&mut self, positions: &[f64; 14]) -> Result<(f64, f64), StepError> {
+        self.model.view0_from_joints(positions, &mut self.y);
+        let (mean, variance) = match self.method {
+            Method::Paper => {
+                let p = self.cross.paper(&self.y, self.warm.as_ref())?;
+                self.warm = Some(p.inferred);
+                (p.mean, p.variance)
+            }
+            Method::Nn => {
+                let p = self.cross.nn(&self.y)?;
+                let mu = self.model.mrd.params().mu.row(p.train_row).to_vec();
+                let at = Matrix::new(1, mu.len(), mu)?;
+                let variance = self.whill.predict(&at, true)?.variance.get(0, 0);
+                (p.mean, variance)
+            }
+        };
+        Ok((
+            mean.iter().sum::<f64>() / mean.len().max(1) as f64,
+            variance,
+        ))
+    }
+}
+
+impl Operator for Inferencer {
+    fn step(&mut self, ctx: &mut Context, event: Event<'_>) -> Result<(), StepError> {
+        let Event::Input { sample, .. } = event else {
+            return Ok(());
+        };
+        let Body::JointState(js) = &sample.body else {
+            return Ok(());
+        };
+        let (tilt_mean, tilt_variance) = match self.predict(&js.positions) {
+            Ok(p) => p,
+            Err(e) => {
+                // A bad sample must not poison the next warm start.
+                self.warm = None;
+                return Err(e);
+            }
+        };
+        ctx.emit(
+            "prediction",
+            Body::WheelchairPrediction(WheelchairPrediction {
+                tilt_mean,
+                tilt_variance,
+                method: match self.method {
+                    Method::Paper => PredictionMethod::Paper,
+                    Method::Nn => PredictionMethod::Nn,
+                },
+                input_stamp_ns: sample.header.stamp_ns,
+            }),
+        )?;
+        Ok(())
+    }
+}

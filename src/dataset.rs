@@ -1,0 +1,188 @@
+//! Training data from recordings: the preprocessor's offline path.
+//!
+//! A recording holds the bridges' raw outputs. Training applies exactly what the live
+//! preprocessor applies (the causal median filter of `dressflow::signal`), then resamples the
+//! joints and the joystick tilt onto N evenly spaced instants of the demonstration, which is how
+//! the HSI2020 demonstrations were prepared (median filter, cubic interpolation to 200 samples).
+use crate::catalog;
+use crate::graph::Graph;
+use crate::msg::{Body, JOINT_NAMES};
+use crate::record::{RecordError, RecordingReader};
+use crate::signal::{cubic_resample, median_filter};
+use mrd::data::Demonstration;
+use mrd::matrix::Matrix;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// How recordings become training rows.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OfflinePreprocess {
+    /// Causal median window over the raw joint stream (the live preprocessor's default).
+    pub median_window: usize,
+    /// Rows per demonstration after resampling.
+    pub samples: usize,
+}
+
+impl Default for OfflinePreprocess {
+    fn default() -> Self {
+        Self {
+            median_window: catalog::PreprocessorParams::default().median_window,
+            samples: 200,
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum DatasetError {
+    #[error(transparent)]
+    Record(#[from] RecordError),
+    #[error(
+        "{}: no `{what}` samples (channels: {channels}); record a demonstration with the {what} running",
+        path.display()
+    )]
+    Missing {
+        path: PathBuf,
+        what: &'static str,
+        channels: String,
+    },
+    #[error("{}: the demonstration has only {have} joint samples, fewer than the {want} rows asked for", path.display())]
+    TooShort {
+        path: PathBuf,
+        have: usize,
+        want: usize,
+    },
+    #[error("{}: {problem}", path.display())]
+    Model { problem: String, path: PathBuf },
+}
+
+/// The key of the recorded graph's `operator` node's `output`: found through the graph stored
+/// in the recording, so node ids other than the defaults work too.
+fn source_key(reader: &RecordingReader, operator: &str, output: &str) -> Option<String> {
+    let meta = reader.graph().ok()?;
+    let graph: Graph = serde_yaml::from_str(&meta.yaml).ok()?;
+    let node = graph.nodes.iter().find(|n| n.operator == operator)?;
+    Some(graph.key(&node.id, output))
+}
+
+/// (stamp, values) of every sample on `key`, in stamp order.
+fn series(
+    reader: &RecordingReader,
+    key: &str,
+    values: impl Fn(&Body) -> Option<Vec<f64>>,
+) -> Result<Vec<(u64, Vec<f64>)>, DatasetError> {
+    let mut out = Vec::new();
+    for m in reader.messages_by_time()? {
+        if m.channel.key == key {
+            if let Some(v) = values(&m.sample()?.body) {
+                out.push((m.log_time_ns, v));
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// One recording → one demonstration of `pre.samples` rows (joints in dressflow order).
+pub fn demonstration(path: &Path, pre: &OfflinePreprocess) -> Result<Demonstration, DatasetError> {
+    let reader = RecordingReader::open(path)?;
+    let find =
+        |operator: &'static str, output: &str, values: &dyn Fn(&Body) -> Option<Vec<f64>>| {
+            let missing = || DatasetError::Missing {
+                path: path.into(),
+                what: operator,
+                channels: reader
+                    .info()
+                    .channels
+                    .iter()
+                    .map(|c| c.channel.key.clone())
+                    .collect::<Vec<_>>()
+                    .join(", "),
+            };
+            let key = source_key(&reader, operator, output).ok_or_else(missing)?;
+            let s = series(&reader, &key, values)?;
+            if s.is_empty() {
+                return Err(missing());
+            }
+            Ok(s)
+        };
+    // Raw joint states (the bridge's, not the preprocessor's: the filter is applied here).
+    let joints = find("baxter-bridge", "joint_state", &|b| match b {
+        Body::JointState(js) => Some(js.positions.to_vec()),
+        _ => None,
+    })?;
+    // The joystick tilt the demonstrator gave, as the WHILL bridge applied it.
+    let tilt = find("whill-bridge", "state", &|b| match b {
+        Body::WheelchairState(ws) => Some(vec![f64::from(ws.applied.forward)]),
+        _ => None,
+    })?;
+    if joints.len() < pre.samples {
+        return Err(DatasetError::TooShort {
+            path: path.into(),
+            have: joints.len(),
+            want: pre.samples,
+        });
+    }
+    let (t0, t1) = (joints[0].0, joints[joints.len() - 1].0);
+    let at: Vec<f64> = (0..pre.samples)
+        .map(|i| i as f64 / (pre.samples - 1).max(1) as f64)
+        .collect();
+    let norm = |t: u64| (t.saturating_sub(t0)) as f64 / (t1 - t0).max(1) as f64;
+    let resample = |s: &[(u64, Vec<f64>)], width: usize| -> Vec<Vec<f64>> {
+        let rows: Vec<Vec<f64>> = s.iter().map(|(_, v)| v.clone()).collect();
+        let filtered = median_filter(&rows, pre.median_window);
+        let t: Vec<f64> = dedup_times(s.iter().map(|(t, _)| norm(*t)).collect());
+        let cols: Vec<Vec<f64>> = (0..width)
+            .map(|c| cubic_resample(&t, &filtered.iter().map(|r| r[c]).collect::<Vec<_>>(), &at))
+            .collect();
+        (0..at.len())
+            .map(|i| cols.iter().map(|c| c[i]).collect())
+            .collect()
+    };
+    let joint_rows = resample(&joints, JOINT_NAMES.len());
+    let whill: Vec<f64> = resample(&tilt, 1).into_iter().map(|r| r[0]).collect();
+    let joints = Matrix::from_rows(&joint_rows).map_err(|e| DatasetError::Model {
+        problem: e.to_string(),
+        path: path.into(),
+    })?;
+    Ok(Demonstration {
+        joints,
+        joint_names: JOINT_NAMES.iter().map(|s| s.to_string()).collect(),
+        whill,
+    })
+}
+
+/// Strictly increasing times for the spline: equal stamps are nudged apart by a hair.
+fn dedup_times(mut t: Vec<f64>) -> Vec<f64> {
+    for i in 1..t.len() {
+        if t[i] <= t[i - 1] {
+            t[i] = t[i - 1] + 1e-12;
+        }
+    }
+    t
+}
+
+/// Several recordings → one demonstration whose rows are theirs in turn.
+pub fn demonstrations(
+    paths: &[PathBuf],
+    pre: &OfflinePreprocess,
+) -> Result<Demonstration, DatasetError> {
+    let mut parts = paths.iter().map(|p| demonstration(p, pre));
+    let mut all = parts.next().ok_or_else(|| DatasetError::Missing {
+        path: PathBuf::from("<no recordings>"),
+        what: "recording",
+        channels: String::new(),
+    })??;
+    for part in parts {
+        let part = part?;
+        let mut rows: Vec<Vec<f64>> = (0..all.joints.rows())
+            .map(|r| all.joints.row(r).to_vec())
+            .collect();
+        rows.extend((0..part.joints.rows()).map(|r| part.joints.row(r).to_vec()));
+        all.joints = Matrix::from_rows(&rows).map_err(|e| DatasetError::Model {
+            problem: e.to_string(),
+            path: PathBuf::new(),
+        })?;
+        all.whill.extend(part.whill);
+    }
+    Ok(all)
+}

@@ -1,0 +1,70 @@
+//! Loading an MRD model file for the operators, with its joint columns mapped to dressflow's
+//! joint order (a model trained on the HSI2020 CSVs orders joints alphabetically per arm).
+use crate::msg::JOINT_NAMES;
+use mrd::file::{self, Header};
+use mrd::model::Mrd;
+use std::path::Path;
+
+#[derive(Debug, thiserror::Error)]
+pub enum ModelError {
+    #[error(transparent)]
+    File(#[from] mrd::file::ModelFileError),
+    #[error("{path}: {problem}; train a model with `dressflow train`")]
+    Unusable { path: String, problem: String },
+}
+
+/// A model ready for inference.
+pub struct LoadedModel {
+    pub header: Header,
+    pub mrd: Mrd,
+    /// `columns[c]` is the dressflow joint index of the model's view-0 column `c`.
+    pub columns: Vec<usize>,
+}
+
+impl LoadedModel {
+    pub fn load(path: &Path) -> Result<LoadedModel, ModelError> {
+        let unusable = |problem: String| ModelError::Unusable {
+            path: path.display().to_string(),
+            problem,
+        };
+        let (header, params) = file::read(path)?;
+        let columns = header
+            .joint_names
+            .iter()
+            .map(|n| {
+                JOINT_NAMES.iter().position(|j| j == n).ok_or_else(|| {
+                    unusable(format!("its joint column `{n}` is not a Baxter arm joint"))
+                })
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        if columns.len() != JOINT_NAMES.len() || params.views.len() != 2 {
+            return Err(unusable(format!(
+                "expected 2 views with 14 joint columns, found {} views and {} joint columns",
+                params.views.len(),
+                columns.len()
+            )));
+        }
+        let mrd = Mrd::new(params).map_err(|e| unusable(e.to_string()))?;
+        Ok(LoadedModel {
+            header,
+            mrd,
+            columns,
+        })
+    }
+
+    /// Joint positions (dressflow order) as a view-0 observation.
+    pub fn view0_from_joints(&self, positions: &[f64; 14], out: &mut [f64]) {
+        for (o, &j) in out.iter_mut().zip(&self.columns) {
+            *o = positions[j];
+        }
+    }
+
+    /// A view-0 row as joint positions (dressflow order).
+    pub fn joints_from_view0(&self, row: &[f64]) -> [f64; 14] {
+        let mut q = [0.0; 14];
+        for (&v, &j) in row.iter().zip(&self.columns) {
+            q[j] = v;
+        }
+        q
+    }
+}
