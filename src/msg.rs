@@ -20,6 +20,8 @@ pub const JOINT_NAMES: [&str; 14] = [
 /// Joints per arm.
 pub const ARM_JOINTS: usize = 7;
 /// Baxter's position limits (rad) per joint, in the per-arm order s0, s1, e0, e1, w0, w1, w2.
+/// The values are Baxter's published ones (w1's -1.5708 is its spec, not π/2 rounded).
+#[allow(clippy::approx_constant)]
 pub const JOINT_LIMITS: [(f64, f64); ARM_JOINTS] = [
     (-1.7017, 1.7017),
     (-2.147, 1.047),

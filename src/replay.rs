@@ -97,7 +97,7 @@ enum Incoming {
     },
     Produced {
         key: String,
-        sample: Sample,
+        sample: Box<Sample>,
         bytes: Vec<u8>,
     },
 }
@@ -273,7 +273,7 @@ async fn drive(
                 if !matches!(sample.body, Body::Barrier(_)) {
                     let _ = tx.send(Incoming::Produced {
                         key: key.to_string(),
-                        sample,
+                        sample: Box::new(sample),
                         bytes,
                     });
                 }
@@ -440,7 +440,7 @@ impl Collector {
             }
             Ok(Some(Incoming::Produced { key, sample, bytes })) => {
                 *self.received.entry(key.clone()).or_default() += 1;
-                self.pending.entry(key).or_default().push((sample, bytes));
+                self.pending.entry(key).or_default().push((*sample, bytes));
                 Ok(())
             }
             Ok(None) | Err(_) => {

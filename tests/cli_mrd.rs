@@ -249,12 +249,49 @@ fn bad_training_inputs_are_refused_clearly() {
 }
 
 #[test]
-fn recordings_are_not_supported_yet() {
-    let err = fails(bin().args(["train", "demo.mcap", "-o", "x.mrd"]));
+fn trains_from_a_recording_through_the_offline_preprocessor() {
+    let dir = scratch("fromrec");
+    let rec = dir.join("demo.mcap");
+    let _ = std::fs::remove_file(&rec);
+    run(bin()
+        .args(["synth-demo", "--duration", "20", "-o"])
+        .arg(&rec));
+    let config = dir.join("quick.yaml");
+    std::fs::write(
+        &config,
+        "inducing: 20\npreprocess:\n  samples: 60\nphases:\n  - name: free\n    max_evaluations: 30\n",
+    )
+    .unwrap();
+    let out = dir.join("m.mrd");
+    let _ = std::fs::remove_file(&out);
+    run(bin()
+        .arg("train")
+        .arg(&rec)
+        .arg("-o")
+        .arg(&out)
+        .arg("--config")
+        .arg(&config));
+    let o = run(bin().args(["model", "show", "--json"]).arg(&out));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["ard"][0].as_array().unwrap().len(), 8);
+    let text = String::from_utf8_lossy(&std::fs::read(&out).unwrap()).into_owned();
     assert!(
-        err.contains("not supported yet") && err.contains("--joints"),
-        "{err}"
+        text.contains("\"rows\": 60"),
+        "resampled to the configured rows"
     );
+    assert!(
+        text.contains("\"left_s0\""),
+        "the header names the joint columns"
+    );
+    // Both kinds of training input at once is a mistake.
+    let err = fails(
+        bin()
+            .arg("train")
+            .arg(&rec)
+            .args(["--joints", "a.csv", "--whill", "b.csv", "-o"])
+            .arg(dir.join("x.mrd")),
+    );
+    assert!(err.contains("not both"), "{err}");
 }
 
 #[test]
