@@ -8,6 +8,16 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 use crate::matrix::Matrix;
+use crate::psi::exp_slice;
+
+/// `sum_q (x_q - x2_q)^2 / l_q^2`.
+fn scaled_sq_dist(inv_l2: &[f64], x: &[f64], x2: &[f64]) -> f64 {
+    x.iter()
+        .zip(x2)
+        .zip(inv_l2)
+        .map(|((a, b), w)| (a - b) * (a - b) * w)
+        .sum()
+}
 
 /// Signal variance and one lengthscale per latent dimension.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -84,13 +94,7 @@ impl Rbf {
 
     /// `k(x, x2)` for two points given as slices of length Q.
     pub fn k_point(&self, inv_l2: &[f64], x: &[f64], x2: &[f64]) -> f64 {
-        let r2: f64 = x
-            .iter()
-            .zip(x2)
-            .zip(inv_l2)
-            .map(|((a, b), w)| (a - b) * (a - b) * w)
-            .sum();
-        self.variance * (-0.5 * r2).exp()
+        self.variance * (-0.5 * scaled_sq_dist(inv_l2, x, x2)).exp()
     }
 
     /// Cross covariance `K(X, X2)` (`X.rows() x X2.rows()`).
@@ -102,14 +106,27 @@ impl Rbf {
     }
 
     /// `K(Z, Z)` without jitter, exactly symmetric with `sf2` on the diagonal.
+    ///
+    /// The exponents of the strict lower triangle go through one vectorised `exp`
+    /// ([`exp_slice`]): it is recomputed for every view on every evaluation, and libm's `exp`
+    /// takes its slow underflow path for every pair of far-apart inducing points. Below
+    /// `exp(-708)` an entry is ~3e-308 instead of 0, which no sum with the jitter can see.
     pub fn k_sym(&self, z: &Matrix) -> Mat<f64> {
         let w = self.inv_l2();
         let m = z.rows();
+        let mut e = Vec::with_capacity(m * m.saturating_sub(1) / 2);
+        for i in 0..m {
+            for j in 0..i {
+                e.push(-0.5 * scaled_sq_dist(&w, z.row(i), z.row(j)));
+            }
+        }
+        exp_slice(&mut e);
         let mut k = Mat::zeros(m, m);
+        let mut e = e.into_iter();
         for i in 0..m {
             k[(i, i)] = self.variance;
             for j in 0..i {
-                let v = self.k_point(&w, z.row(i), z.row(j));
+                let v = self.variance * e.next().expect("one exponent per pair");
                 k[(i, j)] = v;
                 k[(j, i)] = v;
             }

@@ -293,6 +293,11 @@ fn exp_in_place(v: &mut [f64]) {
     }
 }
 
+simd_dispatch! {
+    /// `exp` of every entry, vectorised (accuracy and clamping as [`exp_lanes`]).
+    pub fn exp_slice => exp_in_place(v: &mut [f64])
+}
+
 /// Where one point's gradient goes: its own mu and S rows, and (training only) the shared
 /// kernel accumulator.
 pub struct PointGrad<'a> {
