@@ -39,10 +39,6 @@ enum Command {
     /// The bare zenoh echo that `bench hop` measures against.
     #[command(hide = true)]
     BenchEcho(bench_runtime::EchoArgs),
-    #[command(hide = true)]
-    BenchHop(bench_runtime::HopArgs),
-    #[command(hide = true)]
-    BenchReplay(bench_runtime::ReplayBenchArgs),
     /// Write a synthetic kinesthetic demonstration as a recording.
     SynthDemo(demo::SynthDemoArgs),
     /// Play a recording through the graph and record what it produces.
@@ -54,7 +50,20 @@ enum Command {
     /// Inspect a model file.
     Model(mrd::ModelArgs),
     /// Benchmarks that print ratios against a baseline measured in the same run.
-    Bench(mrd::BenchArgs),
+    Bench {
+        #[command(subcommand)]
+        target: BenchTarget,
+    },
+}
+
+#[derive(Subcommand)]
+enum BenchTarget {
+    /// The HSI2020 recipe on demonstration 3, against GPy 1.13.2 in the same run.
+    Mrd(mrd::BenchMrdArgs),
+    /// Per-hop latency through the runtime, against a bare zenoh pub/sub pair.
+    Hop(bench_runtime::HopArgs),
+    /// Replay `--max` speed of a recorded simulated session, as a multiple of real time.
+    Replay(bench_runtime::ReplayBenchArgs),
 }
 
 pub fn main() -> ExitCode {
@@ -71,12 +80,14 @@ pub fn main() -> ExitCode {
         Command::Replay(a) => replay::replay(a),
         Command::SynthDemo(a) => demo::synth_demo(a),
         Command::BenchEcho(a) => bench_runtime::bare_echo(a),
-        Command::BenchHop(a) => bench_runtime::hop(a),
-        Command::BenchReplay(a) => bench_runtime::replay(a),
         Command::Train(a) => mrd::train(a),
         Command::Infer(a) => mrd::infer(a),
         Command::Model(a) => mrd::model(a),
-        Command::Bench(a) => mrd::bench(a),
+        Command::Bench { target } => match target {
+            BenchTarget::Mrd(a) => mrd::bench(a),
+            BenchTarget::Hop(a) => bench_runtime::hop(a),
+            BenchTarget::Replay(a) => bench_runtime::replay(a),
+        },
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -90,20 +90,9 @@ struct ShowArgs {
     threshold: f64,
 }
 
+/// `dressflow bench mrd`: the HSI2020 recipe on demonstration 3, against GPy 1.13.2.
 #[derive(Args)]
-pub struct BenchArgs {
-    #[command(subcommand)]
-    target: BenchTarget,
-}
-
-#[derive(Subcommand)]
-enum BenchTarget {
-    /// The HSI2020 recipe on demonstration 3, against GPy 1.13.2 in the same run.
-    Mrd(BenchMrdArgs),
-}
-
-#[derive(Args)]
-struct BenchMrdArgs {
+pub struct BenchMrdArgs {
     /// The shared data folder (gpy-golden/ and hsi2020/).
     #[arg(long, default_value = "../shared/data")]
     data: PathBuf,
@@ -374,8 +363,7 @@ pub fn model(args: ModelArgs) -> Result<()> {
     Ok(())
 }
 
-pub fn bench(args: BenchArgs) -> Result<()> {
-    let BenchTarget::Mrd(args) = args.target;
+pub fn bench(args: BenchMrdArgs) -> Result<()> {
     let golden_path = args.data.join("gpy-golden/hsi2020-demo3.json");
     let demo1 = args.data.join("hsi2020/joint_angles_1.csv");
     let golden: serde_json::Value = serde_json::from_str(
