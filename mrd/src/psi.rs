@@ -421,16 +421,70 @@ pub fn psi2_packed(
             }
         }
     }
-    matmul(
-        MatMut::from_row_major_slice_mut(out, k, p_len),
-        Accum::Replace,
-        MatRef::from_row_major_slice(&coef[..k * q], k, q),
-        MatRef::from_row_major_slice(&prep.zz, q, p_len),
-        1.0,
-        Par::Seq,
-    );
+    if k == 1 {
+        row_times(&coef[..q], &prep.zz, out);
+    } else {
+        matmul(
+            MatMut::from_row_major_slice_mut(out, k, p_len),
+            Accum::Replace,
+            MatRef::from_row_major_slice(&coef[..k * q], k, q),
+            MatRef::from_row_major_slice(&prep.zz, q, p_len),
+            1.0,
+            Par::Seq,
+        );
+    }
     for (i, block) in out.chunks_exact_mut(p_len).enumerate() {
         psi2_finish(prep, &h[i * m..(i + 1) * m], shift[i], block);
+    }
+}
+
+simd_dispatch! {
+    /// `out = x' b` for one row `x` (Q) and `b` (Q x P row-major), the single-point form of
+    /// the cross-term GEMM: faer packs all of `b` for every product, which for one row (as
+    /// infer_newX and uncertain prediction have) costs more than the product itself.
+    pub fn row_times => row_times_impl(x: &[f64], b: &[f64], out: &mut [f64])
+}
+
+#[inline(always)]
+fn row_times_impl(x: &[f64], b: &[f64], out: &mut [f64]) {
+    /// Entries of `out` per pass over the rows of `b`, so that `out` stays in L1.
+    const SPAN: usize = 512;
+    let p_len = out.len();
+    for (c, o) in out.chunks_mut(SPAN).enumerate() {
+        let start = c * SPAN;
+        o.fill(0.0);
+        for (d, &xd) in x.iter().enumerate() {
+            let row = &b[d * p_len + start..d * p_len + start + o.len()];
+            for (ov, &bv) in o.iter_mut().zip(row) {
+                *ov = xd.mul_add(bv, *ov);
+            }
+        }
+    }
+}
+
+simd_dispatch! {
+    /// `out[q] = x . rows_q` for the rows of `rows` (row-major, rows of `x.len()`), lane-blocked:
+    /// the single-point form of the chain rule's `zw` GEMM (see [`row_times`]).
+    pub fn dots => dots_impl(x: &[f64], rows: &[f64], out: &mut [f64])
+}
+
+#[inline(always)]
+fn dots_impl(x: &[f64], rows: &[f64], out: &mut [f64]) {
+    for (o, row) in out.iter_mut().zip(rows.chunks_exact(x.len())) {
+        let mut acc = [0.0; 8];
+        let (xc, rc) = (x.chunks_exact(8), row.chunks_exact(8));
+        let tail: f64 = xc
+            .remainder()
+            .iter()
+            .zip(rc.remainder())
+            .map(|(a, b)| a * b)
+            .sum();
+        for (xv, rv) in xc.zip(rc) {
+            for l in 0..8 {
+                acc[l] = xv[l].mul_add(rv[l], acc[l]);
+            }
+        }
+        *o = acc.iter().sum::<f64>() + tail;
     }
 }
 
@@ -581,14 +635,18 @@ pub fn psi2_grads(
     let k = blocks.len() / p_len;
     let Psi2GradScratch { zw, r } = scratch;
     let mut sum = 0.0;
-    matmul(
-        MatMut::from_row_major_slice_mut(&mut zw[..k * q], k, q),
-        Accum::Replace,
-        MatRef::from_row_major_slice(blocks, k, p_len),
-        MatRef::from_row_major_slice(&weights.gzz, q, p_len).transpose(),
-        1.0,
-        Par::Seq,
-    );
+    if k == 1 {
+        dots(blocks, &weights.gzz, &mut zw[..q]);
+    } else {
+        matmul(
+            MatMut::from_row_major_slice_mut(&mut zw[..k * q], k, q),
+            Accum::Replace,
+            MatRef::from_row_major_slice(blocks, k, p_len),
+            MatRef::from_row_major_slice(&weights.gzz, q, p_len).transpose(),
+            1.0,
+            Par::Seq,
+        );
+    }
     for (i, (block, (dmu_i, ds_i))) in blocks
         .chunks_exact(p_len)
         .zip(dmu.chunks_exact_mut(q).zip(ds.chunks_exact_mut(q)))
