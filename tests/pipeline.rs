@@ -155,3 +155,58 @@ fn launch_reports_the_reason_of_a_node_that_fails_to_start() {
     assert!(err.contains("node `pre` failed to start"), "{err}");
     assert!(err.contains("model.mrd: no such file"), "{err}");
 }
+
+#[test]
+fn ps_lists_live_nodes_and_echo_prints_decoded_samples() {
+    operator_binary("dressflow-preprocessor");
+    let dir = TempDir::new("ps-echo");
+    let (path, g) = write_graph(dir.path(), "psecho", CHAIN, free_port());
+    let _launcher = launch(&path, &[]);
+    let session = peer(&g);
+    wait_ready(&session, &g, &["pre-a", "pre-b", "pre-c"], Duration::from_secs(60));
+
+    let ps = Command::new(dressflow())
+        .args(["ps", "--json", "--graph"])
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert!(ps.status.success(), "{}", String::from_utf8_lossy(&ps.stderr));
+    let rows: Vec<serde_json::Value> = String::from_utf8_lossy(&ps.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let mut nodes: Vec<&str> = rows.iter().map(|r| r["node"].as_str().unwrap()).collect();
+    nodes.sort();
+    assert_eq!(nodes, ["pre-a", "pre-b", "pre-c"]);
+    assert!(rows.iter().all(|r| r["generation"] == 0 && r["pid"].as_u64().unwrap() > 0));
+
+    // echo exits after 3 samples; keep feeding the chain until it has them.
+    let mut echo = Proc(
+        Command::new(dressflow())
+            .args(["echo", "pre-c/joint_state", "-n", "3", "--graph"])
+            .arg(&path)
+            .stdout(std::process::Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
+    let publisher = session
+        .declare_publisher(format!("{}/external/joints", g.graph.prefix()))
+        .wait()
+        .unwrap();
+    let mut i = 0;
+    eventually(Duration::from_secs(30), "echo to print 3 samples", || {
+        publisher.put(joint_sample(i)).wait().unwrap();
+        i += 1;
+        echo.0.try_wait().unwrap().map(|_| ())
+    });
+    let mut out = String::new();
+    std::io::Read::read_to_string(echo.0.stdout.as_mut().unwrap(), &mut out).unwrap();
+    let lines: Vec<serde_json::Value> = out.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert_eq!(lines.len(), 3, "{out}");
+    for l in &lines {
+        assert_eq!(l["type"], "JointState");
+        assert_eq!(l["header"]["source"], "pre-c");
+        assert_eq!(l["key"], g.graph.key("pre-c", "joint_state"));
+        assert_eq!(l["body"]["positions"].as_array().unwrap().len(), 14);
+    }
+}

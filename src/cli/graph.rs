@@ -110,8 +110,8 @@ pub fn ps(a: PsArgs) -> anyhow::Result<()> {
     let g = LoadedGraph::load_default(a.graph.as_deref())?;
     let session = session::open(&g.graph, Role::Peer, &[])?;
     let rt = tokio::runtime::Runtime::new()?;
-    // Give the session a moment to link to the graph before asking.
-    std::thread::sleep(Duration::from_millis(300));
+    // Every node plus the launcher, when the whole graph is up.
+    wait_linked(&session, g.graph.nodes.len() + 1, Duration::from_secs(3));
     let statuses = rt.block_on(launch::query_status(
         &session,
         &g.graph.graph,
@@ -270,7 +270,16 @@ pub fn publish(a: PubArgs) -> anyhow::Result<()> {
     let body: Body = serde_json::from_str(&tagged)
         .with_context(|| format!("`{}` is not a valid {ty} body", a.body))?;
     let session = session::open(&g.graph, Role::Peer, &[])?;
-    std::thread::sleep(Duration::from_millis(300));
+    let key = absolute_key(&g, rel);
+    let publisher = session
+        .declare_publisher(key.clone())
+        .wait()
+        .map_err(|e| anyhow::anyhow!("cannot publish on `{key}`: {e}"))?;
+    // Publish once the consumers are reachable, or after a grace period if none ever are.
+    let deadline = Instant::now() + Duration::from_secs(3);
+    while !publisher.matching_status().wait().is_ok_and(|m| m.matching()) && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(20));
+    }
     let sample = Sample {
         header: Header {
             source: "cli".into(),
@@ -282,12 +291,22 @@ pub fn publish(a: PubArgs) -> anyhow::Result<()> {
         },
         body,
     };
-    session
-        .put(absolute_key(&g, rel), sample.encode())
+    publisher
+        .put(sample.encode())
         .wait()
         .map_err(|e| anyhow::anyhow!("publish failed: {e}"))?;
+    drop(publisher);
     session.close().wait().map_err(|e| anyhow::anyhow!("{e}"))?;
     Ok(())
+}
+
+/// Waits until the session is linked to `peers` peers of the graph (or the timeout): peers do
+/// not forward queries for each other, so `ps` must reach every node itself.
+fn wait_linked(session: &zenoh::Session, peers: usize, timeout: Duration) {
+    let deadline = Instant::now() + timeout;
+    while session.info().peers_zid().wait().count() < peers && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(20));
+    }
 }
 
 fn snake(name: &str) -> String {
