@@ -205,7 +205,8 @@ pub struct LatentSamplerParams {
     /// Command rate (≥ 10 Hz keeps Baxter's 0.2 s command timeout from firing).
     pub rate_hz: f64,
     /// Latent dims that follow the training trajectory; the others stay at their training
-    /// mean. Default: the dims shared by both views, as the authors play it.
+    /// mean. Default: the dims relevant to the joints (shared ones, as the authors play, and
+    /// joint-private ones).
     pub dims: Option<Vec<usize>>,
     /// Moving-average window (training rows) that smooths the trajectory.
     pub smoothing: usize,

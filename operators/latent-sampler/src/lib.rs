@@ -2,10 +2,10 @@
 //! commands.
 //!
 //! The trajectory is the training latent means in time order, smoothed, resampled to the
-//! command rate over `duration_s`; only the chosen dims move (default: the shared ones), the
-//! others stay at their training mean. It first holds the trajectory's first pose for `home_s`
-//! (the arms travel there under the gate's velocity limits), then plays; `pause`, `resume` and
-//! `abort` arrive on the control input.
+//! command rate over `duration_s`; the chosen dims move (default: all), the others stay at
+//! their training mean. It first holds the trajectory's first pose for `home_s` (the arms
+//! travel there under the gate's velocity limits), then plays; `pause`, `resume` and `abort`
+//! arrive on the control input.
 use dressflow::catalog::LatentSamplerParams;
 use dressflow::model::LoadedModel;
 use dressflow::msg::{
@@ -13,11 +13,8 @@ use dressflow::msg::{
 };
 use dressflow::runtime::{Context, Event, Operator, StepError};
 use dressflow::signal::cubic_resample;
-use mrd::inference::factorize_space;
 use mrd::matrix::Matrix;
 use std::path::Path;
-
-const ARD_THRESHOLD: f64 = 0.05;
 
 #[derive(Clone, Copy, Debug, PartialEq)]
 enum Phase {
@@ -76,14 +73,10 @@ impl Sampler {
                 }
                 d.clone()
             }
-            None => {
-                let (shared, _, _) = factorize_space(
-                    &model.mrd.input_sensitivity(0)?,
-                    &model.mrd.input_sensitivity(1)?,
-                    ARD_THRESHOLD,
-                );
-                shared
-            }
+            // All dims: view 0 ignores the ones its ARD switched off, and dims with small
+            // ARD weights still shape the joints (playing only the shared dims of a model
+            // that shares none would not move the arms at all).
+            None => (0..q).collect(),
         };
         let rows: Vec<Vec<f64>> = (0..mu.rows()).map(|r| mu.row(r).to_vec()).collect();
         let mean: Vec<f64> = (0..q)
@@ -117,6 +110,11 @@ impl Sampler {
             poses,
             phase: Phase::Idle,
         })
+    }
+
+    /// The decoded joint trajectory (dressflow joint order), one pose per command period.
+    pub fn poses(&self) -> &[[f64; 14]] {
+        &self.poses
     }
 
     fn index(&self) -> usize {
