@@ -112,3 +112,50 @@ fn replay_max_twice_and_rate_1_are_identical_and_lossless() {
     assert!(bytes[0] == bytes[1], "two --max replays differ");
     assert!(bytes[0] == bytes[2], "--max and --rate 1 replays differ");
 }
+
+#[test]
+fn the_default_graph_launches_records_and_replays_with_the_shipped_model() {
+    for b in ["dressflow-latent-sampler", "dressflow-mrd-inferencer"] {
+        operator_binary(b);
+    }
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let dir = TempDir::new("default-graph");
+    let model = root.join("models/demo.mrd");
+    let text = std::fs::read_to_string(root.join("dataflow.yaml"))
+        .unwrap()
+        .replace("tcp/127.0.0.1:7447", &format!("tcp/127.0.0.1:{}", free_port()))
+        .replace("model: models/demo.mrd", &format!("model: {}", model.display()))
+        .replace("dir: recordings", "dir: rec");
+    let graph = dir.path().join("dataflow.yaml");
+    std::fs::write(&graph, text).unwrap();
+    std::fs::create_dir_all(dir.path().join("rec")).unwrap();
+    let status = Command::new(dressflow())
+        .arg("launch")
+        .arg(&graph)
+        .args(["--speed", "10", "--duration", "6"])
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let rec = std::fs::read_dir(dir.path().join("rec"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .next()
+        .expect("a recording");
+    for key in [
+        "latent-sampler/joint_command",
+        "mrd-inferencer/prediction",
+        "safety-gate/wheelchair_command",
+        "safety-gate/arm_command",
+        "whill-bridge/state",
+    ] {
+        assert!(count(&rec, key) > 0, "nothing recorded on {key}");
+    }
+    let out = dir.path().join("replayed.mcap");
+    let report = replay(&rec, &out, &["--max"]);
+    assert_eq!(report["lost"], 0, "{report}");
+    // The inferencer saw every replayed joint state once.
+    assert_eq!(
+        count(&out, "mrd-inferencer/prediction"),
+        count(&rec, "baxter-bridge/joint_state")
+    );
+}
