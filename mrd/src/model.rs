@@ -15,7 +15,7 @@ use crate::kern::{Rbf, RbfGradient};
 use crate::matrix::Matrix;
 use crate::optimize::Objective;
 use crate::psi::{psi_gradients, psi_statistics, PsiPartials, PsiPrep, PsiWorkspace};
-use crate::vardtc::{var_dtc, VarDtcInput};
+use crate::vardtc::{var_dtc, VarDtcInput, VarDtcWorkspace};
 
 /// paramz's Logexp transform `theta = log(1 + e^x)`, the identity above 36.
 pub mod logexp {
@@ -227,7 +227,16 @@ pub struct Mrd {
     #[serde(skip)]
     cache: Option<Evaluation>,
     #[serde(skip)]
-    workspaces: Vec<PsiWorkspace>,
+    workspaces: Vec<ViewWorkspace>,
+}
+
+/// One view's buffers, kept between evaluations so that an evaluation allocates little.
+#[derive(Clone, Debug, Default)]
+struct ViewWorkspace {
+    psi: PsiWorkspace,
+    vardtc: VarDtcWorkspace,
+    /// psi1 (N x M row-major).
+    psi1: Vec<f64>,
 }
 
 impl Mrd {
@@ -468,7 +477,7 @@ impl Mrd {
         let prm = &self.params;
         let (n, q, m) = (prm.num_data(), prm.input_dim(), prm.num_inducing());
         self.workspaces
-            .resize_with(prm.views.len(), PsiWorkspace::default);
+            .resize_with(prm.views.len(), ViewWorkspace::default);
         let per_view: Vec<Result<ViewOutcome>> = prm
             .views
             .par_iter()
@@ -578,35 +587,50 @@ struct ViewOutcome {
 
 /// psi statistics, VarDTC and the chain rule for one view (GPy's sub-model
 /// `parameters_changed` without the KL share).
-fn view_outcome(prm: &MrdParams, view: &ViewParams, ws: &mut PsiWorkspace) -> Result<ViewOutcome> {
+fn view_outcome(prm: &MrdParams, view: &ViewParams, ws: &mut ViewWorkspace) -> Result<ViewOutcome> {
     let (n, q, m) = (prm.num_data(), prm.input_dim(), prm.num_inducing());
     let kern = &view.kernel;
     let prep = PsiPrep::new(kern, &prm.z);
-    let mut psi1 = vec![0.0; n * m];
-    let psi2 = psi_statistics(&prep, &prm.mu, &prm.s, ws, &mut psi1);
+    let ViewWorkspace {
+        psi: psi_ws,
+        vardtc: vardtc_ws,
+        psi1,
+    } = ws;
+    psi1.resize(n * m, 0.0);
+    let psi2 = psi_statistics(&prep, &prm.mu, &prm.s, psi_ws, psi1);
     let kmm = kern.k_sym(&prm.z);
     let y = view.y.as_faer();
     let tr_yyt = view.y.data().iter().map(|v| v * v).sum();
-    let vd = var_dtc(&VarDtcInput {
-        kmm: kmm.as_ref(),
-        psi0_sum: n as f64 * kern.variance,
-        psi1: MatRef::from_row_major_slice(&psi1, n, m),
-        psi2: MatRef::from_row_major_slice(&psi2, m, m),
-        y,
-        tr_yyt,
-        noise_variance: view.noise_variance,
-    })?;
+    let vd = var_dtc(
+        &VarDtcInput {
+            kmm: kmm.as_ref(),
+            psi0_sum: n as f64 * kern.variance,
+            psi1: MatRef::from_row_major_slice(psi1, n, m),
+            psi2: MatRef::from_row_major_slice(&psi2, m, m),
+            y,
+            tr_yyt,
+            noise_variance: view.noise_variance,
+        },
+        vardtc_ws,
+    )?;
     let mut dmu = vec![0.0; n * q];
     let mut ds = vec![0.0; n * q];
     let partials = PsiPartials {
-        psi1: &psi1,
-        dl_dpsi1: &vd.dl_dpsi1,
-        dl_dpsi2: &vd.dl_dpsi2,
+        psi1,
+        dl_dpsi1: vd.dl_dpsi1,
+        dl_dpsi2: vd.dl_dpsi2,
     };
-    let mut shared = psi_gradients(&prep, (&prm.mu, &prm.s), &partials, ws, &mut dmu, &mut ds);
+    let mut shared = psi_gradients(
+        &prep,
+        (&prm.mu, &prm.s),
+        &partials,
+        psi_ws,
+        &mut dmu,
+        &mut ds,
+    );
     shared.kern.variance += n as f64 * vd.dl_dpsi0;
     kern.accumulate_kzz_gradients(
-        vd.dl_dkmm.as_ref(),
+        vd.dl_dkmm,
         kmm.as_ref(),
         &prm.z,
         &mut shared.kern,
@@ -623,8 +647,8 @@ fn view_outcome(prm: &MrdParams, view: &ViewParams, ws: &mut PsiWorkspace) -> Re
             kernel: kern.clone(),
             noise_variance: view.noise_variance,
             z: prm.z.clone(),
-            woodbury_vector: Matrix::from_faer(vd.woodbury_vector.as_ref()),
-            woodbury_inv: Matrix::from_faer(vd.woodbury_inv.as_ref()),
+            woodbury_vector: Matrix::from_faer(vd.woodbury_vector),
+            woodbury_inv: Matrix::from_faer(vd.woodbury_inv),
         },
     })
 }

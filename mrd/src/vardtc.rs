@@ -4,6 +4,10 @@
 //! Y enters raw: GPy's BayesianGPLVM/MRD use no normaliser by default (spec 1.5), so any
 //! centring is the caller's business. Kmm gets GPy's fixed `1e-8` jitter and `jitchol`'s
 //! escalation if its Cholesky still fails; the added jitter is silently kept, as in GPy.
+//!
+//! Every M x M intermediate lives in a [`VarDtcWorkspace`] kept between evaluations: fresh
+//! matrices each time made the allocator grow and trim its heap around them, and the page
+//! faults cost more than the algebra.
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::linalg::cholesky::llt::factor::{cholesky_in_place, cholesky_in_place_scratch};
 use faer::linalg::matmul::matmul;
@@ -11,7 +15,7 @@ use faer::linalg::triangular_inverse::invert_lower_triangular;
 use faer::linalg::triangular_solve::{
     solve_lower_triangular_in_place, solve_upper_triangular_in_place,
 };
-use faer::{Accum, Mat, MatRef, Par};
+use faer::{Accum, Mat, MatMut, MatRef, Par};
 
 use crate::error::{Error, Result};
 
@@ -21,32 +25,102 @@ pub const KMM_JITTER: f64 = 1e-8;
 pub const NOISE_FLOOR: f64 = 1e-8;
 const LOG_2PI: f64 = 1.837_877_066_409_345_5;
 
-/// The bound of one view and its partial derivatives (GPy's `grad_dict`) and posterior.
-#[derive(Clone, Debug)]
-pub struct VarDtc {
+/// The bound of one view and its partial derivatives (GPy's `grad_dict`) and posterior; the
+/// matrices are borrowed from the [`VarDtcWorkspace`].
+#[derive(Clone, Copy, Debug)]
+pub struct VarDtc<'w> {
     /// F_v, the view's part of the bound (without the KL).
     pub log_marginal: f64,
     /// dL/dpsi0[n], the same for every n.
     pub dl_dpsi0: f64,
     /// dL/dpsi1 (N x M, row-major).
-    pub dl_dpsi1: Vec<f64>,
+    pub dl_dpsi1: &'w [f64],
     /// dL/dpsi2 (M x M, symmetric, row-major), the same for every n.
-    pub dl_dpsi2: Vec<f64>,
+    pub dl_dpsi2: &'w [f64],
     /// dL/dKmm holding psi fixed (M x M).
-    pub dl_dkmm: Mat<f64>,
+    pub dl_dkmm: MatRef<'w, f64>,
     /// dL/d(noise variance).
     pub dl_dnoise: f64,
     /// `inv(Kmm + beta psi2) psi1' beta Y` (M x D).
-    pub woodbury_vector: Mat<f64>,
+    pub woodbury_vector: MatRef<'w, f64>,
     /// `inv(Kmm) - inv(Kmm + beta psi2)` (M x M).
-    pub woodbury_inv: Mat<f64>,
+    pub woodbury_inv: MatRef<'w, f64>,
 }
 
-/// Lower Cholesky factor as GPy's `jitchol(A, maxtries=5)`: plain first; on failure add
-/// `mean(diag A) * 1e-6 * 10^k` (k = 0..4) to the diagonal, and give up after that.
-pub fn jitchol(a: MatRef<'_, f64>, what: &'static str) -> Result<Mat<f64>> {
-    if let Some(l) = cholesky(a, 0.0) {
-        return Ok(l);
+/// The matrices of one view's [`var_dtc`], reused from one evaluation to the next.
+#[derive(Clone, Debug)]
+pub struct VarDtcWorkspace {
+    kmm: Mat<f64>,
+    lm: Mat<f64>,
+    lm_inv: Mat<f64>,
+    /// Left factor of the products `x l` (M x M).
+    tmp: Mat<f64>,
+    a: Mat<f64>,
+    b: Mat<f64>,
+    lb: Mat<f64>,
+    lb_inv: Mat<f64>,
+    b_inv: Mat<f64>,
+    p: Mat<f64>,
+    /// `I - inv(B)`.
+    i_minus_binv: Mat<f64>,
+    woodbury_inv: Mat<f64>,
+    wvwv: Mat<f64>,
+    kak: Mat<f64>,
+    dl_dkmm: Mat<f64>,
+    /// M x D.
+    e: Mat<f64>,
+    f: Mat<f64>,
+    wv: Mat<f64>,
+    dl_dpsi1: Vec<f64>,
+    dl_dpsi2: Vec<f64>,
+}
+
+impl Default for VarDtcWorkspace {
+    fn default() -> Self {
+        Self::sized(0, 0, 0)
+    }
+}
+
+impl VarDtcWorkspace {
+    /// Sizes the buffers for `n` points, `m` inducing points and `d` outputs.
+    fn ensure(&mut self, n: usize, m: usize, d: usize) {
+        if self.e.nrows() != m || self.e.ncols() != d || self.dl_dpsi1.len() != n * m {
+            *self = Self::sized(n, m, d);
+        }
+    }
+
+    fn sized(n: usize, m: usize, d: usize) -> Self {
+        let square = || Mat::zeros(m, m);
+        Self {
+            kmm: square(),
+            lm: square(),
+            lm_inv: square(),
+            tmp: square(),
+            a: square(),
+            b: square(),
+            lb: square(),
+            lb_inv: square(),
+            b_inv: square(),
+            p: square(),
+            i_minus_binv: square(),
+            woodbury_inv: square(),
+            wvwv: square(),
+            kak: square(),
+            dl_dkmm: square(),
+            e: Mat::zeros(m, d),
+            f: Mat::zeros(m, d),
+            wv: Mat::zeros(m, d),
+            dl_dpsi1: vec![0.0; n * m],
+            dl_dpsi2: vec![0.0; m * m],
+        }
+    }
+}
+
+/// Lower Cholesky factor of `a` into `l` as GPy's `jitchol(A, maxtries=5)`: plain first; on
+/// failure add `mean(diag A) * 1e-6 * 10^k` (k = 0..4) to the diagonal, and give up after that.
+pub fn jitchol(l: &mut Mat<f64>, a: MatRef<'_, f64>, what: &'static str) -> Result<()> {
+    if cholesky(l, a, 0.0) {
+        return Ok(());
     }
     let n = a.nrows();
     let diag: Vec<f64> = (0..n).map(|i| a[(i, i)]).collect();
@@ -55,27 +129,32 @@ pub fn jitchol(a: MatRef<'_, f64>, what: &'static str) -> Result<Mat<f64>> {
     }
     let mut jitter = diag.iter().sum::<f64>() / n as f64 * 1e-6;
     for _ in 0..5 {
-        if let Some(l) = cholesky(a, jitter) {
+        if cholesky(l, a, jitter) {
             tracing::warn!(
                 what,
                 jitter,
                 "added jitter to make the matrix positive definite"
             );
-            return Ok(l);
+            return Ok(());
         }
         jitter *= 10.0;
     }
     Err(Error::NotPositiveDefinite { what })
 }
 
-/// Lower Cholesky of `a + jitter I` (upper triangle zeroed), `None` if not positive definite.
-fn cholesky(a: MatRef<'_, f64>, jitter: f64) -> Option<Mat<f64>> {
+/// Lower Cholesky of `a + jitter I` into `l` (upper triangle zeroed); false if not positive
+/// definite.
+fn cholesky(l: &mut Mat<f64>, a: MatRef<'_, f64>, jitter: f64) -> bool {
     let n = a.nrows();
-    let mut l = Mat::from_fn(n, n, |i, j| match i.cmp(&j) {
-        std::cmp::Ordering::Less => 0.0,
-        std::cmp::Ordering::Equal => a[(i, i)] + jitter,
-        std::cmp::Ordering::Greater => a[(i, j)],
-    });
+    for j in 0..n {
+        for i in 0..n {
+            l[(i, j)] = match i.cmp(&j) {
+                std::cmp::Ordering::Less => 0.0,
+                std::cmp::Ordering::Equal => a[(i, i)] + jitter,
+                std::cmp::Ordering::Greater => a[(i, j)],
+            };
+        }
+    }
     let mut buf = MemBuffer::new(cholesky_in_place_scratch::<f64>(
         n,
         Par::Seq,
@@ -89,19 +168,18 @@ fn cholesky(a: MatRef<'_, f64>, jitter: f64) -> Option<Mat<f64>> {
         Default::default(),
     )
     .is_ok();
-    (ok && (0..n).all(|i| l[(i, i)].is_finite() && l[(i, i)] > 0.0)).then_some(l)
+    ok && (0..n).all(|i| l[(i, i)].is_finite() && l[(i, i)] > 0.0)
 }
 
-/// `a * b` into a new matrix.
-fn mul(a: MatRef<'_, f64>, b: MatRef<'_, f64>) -> Mat<f64> {
-    let mut out = Mat::zeros(a.nrows(), b.ncols());
-    matmul(out.as_mut(), Accum::Replace, a, b, 1.0, Par::Seq);
-    out
+/// `dst = a * b`.
+fn mul(dst: &mut Mat<f64>, a: MatRef<'_, f64>, b: MatRef<'_, f64>) {
+    matmul(dst.as_mut(), Accum::Replace, a, b, 1.0, Par::Seq);
 }
 
-/// `l' x l` (GPy's `backsub_both_sides(Lm, x)` with `l = inv(Lm)`).
-fn sandwich(l: MatRef<'_, f64>, x: MatRef<'_, f64>) -> Mat<f64> {
-    mul(l.transpose(), mul(x, l).as_ref())
+/// `dst = l' x l` (GPy's `backsub_both_sides(Lm, x)` with `l = inv(Lm)`); `tmp` holds `x l`.
+fn sandwich(dst: &mut Mat<f64>, tmp: &mut Mat<f64>, l: MatRef<'_, f64>, x: MatRef<'_, f64>) {
+    mul(tmp, x, l);
+    mul(dst, l.transpose(), tmp.as_ref());
 }
 
 /// `(x + x') / 2`, to remove rounding asymmetry where the math is symmetric.
@@ -112,6 +190,13 @@ fn symmetrise(x: &mut Mat<f64>) {
             x[(i, j)] = v;
             x[(j, i)] = v;
         }
+    }
+}
+
+/// `x *= s`.
+fn scale(x: MatMut<'_, f64>, s: f64) {
+    for v in x.col_iter_mut().flat_map(|c| c.iter_mut()) {
+        *v *= s;
     }
 }
 
@@ -132,58 +217,56 @@ pub struct VarDtcInput<'a> {
     pub noise_variance: f64,
 }
 
-/// GPy's `VarDTC.inference` for uncertain inputs and homoscedastic noise.
-pub fn var_dtc(inp: &VarDtcInput<'_>) -> Result<VarDtc> {
+/// GPy's `VarDTC.inference` for uncertain inputs and homoscedastic noise, in `ws`.
+pub fn var_dtc<'w>(inp: &VarDtcInput<'_>, ws: &'w mut VarDtcWorkspace) -> Result<VarDtc<'w>> {
     let m = inp.kmm.nrows();
     let (n, d) = (inp.y.nrows(), inp.y.ncols() as f64);
     let beta = 1.0 / inp.noise_variance.max(NOISE_FLOOR);
+    ws.ensure(n, m, inp.y.ncols());
 
-    let mut kmm = inp.kmm.to_owned();
+    ws.kmm.copy_from(inp.kmm);
     for i in 0..m {
-        kmm[(i, i)] += KMM_JITTER;
+        ws.kmm[(i, i)] += KMM_JITTER;
     }
-    let lm = jitchol(kmm.as_ref(), "Kmm")?;
-    let mut lm_inv = Mat::zeros(m, m);
-    invert_lower_triangular(lm_inv.as_mut(), lm.as_ref(), Par::Seq);
+    jitchol(&mut ws.lm, ws.kmm.as_ref(), "Kmm")?;
+    invert_lower_triangular(ws.lm_inv.as_mut(), ws.lm.as_ref(), Par::Seq);
+    let lm_inv = ws.lm_inv.as_ref();
 
     // A = inv(Lm) (beta psi2) inv(Lm)', B = I + A.
-    let mut a = mul(mul(lm_inv.as_ref(), inp.psi2).as_ref(), lm_inv.transpose());
-    for v in a.col_iter_mut().flat_map(|c| c.iter_mut()) {
-        *v *= beta;
-    }
-    let mut b = a.clone();
+    mul(&mut ws.tmp, lm_inv, inp.psi2);
+    mul(&mut ws.a, ws.tmp.as_ref(), lm_inv.transpose());
+    scale(ws.a.as_mut(), beta);
+    ws.b.copy_from(&ws.a);
     for i in 0..m {
-        b[(i, i)] += 1.0;
+        ws.b[(i, i)] += 1.0;
     }
-    let lb = jitchol(b.as_ref(), "B")?;
+    jitchol(&mut ws.lb, ws.b.as_ref(), "B")?;
 
     // E = inv(LB) inv(Lm) psi1' beta Y; wv = inv(Lm') inv(LB') E.
-    let mut e = mul(inp.psi1.transpose(), inp.y);
-    for v in e.col_iter_mut().flat_map(|c| c.iter_mut()) {
-        *v *= beta;
-    }
-    solve_lower_triangular_in_place(lm.as_ref(), e.as_mut(), Par::Seq);
-    solve_lower_triangular_in_place(lb.as_ref(), e.as_mut(), Par::Seq);
-    let mut f = e.clone();
-    solve_upper_triangular_in_place(lb.transpose(), f.as_mut(), Par::Seq);
-    let mut wv = f.clone();
-    solve_upper_triangular_in_place(lm.transpose(), wv.as_mut(), Par::Seq);
-    let data_fit = e.squared_norm_l2();
+    mul(&mut ws.e, inp.psi1.transpose(), inp.y);
+    scale(ws.e.as_mut(), beta);
+    solve_lower_triangular_in_place(ws.lm.as_ref(), ws.e.as_mut(), Par::Seq);
+    solve_lower_triangular_in_place(ws.lb.as_ref(), ws.e.as_mut(), Par::Seq);
+    ws.f.copy_from(&ws.e);
+    solve_upper_triangular_in_place(ws.lb.transpose(), ws.f.as_mut(), Par::Seq);
+    ws.wv.copy_from(&ws.f);
+    solve_upper_triangular_in_place(ws.lm.transpose(), ws.wv.as_mut(), Par::Seq);
+    let data_fit = ws.e.squared_norm_l2();
 
     // inv(B) from inv(LB); P = inv(LB') (D I + E E') inv(LB) = D inv(B) + F F'.
-    let mut lb_inv = Mat::zeros(m, m);
-    invert_lower_triangular(lb_inv.as_mut(), lb.as_ref(), Par::Seq);
-    let mut b_inv = mul(lb_inv.transpose(), lb_inv.as_ref());
-    symmetrise(&mut b_inv);
-    let mut p = mul(f.as_ref(), f.transpose());
+    invert_lower_triangular(ws.lb_inv.as_mut(), ws.lb.as_ref(), Par::Seq);
+    mul(&mut ws.b_inv, ws.lb_inv.transpose(), ws.lb_inv.as_ref());
+    symmetrise(&mut ws.b_inv);
+    mul(&mut ws.p, ws.f.as_ref(), ws.f.transpose());
     for j in 0..m {
         for i in 0..m {
-            p[(i, j)] += d * b_inv[(i, j)];
+            ws.p[(i, j)] += d * ws.b_inv[(i, j)];
         }
     }
 
+    let a = ws.a.as_ref();
     let tr_a: f64 = (0..m).map(|i| a[(i, i)]).sum();
-    let log_diag_lb: f64 = (0..m).map(|i| lb[(i, i)].ln()).sum();
+    let log_diag_lb: f64 = (0..m).map(|i| ws.lb[(i, i)].ln()).sum();
     let nd = n as f64 * d;
     let lik_1 = -0.5 * nd * (LOG_2PI - beta.ln()) - 0.5 * beta * inp.tr_yyt;
     let lik_2 = -0.5 * d * (beta * inp.psi0_sum - tr_a);
@@ -192,26 +275,34 @@ pub fn var_dtc(inp: &VarDtcInput<'_>) -> Result<VarDtc> {
     let log_marginal = lik_1 + lik_2 + lik_3 + lik_4;
 
     // Winv = inv(Lm') (I - inv(B)) inv(Lm).
-    let mut i_minus_binv = -b_inv;
-    for i in 0..m {
-        i_minus_binv[(i, i)] += 1.0;
+    for j in 0..m {
+        for i in 0..m {
+            ws.i_minus_binv[(i, j)] = -ws.b_inv[(i, j)];
+        }
+        ws.i_minus_binv[(j, j)] += 1.0;
     }
-    let mut woodbury_inv = sandwich(lm_inv.as_ref(), i_minus_binv.as_ref());
-    symmetrise(&mut woodbury_inv);
-    let wvwv = mul(wv.as_ref(), wv.transpose());
+    sandwich(
+        &mut ws.woodbury_inv,
+        &mut ws.tmp,
+        lm_inv,
+        ws.i_minus_binv.as_ref(),
+    );
+    symmetrise(&mut ws.woodbury_inv);
+    mul(&mut ws.wvwv, ws.wv.as_ref(), ws.wv.transpose());
     // dL_dKmm = inv(Lm')(-P/2 - D B/2 + D I) inv(Lm) = D Winv/2 - wv wv'/2 - D inv(Lm') A inv(Lm)/2.
-    let mut kak = sandwich(lm_inv.as_ref(), a.as_ref());
-    symmetrise(&mut kak);
-    let mut dl_dkmm = Mat::zeros(m, m);
-    let mut dl_dpsi2 = vec![0.0; m * m];
-    for i in 0..m {
-        for j in 0..m {
-            let wi = woodbury_inv[(i, j)];
-            dl_dkmm[(i, j)] = 0.5 * d * wi - 0.5 * wvwv[(i, j)] - 0.5 * d * kak[(i, j)];
-            dl_dpsi2[i * m + j] = 0.5 * beta * (d * wi - wvwv[(i, j)]);
+    sandwich(&mut ws.kak, &mut ws.tmp, lm_inv, a);
+    symmetrise(&mut ws.kak);
+    // Column by column: faer's matrices are column-major.
+    for j in 0..m {
+        for i in 0..m {
+            let wi = ws.woodbury_inv[(i, j)];
+            let wvwv = ws.wvwv[(i, j)];
+            ws.dl_dkmm[(i, j)] = 0.5 * d * wi - 0.5 * wvwv - 0.5 * d * ws.kak[(i, j)];
+            ws.dl_dpsi2[i * m + j] = 0.5 * beta * (d * wi - wvwv);
         }
     }
 
+    let p = ws.p.as_ref();
     let sum_ap: f64 = (0..m)
         .map(|j| (0..m).map(|i| a[(i, j)] * p[(i, j)]).sum::<f64>())
         .sum();
@@ -220,32 +311,28 @@ pub fn var_dtc(inp: &VarDtcInput<'_>) -> Result<VarDtc> {
         + 0.5 * d * (beta * beta * inp.psi0_sum - beta * tr_a)
         + beta * (0.5 * sum_ap - data_fit);
 
-    // dL_dpsi1 = beta Y wv' (N x M), stored row-major.
-    let mut dl_dpsi1 = vec![0.0; n * m];
-    {
-        let mut out = faer::MatMut::from_row_major_slice_mut(&mut dl_dpsi1, n, m);
-        matmul(
-            out.as_mut(),
-            Accum::Replace,
-            inp.y,
-            wv.transpose(),
-            beta,
-            Par::Seq,
-        );
-    }
+    // dL_dpsi1 = beta Y wv' (N x M), stored row-major, i.e. its transpose beta wv Y'
+    // column-major, which faer writes without a transposed store.
+    matmul(
+        MatMut::from_column_major_slice_mut(&mut ws.dl_dpsi1, m, n),
+        Accum::Replace,
+        ws.wv.as_ref(),
+        inp.y.transpose(),
+        beta,
+        Par::Seq,
+    );
 
-    let out = VarDtc {
-        log_marginal,
-        dl_dpsi0: -0.5 * d * beta,
-        dl_dpsi1,
-        dl_dpsi2,
-        dl_dkmm,
-        dl_dnoise,
-        woodbury_vector: wv,
-        woodbury_inv,
-    };
-    if !(out.log_marginal.is_finite() && out.dl_dnoise.is_finite()) {
+    if !(log_marginal.is_finite() && dl_dnoise.is_finite()) {
         return Err(Error::NonFiniteBound);
     }
-    Ok(out)
+    Ok(VarDtc {
+        log_marginal,
+        dl_dpsi0: -0.5 * d * beta,
+        dl_dpsi1: &ws.dl_dpsi1,
+        dl_dpsi2: &ws.dl_dpsi2,
+        dl_dkmm: ws.dl_dkmm.as_ref(),
+        dl_dnoise,
+        woodbury_vector: ws.wv.as_ref(),
+        woodbury_inv: ws.woodbury_inv.as_ref(),
+    })
 }
