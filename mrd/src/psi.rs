@@ -306,6 +306,29 @@ pub struct PointGrad<'a> {
     pub shared: Option<&'a mut SharedSums>,
 }
 
+/// `(sum_i t_i u_i, sum_i t_i u_i^2)` with `u = z - c`, in eight interleaved accumulators:
+/// a single running sum would be one serial chain of dependent additions.
+#[inline(always)]
+fn moments(t: &[f64], z: &[f64], c: f64) -> (f64, f64) {
+    let (mut s1, mut s2) = ([0.0; 8], [0.0; 8]);
+    let (tc, zc) = (t.chunks_exact(8), z.chunks_exact(8));
+    let (mut a1, mut a2) = (0.0, 0.0);
+    for (&tv, &zv) in tc.remainder().iter().zip(zc.remainder()) {
+        let w = tv * (zv - c);
+        a1 += w;
+        a2 += w * (zv - c);
+    }
+    for (tv, zv) in tc.zip(zc) {
+        for l in 0..8 {
+            let u = zv[l] - c;
+            let w = tv[l] * u;
+            s1[l] += w;
+            s2[l] += w * u;
+        }
+    }
+    (s1.iter().sum::<f64>() + a1, s2.iter().sum::<f64>() + a2)
+}
+
 simd_dispatch! {
     /// One point's psi1 row: `out[m] = psi1[n, m]`.
     pub fn psi1_row => psi1_row_impl(prep: &PsiPrep, mu: &[f64], s: &[f64], out: &mut [f64])
@@ -354,12 +377,7 @@ fn psi1_row_grads_impl(
     for d in 0..prep.q {
         let den = s[d] + prep.l2[d];
         let zt = &prep.zt[d * m..(d + 1) * m];
-        let (mut a1, mut a2) = (0.0, 0.0);
-        for (&t, &zv) in t1.iter().zip(zt) {
-            let diff = zv - mu[d];
-            a1 += t * diff;
-            a2 += t * diff * diff;
-        }
+        let (a1, a2) = moments(t1, zt, mu[d]);
         out.dmu[d] += a1 / den;
         out.ds[d] += 0.5 * (a2 / den - s1) / den;
         if let Some(sh) = out.shared.as_deref_mut() {
@@ -574,11 +592,7 @@ fn psi2_point_grads(
     for d in 0..q {
         let dd = prep.precision(s, d);
         let zt = &prep.zt[d * m..(d + 1) * m];
-        let (mut rz, mut rz2) = (0.0, 0.0);
-        for (&rv, &zv) in sums.r.iter().zip(zt) {
-            rz += rv * zv;
-            rz2 += rv * zv * zv;
-        }
+        let (rz, rz2) = moments(sums.r, zt, 0.0);
         let zw = sums.zw[d];
         let st = mu[d] * total - rz;
         let st2 = mu[d] * mu[d] * total - 2.0 * mu[d] * rz + 0.5 * (rz2 + zw);
