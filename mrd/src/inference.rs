@@ -201,7 +201,7 @@ impl Posterior {
                 });
             }
             psi1_row(&prep, mu_i, s_i, &mut psi1);
-            psi2_packed(&prep, mu_i, s_i, &mut scratch, &mut block);
+            psi2_packed(&prep, mu_i, s_i, &mut scratch, &mut block, None);
             self.mean_from(&psi1, mean.row_mut(i));
             // sum_{m,m'} psi2n[m,m'] wv[m,d] wv[m',d] and sum psi2n .* Winv, each off-diagonal
             // pair standing for both of its entries.
@@ -372,7 +372,7 @@ impl PointObjective<'_> {
     fn value_and_grad(&mut self, mu: &[f64], s: &[f64], dmu: &mut [f64], ds: &mut [f64]) -> f64 {
         let inf = self.inf;
         psi1_row(&inf.prep, mu, s, &mut self.psi1);
-        psi2_packed(&inf.prep, mu, s, &mut self.scratch, &mut self.block);
+        psi2_packed(&inf.prep, mu, s, &mut self.scratch, &mut self.block, None);
         let mut out = PointGrad {
             dmu,
             ds,

@@ -414,13 +414,15 @@ impl Psi2Scratch {
 
 /// The packed psi2n blocks of `k` points (`mu`, `s`: k x Q row-major) into `out` (k x P
 /// row-major): the cross terms as one GEMM against `zz`, then the rest of the exponent and
-/// `exp`.
+/// `exp`. Each block is also added into `sum` if given (training sums them) right after its
+/// `exp`, while it is still in L1.
 pub fn psi2_packed(
     prep: &PsiPrep,
     mu: &[f64],
     s: &[f64],
     scratch: &mut Psi2Scratch,
     out: &mut [f64],
+    mut sum: Option<&mut [f64]>,
 ) {
     let (m, q, p_len) = (prep.m, prep.q, prep.num_pairs());
     let k = mu.len() / q;
@@ -453,6 +455,9 @@ pub fn psi2_packed(
     }
     for (i, block) in out.chunks_exact_mut(p_len).enumerate() {
         psi2_finish(prep, &h[i * m..(i + 1) * m], shift[i], block);
+        if let Some(sum) = sum.as_deref_mut() {
+            add_into(sum, block);
+        }
     }
 }
 
@@ -762,11 +767,15 @@ pub fn psi_statistics(
             {
                 psi1_row(prep, mu_i, s_i, out);
             }
-            psi2_packed(prep, mu_c, s_c, &mut chunk.scratch, blocks);
             chunk.psi2.fill(0.0);
-            for block in blocks.chunks_exact(p_len) {
-                add_into(&mut chunk.psi2, block);
-            }
+            psi2_packed(
+                prep,
+                mu_c,
+                s_c,
+                &mut chunk.scratch,
+                blocks,
+                Some(&mut chunk.psi2),
+            );
         });
     let mut psi2 = vec![0.0; p_len];
     for chunk in &ws.chunks {
