@@ -318,6 +318,13 @@ async fn drive(
         (last - base) / epoch_ns + 1
     };
 
+    let plan = Plan {
+        g,
+        running,
+        plays,
+        base,
+        epoch_ns,
+    };
     let mut col = Collector {
         acks: HashMap::new(),
         received: HashMap::new(),
@@ -341,7 +348,7 @@ async fn drive(
         // Flow control: at most WINDOW epochs beyond what has been written out.
         while !running.is_empty() && col.written + WINDOW <= epoch {
             col.receive(&mut rx, epoch, running, launched).await?;
-            col.write_ready(&mut writer, running, g, plays, base, epoch_ns)?;
+            col.write_ready(&mut writer, &plan)?;
         }
         while cursor < plays.len() && plays[cursor].1.log_time_ns < until {
             let (key, m) = &plays[cursor];
@@ -379,11 +386,11 @@ async fn drive(
     if running.is_empty() {
         // Nothing runs: the output is the replayed input alone.
         col.written = epochs;
-        col.write_epochs(&mut writer, 0, epochs, running, g, plays, base, epoch_ns)?;
+        col.write_epochs(&mut writer, 0, epochs, &plan)?;
     }
     while col.written < epochs {
         col.receive(&mut rx, epochs, running, launched).await?;
-        col.write_ready(&mut writer, running, g, plays, base, epoch_ns)?;
+        col.write_ready(&mut writer, &plan)?;
     }
     if progress {
         eprintln!();
@@ -409,6 +416,16 @@ async fn drive(
     };
     info!(messages = stats.messages, ?report, "replay done");
     Ok(report)
+}
+
+/// What a replay plays and who answers: fixed for the whole run.
+struct Plan<'a> {
+    g: &'a Graph,
+    running: &'a [String],
+    plays: &'a [(String, RecordedMessage)],
+    /// Start of epoch 0 (graph time).
+    base: u64,
+    epoch_ns: u64,
 }
 
 /// Collects acknowledgements and produced samples, and writes out whole epochs.
@@ -464,8 +481,9 @@ impl Collector {
 
     /// Epoch `k` is complete when every node has acknowledged it and every sample those
     /// acknowledgements count has arrived.
-    fn complete(&self, k: u64, running: &[String], g: &Graph) -> bool {
-        running.iter().all(|n| {
+    fn complete(&self, k: u64, plan: &Plan) -> bool {
+        let g = plan.g;
+        plan.running.iter().all(|n| {
             self.acks
                 .get(n)
                 .and_then(|a| a.get(&k))
@@ -480,40 +498,38 @@ impl Collector {
     fn write_ready(
         &mut self,
         writer: &mut RecordingWriter,
-        running: &[String],
-        g: &Graph,
-        plays: &[(String, RecordedMessage)],
-        base: u64,
-        epoch_ns: u64,
+        plan: &Plan,
     ) -> Result<(), ReplayError> {
         let from = self.written;
         let mut to = from;
-        while self.complete(to, running, g) {
+        while self.complete(to, plan) {
             to += 1;
         }
         if to > from {
             self.written = to;
-            self.write_epochs(writer, from, to, running, g, plays, base, epoch_ns)?;
+            self.write_epochs(writer, from, to, plan)?;
         }
         Ok(())
     }
 
     /// Writes epochs `from..to`: the replayed inputs and the outputs the acknowledgement of
     /// epoch `to - 1` counts, in (stamp, key, seq) order, so every run writes the same file.
-    #[allow(clippy::too_many_arguments)]
     fn write_epochs(
         &mut self,
         writer: &mut RecordingWriter,
         from: u64,
         to: u64,
-        running: &[String],
-        g: &Graph,
-        plays: &[(String, RecordedMessage)],
-        base: u64,
-        epoch_ns: u64,
+        plan: &Plan,
     ) -> Result<(), ReplayError> {
+        let Plan {
+            g,
+            plays,
+            base,
+            epoch_ns,
+            ..
+        } = *plan;
         let mut batch: Vec<(u64, String, u64, Vec<u8>, Sample)> = Vec::new();
-        for n in running {
+        for n in plan.running {
             let Some(sent) = self.acks.get(n).and_then(|a| a.get(&(to - 1))) else {
                 continue;
             };

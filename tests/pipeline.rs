@@ -111,18 +111,23 @@ fn three_nodes_deliver_every_message_in_order_and_drop_bad_samples() {
     assert!(launcher.terminate().success());
 }
 
+/// Runs `dressflow launch` on a graph that must not start; returns its stderr.
+fn launch_failure(graph: &std::path::Path) -> String {
+    let out = Command::new(dressflow())
+        .arg("launch")
+        .arg(graph)
+        .output()
+        .unwrap();
+    assert!(!out.status.success(), "launch should have failed");
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
 #[test]
 fn launch_fails_clearly_when_a_node_binary_is_missing() {
     let dir = TempDir::new("missing");
     let body = "nodes:\n  - id: pre\n    operator: preprocessor\n    exec: /nonexistent/dressflow-preprocessor\n    outputs: [joint_state]\n";
     let (path, _) = write_graph(dir.path(), "missing", body, free_port());
-    let out = Command::new(dressflow())
-        .arg("launch")
-        .arg(&path)
-        .output()
-        .unwrap();
-    assert!(!out.status.success());
-    let err = String::from_utf8_lossy(&out.stderr);
+    let err = launch_failure(&path);
     assert!(
         err.contains("node `pre`: cannot start `/nonexistent/dressflow-preprocessor`"),
         "{err}"
@@ -145,13 +150,7 @@ fn launch_reports_the_reason_of_a_node_that_fails_to_start() {
         script.display()
     );
     let (path, _) = write_graph(dir.path(), "failstart", &body, free_port());
-    let out = Command::new(dressflow())
-        .arg("launch")
-        .arg(&path)
-        .output()
-        .unwrap();
-    assert!(!out.status.success());
-    let err = String::from_utf8_lossy(&out.stderr);
+    let err = launch_failure(&path);
     assert!(err.contains("node `pre` failed to start"), "{err}");
     assert!(err.contains("model.mrd: no such file"), "{err}");
 }
@@ -163,14 +162,23 @@ fn ps_lists_live_nodes_and_echo_prints_decoded_samples() {
     let (path, g) = write_graph(dir.path(), "psecho", CHAIN, free_port());
     let _launcher = launch(&path, &[]);
     let session = peer(&g);
-    wait_ready(&session, &g, &["pre-a", "pre-b", "pre-c"], Duration::from_secs(60));
+    wait_ready(
+        &session,
+        &g,
+        &["pre-a", "pre-b", "pre-c"],
+        Duration::from_secs(60),
+    );
 
     let ps = Command::new(dressflow())
         .args(["ps", "--json", "--graph"])
         .arg(&path)
         .output()
         .unwrap();
-    assert!(ps.status.success(), "{}", String::from_utf8_lossy(&ps.stderr));
+    assert!(
+        ps.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ps.stderr)
+    );
     let rows: Vec<serde_json::Value> = String::from_utf8_lossy(&ps.stdout)
         .lines()
         .map(|l| serde_json::from_str(l).unwrap())
@@ -178,7 +186,9 @@ fn ps_lists_live_nodes_and_echo_prints_decoded_samples() {
     let mut nodes: Vec<&str> = rows.iter().map(|r| r["node"].as_str().unwrap()).collect();
     nodes.sort();
     assert_eq!(nodes, ["pre-a", "pre-b", "pre-c"]);
-    assert!(rows.iter().all(|r| r["generation"] == 0 && r["pid"].as_u64().unwrap() > 0));
+    assert!(rows
+        .iter()
+        .all(|r| r["generation"] == 0 && r["pid"].as_u64().unwrap() > 0));
 
     // echo exits after 3 samples; keep feeding the chain until it has them.
     let mut echo = Proc(
@@ -201,7 +211,10 @@ fn ps_lists_live_nodes_and_echo_prints_decoded_samples() {
     });
     let mut out = String::new();
     std::io::Read::read_to_string(echo.0.stdout.as_mut().unwrap(), &mut out).unwrap();
-    let lines: Vec<serde_json::Value> = out.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let lines: Vec<serde_json::Value> = out
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
     assert_eq!(lines.len(), 3, "{out}");
     for l in &lines {
         assert_eq!(l["type"], "JointState");

@@ -47,6 +47,22 @@ fn replay(rec: &Path, out: &Path, pace: &[&str]) -> serde_json::Value {
     serde_json::from_slice(&o.stdout).expect("replay prints a JSON report")
 }
 
+/// Launches `graph` with `args` until it stops by itself; returns the recording it left in `dir`.
+fn session_recording(graph: &Path, dir: &Path, args: &[&str]) -> std::path::PathBuf {
+    let status = Command::new(dressflow())
+        .arg("launch")
+        .arg(graph)
+        .args(args)
+        .status()
+        .unwrap();
+    assert!(status.success());
+    std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| p.extension().is_some_and(|x| x == "mcap"))
+        .expect("the recorder wrote a file")
+}
+
 fn count(path: &Path, key_suffix: &str) -> u64 {
     let r = RecordingReader::open(path).unwrap();
     r.info()
@@ -71,18 +87,11 @@ fn replay_max_twice_and_rate_1_are_identical_and_lossless() {
     let dir = TempDir::new("replay");
     std::fs::create_dir_all(dir.path().join("rec")).unwrap();
     let (graph, _) = write_graph(dir.path(), "replayed", GRAPH, free_port());
-    let status = Command::new(dressflow())
-        .arg("launch")
-        .arg(&graph)
-        .args(["--speed", "10", "--duration", "4"])
-        .status()
-        .unwrap();
-    assert!(status.success());
-    let rec = std::fs::read_dir(dir.path().join("rec"))
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .find(|p| p.extension().is_some_and(|x| x == "mcap"))
-        .expect("the recorder wrote a file");
+    let rec = session_recording(
+        &graph,
+        &dir.path().join("rec"),
+        &["--speed", "10", "--duration", "4"],
+    );
     let recorded = count(&rec, "baxter-bridge/joint_state");
     assert!(
         recorded >= 300,
@@ -123,24 +132,23 @@ fn the_default_graph_launches_records_and_replays_with_the_shipped_model() {
     let model = root.join("models/demo.mrd");
     let text = std::fs::read_to_string(root.join("dataflow.yaml"))
         .unwrap()
-        .replace("tcp/127.0.0.1:7447", &format!("tcp/127.0.0.1:{}", free_port()))
-        .replace("model: models/demo.mrd", &format!("model: {}", model.display()))
+        .replace(
+            "tcp/127.0.0.1:7447",
+            &format!("tcp/127.0.0.1:{}", free_port()),
+        )
+        .replace(
+            "model: models/demo.mrd",
+            &format!("model: {}", model.display()),
+        )
         .replace("dir: recordings", "dir: rec");
     let graph = dir.path().join("dataflow.yaml");
     std::fs::write(&graph, text).unwrap();
     std::fs::create_dir_all(dir.path().join("rec")).unwrap();
-    let status = Command::new(dressflow())
-        .arg("launch")
-        .arg(&graph)
-        .args(["--speed", "10", "--duration", "6"])
-        .status()
-        .unwrap();
-    assert!(status.success());
-    let rec = std::fs::read_dir(dir.path().join("rec"))
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .next()
-        .expect("a recording");
+    let rec = session_recording(
+        &graph,
+        &dir.path().join("rec"),
+        &["--speed", "10", "--duration", "6"],
+    );
     for key in [
         "latent-sampler/joint_command",
         "mrd-inferencer/prediction",

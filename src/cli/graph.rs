@@ -110,13 +110,25 @@ pub fn ps(a: PsArgs) -> anyhow::Result<()> {
     let g = LoadedGraph::load_default(a.graph.as_deref())?;
     let session = session::open(&g.graph, Role::Peer, &[])?;
     let rt = tokio::runtime::Runtime::new()?;
-    // Every node plus the launcher, when the whole graph is up.
-    wait_linked(&session, g.graph.nodes.len() + 1, Duration::from_secs(3));
-    let statuses = rt.block_on(launch::query_status(
-        &session,
-        &g.graph.graph,
-        Duration::from_secs(2),
-    ));
+    // Peers do not forward queries for each other, so `ps` must be linked to every node
+    // itself: ask until every node of the graph answers, or for 3 s (some may not run).
+    let deadline = Instant::now() + Duration::from_secs(3);
+    let statuses = loop {
+        let s = rt.block_on(launch::query_status(
+            &session,
+            &g.graph.graph,
+            Duration::from_millis(500),
+        ));
+        let all = g
+            .graph
+            .nodes
+            .iter()
+            .all(|n| s.iter().any(|st| st.node == n.id));
+        if all || Instant::now() > deadline {
+            break s;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
     let mut out = std::io::stdout().lock();
     if a.json {
         for s in &statuses {
@@ -277,7 +289,12 @@ pub fn publish(a: PubArgs) -> anyhow::Result<()> {
         .map_err(|e| anyhow::anyhow!("cannot publish on `{key}`: {e}"))?;
     // Publish once the consumers are reachable, or after a grace period if none ever are.
     let deadline = Instant::now() + Duration::from_secs(3);
-    while !publisher.matching_status().wait().is_ok_and(|m| m.matching()) && Instant::now() < deadline {
+    while !publisher
+        .matching_status()
+        .wait()
+        .is_ok_and(|m| m.matching())
+        && Instant::now() < deadline
+    {
         std::thread::sleep(Duration::from_millis(20));
     }
     let sample = Sample {
@@ -298,15 +315,6 @@ pub fn publish(a: PubArgs) -> anyhow::Result<()> {
     drop(publisher);
     session.close().wait().map_err(|e| anyhow::anyhow!("{e}"))?;
     Ok(())
-}
-
-/// Waits until the session is linked to `peers` peers of the graph (or the timeout): peers do
-/// not forward queries for each other, so `ps` must reach every node itself.
-fn wait_linked(session: &zenoh::Session, peers: usize, timeout: Duration) {
-    let deadline = Instant::now() + timeout;
-    while session.info().peers_zid().wait().count() < peers && Instant::now() < deadline {
-        std::thread::sleep(Duration::from_millis(20));
-    }
 }
 
 fn snake(name: &str) -> String {
