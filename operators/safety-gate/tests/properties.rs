@@ -1,0 +1,260 @@
+//! Property tests: whatever arrives, in whatever order, no output of the gate breaks a rule.
+use dressflow::catalog::{Params, SafetyGateParams};
+use dressflow::msg::{
+    ArmCommand, Body, CommandMode, Control, Header, JointCommand, JointState, PredictionMethod,
+    Sample, WheelchairCommand, WheelchairPrediction, WheelchairState, ARM_JOINTS, JOINT_LIMITS,
+    JOINT_NAMES, JOINT_VELOCITY_LIMITS,
+};
+use dressflow::runtime::{Context, Event, Operator};
+use proptest::prelude::*;
+use safety_gate::SafetyGate;
+
+const MS: u64 = 1_000_000;
+
+/// Values the outside world may send: ordinary, extreme and not-a-number.
+fn wild() -> impl Strategy<Value = f64> {
+    prop_oneof![
+        6 => -20.0..20.0f64,
+        1 => Just(f64::NAN),
+        1 => Just(f64::INFINITY),
+        1 => Just(f64::NEG_INFINITY),
+        1 => Just(1e300),
+        1 => Just(-1e300),
+    ]
+}
+
+#[derive(Clone, Debug)]
+enum In {
+    Joints {
+        age_ms: i64,
+        q: f64,
+    },
+    Prediction {
+        age_ms: i64,
+        input_age_ms: i64,
+        mean: f64,
+        variance: f64,
+    },
+    Wheelchair {
+        age_ms: i64,
+        distance: Option<f64>,
+        speed: f64,
+    },
+    Control(Control),
+    Arm {
+        q: Vec<f64>,
+    },
+    /// Time passes by this much, then the control tick.
+    Tick {
+        advance_ms: u64,
+    },
+}
+
+fn input() -> impl Strategy<Value = In> {
+    // Ages may be negative (stamps from the future) and repeat: out of order on purpose.
+    let age = -50i64..400;
+    prop_oneof![
+        3 => (age.clone(), wild()).prop_map(|(age_ms, q)| In::Joints { age_ms, q }),
+        3 => (age.clone(), age.clone(), wild(), prop_oneof![3 => 0.0..40.0f64, 1 => wild()])
+            .prop_map(|(age_ms, input_age_ms, mean, variance)| In::Prediction { age_ms, input_age_ms, mean, variance }),
+        3 => (age, proptest::option::of(wild()), wild())
+            .prop_map(|(age_ms, distance, speed)| In::Wheelchair { age_ms, distance, speed }),
+        1 => prop_oneof![Just(Control::EStop), Just(Control::Reset), Just(Control::Pause)].prop_map(In::Control),
+        2 => proptest::collection::vec(wild(), 14).prop_map(|q| In::Arm { q }),
+        4 => (1u64..120).prop_map(|advance_ms| In::Tick { advance_ms }),
+    ]
+}
+
+fn sample(stamp_ns: u64, body: Body) -> Sample {
+    Sample {
+        header: Header {
+            stamp_ns,
+            source: "test".into(),
+            ..Default::default()
+        },
+        body,
+    }
+}
+
+fn stamp(now: u64, age_ms: i64) -> u64 {
+    (now as i64 - age_ms * MS as i64).max(0) as u64
+}
+
+/// What the rules allow, from the newest (by stamp) input of each kind, as the gate keeps it.
+#[derive(Default)]
+struct Newest {
+    joints: Option<(u64, bool)>,
+    prediction: Option<(u64, f64, f64)>,
+    wheelchair: Option<(u64, Option<f64>, f64)>,
+    estop: bool,
+}
+
+fn keep<T>(slot: &mut Option<T>, stamp: u64, value: T, stamp_of: impl Fn(&T) -> u64) {
+    if slot.as_ref().is_none_or(|old| stamp >= stamp_of(old)) {
+        *slot = Some(value);
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(300))]
+
+    #[test]
+    fn no_output_breaks_a_rule(inputs in proptest::collection::vec(input(), 1..120)) {
+        let p = SafetyGateParams::default();
+        p.check().unwrap();
+        let mut gate = SafetyGate::new(&p);
+        let kind = dressflow::catalog::kind("safety-gate").unwrap();
+        let mut ctx = Context::new(kind.outputs);
+        let stale = p.stale_ms * MS;
+        let period = gate.tick_period_ns().unwrap();
+        let mut now: u64 = 10_000 * MS;
+        let mut newest = Newest::default();
+        let mut last_forward: i8 = 0;
+        let mut last_arm: Option<(u64, Vec<(String, f64)>)> = None;
+        for i in inputs {
+            let event_sample;
+            let mut port = "";
+            match i {
+                In::Tick { advance_ms } => {
+                    now += advance_ms * MS;
+                    ctx.set_now_ns(now);
+                    gate.step(&mut ctx, Event::Tick).unwrap();
+                    event_sample = None;
+                }
+                In::Joints { age_ms, q } => {
+                    let t = stamp(now, age_ms);
+                    keep(&mut newest.joints, t, (t, q.is_finite()), |o| o.0);
+                    port = "joints";
+                    event_sample = Some(sample(t, Body::JointState(JointState { positions: [q; 14], velocities: None })));
+                }
+                In::Prediction { age_ms, input_age_ms, mean, variance } => {
+                    let t = stamp(now, age_ms);
+                    let input_stamp_ns = stamp(now, input_age_ms);
+                    keep(&mut newest.prediction, t, (t.min(input_stamp_ns), mean, variance), |o| o.0);
+                    port = "prediction";
+                    event_sample = Some(sample(t, Body::WheelchairPrediction(WheelchairPrediction {
+                        tilt_mean: mean, tilt_variance: variance, method: PredictionMethod::Paper, input_stamp_ns,
+                    })));
+                }
+                In::Wheelchair { age_ms, distance, speed } => {
+                    let t = stamp(now, age_ms);
+                    keep(&mut newest.wheelchair, t, (t, distance, speed), |o| o.0);
+                    port = "wheelchair_state";
+                    event_sample = Some(sample(t, Body::WheelchairState(WheelchairState {
+                        speed_mps: speed, travelled_m: 0.0, distance_to_robot_m: distance,
+                        applied: WheelchairCommand::default(), powered: true, host_control: true,
+                    })));
+                }
+                In::Control(c) => {
+                    match c {
+                        Control::EStop => newest.estop = true,
+                        Control::Reset => newest.estop = false,
+                        _ => {}
+                    }
+                    port = "control";
+                    event_sample = Some(sample(now, Body::Control(c)));
+                }
+                In::Arm { q } => {
+                    port = "arm_command";
+                    let arm = |o: usize| ArmCommand {
+                        names: JOINT_NAMES[o..o + ARM_JOINTS].iter().map(|s| s.to_string()).collect(),
+                        positions: q[o..o + ARM_JOINTS].to_vec(),
+                        mode: CommandMode::Position,
+                    };
+                    event_sample = Some(sample(now, Body::JointCommand(JointCommand { left: arm(0), right: arm(ARM_JOINTS) })));
+                }
+            }
+            if let Some(s) = &event_sample {
+                ctx.set_now_ns(now);
+                gate.step(&mut ctx, Event::Input { port, sample: s }).unwrap();
+            }
+            for (out, body) in ctx.take_emitted() {
+                match body {
+                    Body::WheelchairCommand(c) => {
+                        prop_assert_eq!(c.sideways, 0, "sideways is always 0");
+                        prop_assert!((0..=p.max_forward).contains(&c.forward), "forward {} out of 0..={}", c.forward, p.max_forward);
+                        if c.forward > 0 {
+                            prop_assert!(!newest.estop, "moved while the e-stop is latched");
+                            let (tj, ok) = newest.joints.expect("moved without joint states");
+                            prop_assert!(ok && now.saturating_sub(tj) <= stale, "moved on a stale or broken joint state");
+                            let (tp, m, v) = newest.prediction.expect("moved without a prediction");
+                            prop_assert!(now.saturating_sub(tp) <= stale, "moved on a stale prediction");
+                            prop_assert!(m.is_finite() && v.is_finite() && v <= p.max_variance, "moved on a bad prediction");
+                            let (tw, d, speed) = newest.wheelchair.expect("moved without wheelchair state");
+                            prop_assert!(now.saturating_sub(tw) <= stale, "moved on a stale wheelchair state");
+                            let d = d.expect("moved without a distance estimate");
+                            prop_assert!(d.is_finite() && speed.is_finite(), "moved on a broken wheelchair state");
+                            let v = speed.max(0.0);
+                            let rest = d - v * period as f64 * 1e-9 - v * v / (2.0 * p.braking_mps2);
+                            prop_assert!(rest > p.clearance_m, "moved although it would stop inside the clearance");
+                            let step = (p.slew_per_s * period as f64 * 1e-9).max(1.0).floor() as i8;
+                            prop_assert!(c.forward - last_forward <= step, "slew limit broken: {} -> {}", last_forward, c.forward);
+                        }
+                        last_forward = c.forward;
+                    }
+                    Body::JointCommand(cmd) => {
+                        prop_assert_eq!(out.as_str(), "arm_command");
+                        let mut sent = Vec::new();
+                        for a in [&cmd.left, &cmd.right] {
+                            prop_assert_eq!(a.names.len(), a.positions.len());
+                            for (n, &x) in a.names.iter().zip(&a.positions) {
+                                let j = JOINT_NAMES.iter().position(|k| k == n).expect("a Baxter joint");
+                                let (lo, hi) = JOINT_LIMITS[j % ARM_JOINTS];
+                                prop_assert!(x.is_finite() && x >= lo && x <= hi, "{n} = {x} outside {lo}..{hi}");
+                                if let Some((t, prev)) = &last_arm {
+                                    if let Some((_, q0)) = prev.iter().find(|(m, _)| m == n) {
+                                        let dt = now.saturating_sub(*t) as f64 * 1e-9;
+                                        let vmax = JOINT_VELOCITY_LIMITS[j % ARM_JOINTS];
+                                        prop_assert!((x - q0).abs() <= vmax * dt + 1e-9, "{n} jumps {} rad in {dt} s", (x - q0).abs());
+                                    }
+                                }
+                                sent.push((n.clone(), x));
+                            }
+                        }
+                        last_arm = Some((now, sent));
+                    }
+                    _ => {}
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_estop_latches_until_an_explicit_reset(extra in proptest::collection::vec(input(), 0..40)) {
+        let p = SafetyGateParams::default();
+        let mut gate = SafetyGate::new(&p);
+        let mut ctx = Context::new(dressflow::catalog::kind("safety-gate").unwrap().outputs);
+        let mut now = 10_000 * MS;
+        let fresh = |gate: &mut SafetyGate, ctx: &mut Context, now: u64| {
+            ctx.set_now_ns(now);
+            for (port, body) in [
+                ("joints", Body::JointState(JointState { positions: [0.1; 14], velocities: None })),
+                ("prediction", Body::WheelchairPrediction(WheelchairPrediction { tilt_mean: 8.0, tilt_variance: 0.1, method: PredictionMethod::Paper, input_stamp_ns: now })),
+                ("wheelchair_state", Body::WheelchairState(WheelchairState { speed_mps: 0.0, travelled_m: 0.0, distance_to_robot_m: Some(1.0), applied: WheelchairCommand::default(), powered: true, host_control: true })),
+            ] {
+                gate.step(ctx, Event::Input { port, sample: &sample(now, body) }).unwrap();
+            }
+        };
+        let forward_after_tick = |gate: &mut SafetyGate, ctx: &mut Context, now: u64| -> i8 {
+            ctx.set_now_ns(now);
+            gate.step(ctx, Event::Tick).unwrap();
+            ctx.take_emitted().into_iter().find_map(|(_, b)| match b { Body::WheelchairCommand(c) => Some(c.forward), _ => None }).unwrap()
+        };
+        fresh(&mut gate, &mut ctx, now);
+        prop_assert!(forward_after_tick(&mut gate, &mut ctx, now) > 0, "fresh, certain inputs far from the robot move the chair");
+        gate.step(&mut ctx, Event::Input { port: "control", sample: &sample(now, Body::Control(Control::EStop)) }).unwrap();
+        // Anything but a reset — including fresh inputs and other controls — keeps it stopped.
+        for i in extra {
+            now += 50 * MS;
+            if let In::Control(Control::Reset) = i { continue; }
+            if let In::Control(c) = i {
+                gate.step(&mut ctx, Event::Input { port: "control", sample: &sample(now, Body::Control(c)) }).unwrap();
+            }
+            fresh(&mut gate, &mut ctx, now);
+            prop_assert_eq!(forward_after_tick(&mut gate, &mut ctx, now), 0, "e-stop released without a reset");
+        }
+        gate.step(&mut ctx, Event::Input { port: "control", sample: &sample(now, Body::Control(Control::Reset)) }).unwrap();
+        fresh(&mut gate, &mut ctx, now);
+        prop_assert!(forward_after_tick(&mut gate, &mut ctx, now) > 0, "reset releases the e-stop");
+    }
+}
