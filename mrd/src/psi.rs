@@ -5,31 +5,32 @@
 //! M x M block, is symmetric, so only its upper triangle is kept, packed row by row into
 //! `P = M (M + 1) / 2` entries (pair `p = (a, b)`, `a <= b`). With `d_q = 1 / (2 S_q + l_q^2)`
 //! the exponent splits into an n-independent part `kz[p] = -sum_q (z_aq - z_bq)^2 / (4 l_q^2)`
-//! (kept exact), per-point scalars and per-row terms `h[a] + h[b]`, and a cross term
-//! `-sum_q d_q z_aq z_bq / 2`: the cross terms of a chunk of points are one GEMM against the
-//! n-independent products `zz_q[p] = z_aq z_bq`, and each entry then costs one `exp`.
+//! (kept exact), a per-point scalar and `-sum_q d_q (mu_q - zbar_q)^2`, `zbar = (z_a + z_b) / 2`,
+//! which expands into two FMAs per latent dim against the n-independent sums
+//! `zs_q[p] = z_aq + z_bq`; pairs are tiled flat (no per-row terms), four points at a time,
+//! and each entry then costs one `exp`.
 //!
 //! The chain rule needs, per point, the block `T = dL_dpsi2 .* psi2n` only through its row
-//! sums `r` and `zw_q = z_q' T z_q` (a GEMM against `zz` weighted by dL_dpsi2), which is how
-//! GPy's `Lpsi2sum / Lpsi2Z / Lpsi2Z2 / Lpsi2Z2p` contractions read when expanded; Z needs
-//! `sum_n (1 / l^2 - d_n) T_n`, one GEMM over the points.
+//! sums `r` and `zw_q = z_q' T z_q` (a contraction with `zz_q[p] = z_aq z_bq` weighted by
+//! dL_dpsi2), which is how GPy's `Lpsi2sum / Lpsi2Z / Lpsi2Z2 / Lpsi2Z2p` contractions read
+//! when expanded; Z needs `sum_n (1 / l^2 - d_n) T_n`. `zw` and that sum come from one sweep
+//! over a chunk's blocks ([`zw_cw_sums`]).
 //!
 //! Every point's packed block is kept between the forward pass and the chain rule (N x P,
 //! 8 MB for N = 200, M = 100), because dL_dpsi2 is known only after psi2 has been summed and
 //! rebuilding the blocks costs more than reading them back. Work is split into fixed chunks
 //! of points (or of pairs) that do not depend on the number of threads, and partial sums are
 //! added in chunk order, so results are bit-identical run to run.
-use faer::linalg::matmul::matmul;
-use faer::{Accum, MatMut, MatRef, Par};
 use rayon::prelude::*;
 
 use crate::kern::{Rbf, RbfGradient};
 use crate::matrix::Matrix;
 
-/// Points per chunk of the psi2 passes: a chunk's blocks (16 x P) stay in L2 between its GEMM
-/// and its `exp`. Fixed, so the chunking (and every sum's order) depends on N only.
+/// Points per chunk of the psi2 passes: a chunk's blocks (16 x P) stay in L2 between the
+/// chain rule's sweeps over them. Fixed, so the chunking (and every sum's order) depends on
+/// N only.
 const CHUNK_POINTS: usize = 16;
-/// Pairs per chunk of the Z-gradient GEMM (disjoint outputs, no reduction).
+/// Pairs per chunk of the Z-gradient sum over chunks (disjoint outputs).
 const CHUNK_PAIRS: usize = 1024;
 
 /// Length of a packed upper triangle of an M x M matrix.
@@ -59,6 +60,8 @@ pub struct PsiPrep {
     kz: Vec<f64>,
     /// `zz_q[p] = z_aq z_bq` (Q x P row-major).
     zz: Vec<f64>,
+    /// `zs_q[p] = z_aq + z_bq` (Q x P row-major).
+    zs: Vec<f64>,
 }
 
 impl PsiPrep {
@@ -75,11 +78,13 @@ impl PsiPrep {
         }
         let mut kz = vec![0.0; p_len];
         let mut zz = vec![0.0; q * p_len];
+        let mut zs = vec![0.0; q * p_len];
         for (p, (a, b)) in pairs(m).enumerate() {
             for d in 0..q {
                 let (za, zb) = (z.get(a, d), z.get(b, d));
                 kz[p] -= 0.25 * (za - zb) * (za - zb) * inv_l2[d];
                 zz[d * p_len + p] = za * zb;
+                zs[d * p_len + p] = za + zb;
             }
         }
         Self {
@@ -93,6 +98,7 @@ impl PsiPrep {
             zt,
             kz,
             zz,
+            zs,
         }
     }
 
@@ -277,12 +283,12 @@ fn exp_lanes<const W: usize>(x: &mut [f64; W]) {
     }
 }
 
-/// `exp` of every entry: blocks of 16 and 4 lanes, then single lanes.
+/// `exp` of every entry: blocks of 32 and 4 lanes, then single lanes.
 #[inline(always)]
 fn exp_in_place(v: &mut [f64]) {
-    let mut blocks = v.chunks_exact_mut(16);
+    let mut blocks = v.chunks_exact_mut(32);
     for b in &mut blocks {
-        exp_lanes::<16>(b.try_into().expect("16 lanes"));
+        exp_lanes::<32>(b.try_into().expect("32 lanes"));
     }
     let mut quads = blocks.into_remainder().chunks_exact_mut(4);
     for b in &mut quads {
@@ -393,101 +399,153 @@ fn psi1_row_grads_impl(
     }
 }
 
-/// Scratch of [`psi2_packed`] for up to `rows` points: the GEMM's left factor, the row
-/// terms and the shifts.
+/// Scratch of [`psi2_packed`] for up to `rows` points: each point's coefficients of the
+/// exponent (see [`psi2_packed`]).
 #[derive(Clone, Debug, Default)]
 pub struct Psi2Scratch {
-    coef: Vec<f64>,
-    h: Vec<f64>,
+    /// `-d_q / 4` (rows x Q).
+    alpha: Vec<f64>,
+    /// `d_q mu_q` (rows x Q).
+    beta: Vec<f64>,
     shift: Vec<f64>,
 }
 
 impl Psi2Scratch {
-    pub fn new(rows: usize, m: usize, q: usize) -> Self {
+    pub fn new(rows: usize, q: usize) -> Self {
         Self {
-            coef: vec![0.0; rows * q],
-            h: vec![0.0; rows * m],
+            alpha: vec![0.0; rows * q],
+            beta: vec![0.0; rows * q],
             shift: vec![0.0; rows],
         }
     }
 }
 
 /// The packed psi2n blocks of `k` points (`mu`, `s`: k x Q row-major) into `out` (k x P
-/// row-major): the cross terms as one GEMM against `zz`, then the rest of the exponent and
-/// `exp`. Each block is also added into `sum` if given (training sums them) right after its
-/// `exp`, while it is still in L1.
+/// row-major), each also added into `sum` if given (training sums them). With
+/// `zbar = (z_a + z_b) / 2` the exponent is `kz[p] + shift - sum_q d_q (mu_q - zbar_q)^2`,
+/// i.e. `kz[p] + shift_n + sum_q zs_q[p] (beta_q + alpha_q zs_q[p])` with the point's
+/// `shift_n` absorbing `-sum_q d_q mu_q^2`: no per-row terms, so pairs are tiled flat.
 pub fn psi2_packed(
     prep: &PsiPrep,
     mu: &[f64],
     s: &[f64],
     scratch: &mut Psi2Scratch,
     out: &mut [f64],
-    mut sum: Option<&mut [f64]>,
+    sum: Option<&mut [f64]>,
 ) {
-    let (m, q, p_len) = (prep.m, prep.q, prep.num_pairs());
-    let k = mu.len() / q;
-    let Psi2Scratch { coef, h, shift } = scratch;
+    let q = prep.q;
+    let Psi2Scratch { alpha, beta, shift } = scratch;
     let log_sf4 = 2.0 * prep.variance.ln();
     for (i, (mu_i, s_i)) in mu.chunks_exact(q).zip(s.chunks_exact(q)).enumerate() {
-        let h_i = &mut h[i * m..(i + 1) * m];
-        h_i.fill(0.0);
         shift[i] = log_sf4;
         for d in 0..q {
             let dd = prep.precision(s_i, d);
-            coef[i * q + d] = -0.5 * dd;
+            alpha[i * q + d] = -0.25 * dd;
+            beta[i * q + d] = dd * mu_i[d];
             shift[i] -= 0.5 * (2.0 * s_i[d] * prep.inv_l2[d]).ln_1p() + dd * mu_i[d] * mu_i[d];
-            for (hv, &zv) in h_i.iter_mut().zip(&prep.zt[d * m..(d + 1) * m]) {
-                *hv += dd * zv * (mu_i[d] - 0.25 * zv);
-            }
         }
     }
-    if k == 1 {
-        row_times(&coef[..q], &prep.zz, out);
-    } else {
-        matmul(
-            MatMut::from_row_major_slice_mut(out, k, p_len),
-            Accum::Replace,
-            MatRef::from_row_major_slice(&coef[..k * q], k, q),
-            MatRef::from_row_major_slice(&prep.zz, q, p_len),
-            1.0,
-            Par::Seq,
-        );
-    }
-    for (i, block) in out.chunks_exact_mut(p_len).enumerate() {
-        psi2_finish(prep, &h[i * m..(i + 1) * m], shift[i], block);
-        if let Some(sum) = sum.as_deref_mut() {
-            add_into(sum, block);
-        }
-    }
+    psi2_tiles(prep, scratch, out, sum);
 }
 
 simd_dispatch! {
-    /// `out = x' b` for one row `x` (Q) and `b` (Q x P row-major), the single-point form of
-    /// the cross-term GEMM: faer packs all of `b` for every product, which for one row (as
-    /// infer_newX and uncertain prediction have) costs more than the product itself.
-    pub fn row_times => row_times_impl(x: &[f64], b: &[f64], out: &mut [f64])
+    /// The exponents and `exp` of [`psi2_packed`], tile by tile of pairs, four points at a time.
+    pub fn psi2_tiles => psi2_tiles_impl(
+        prep: &PsiPrep, scratch: &Psi2Scratch, out: &mut [f64], sum: Option<&mut [f64]>,
+    )
 }
 
 #[inline(always)]
-fn row_times_impl(x: &[f64], b: &[f64], out: &mut [f64]) {
-    /// Entries of `out` per pass over the rows of `b`, so that `out` stays in L1.
-    const SPAN: usize = 512;
-    let p_len = out.len();
-    for (c, o) in out.chunks_mut(SPAN).enumerate() {
-        let start = c * SPAN;
-        o.fill(0.0);
-        for (d, &xd) in x.iter().enumerate() {
-            let row = &b[d * p_len + start..d * p_len + start + o.len()];
-            for (ov, &bv) in o.iter_mut().zip(row) {
-                *ov = xd.mul_add(bv, *ov);
+fn psi2_tiles_impl(
+    prep: &PsiPrep,
+    scratch: &Psi2Scratch,
+    out: &mut [f64],
+    mut sum: Option<&mut [f64]>,
+) {
+    let p_len = prep.num_pairs();
+    let full = p_len / 8 * 8;
+    for p0 in (0..full).step_by(8) {
+        psi2_tile::<8, 32>(prep, scratch, p0, out, sum.as_deref_mut());
+    }
+    for p0 in full..p_len {
+        psi2_tile::<1, 4>(prep, scratch, p0, out, sum.as_deref_mut());
+    }
+}
+
+/// The exponents, `exp` and stores of [`psi2_tile`] for the `NP` points from `start`
+/// (`W = NP TW` lanes), each added into `acc` in point order.
+#[inline(always)]
+fn psi2_points<const TW: usize, const NP: usize, const W: usize>(
+    prep: &PsiPrep,
+    scratch: &Psi2Scratch,
+    p0: usize,
+    start: usize,
+    out: &mut [f64],
+    acc: &mut [f64; TW],
+) {
+    let (q, p_len) = (prep.q, prep.num_pairs());
+    let kz: &[f64; TW] = prep.kz[p0..p0 + TW].try_into().expect("TW pairs");
+    let mut e = [[0.0; TW]; NP];
+    for (j, ej) in e.iter_mut().enumerate() {
+        let shift = scratch.shift[start + j];
+        for t in 0..TW {
+            ej[t] = kz[t] + shift;
+        }
+    }
+    let alpha: [&[f64]; NP] = std::array::from_fn(|j| &scratch.alpha[(start + j) * q..][..q]);
+    let beta: [&[f64]; NP] = std::array::from_fn(|j| &scratch.beta[(start + j) * q..][..q]);
+    for (d, zs) in prep.zs.chunks_exact(p_len).enumerate() {
+        let zs: &[f64; TW] = zs[p0..p0 + TW].try_into().expect("TW pairs");
+        for (j, ej) in e.iter_mut().enumerate() {
+            let (al, be) = (alpha[j][d], beta[j][d]);
+            for t in 0..TW {
+                let u = zs[t].mul_add(al, be);
+                ej[t] = u.mul_add(zs[t], ej[t]);
             }
         }
+    }
+    let mut f = [0.0; W];
+    for (j, ej) in e.iter().enumerate() {
+        f[j * TW..(j + 1) * TW].copy_from_slice(ej);
+    }
+    exp_lanes::<W>(&mut f);
+    for (j, fj) in f.chunks_exact(TW).enumerate() {
+        out[(start + j) * p_len + p0..][..TW].copy_from_slice(fj);
+        for t in 0..TW {
+            acc[t] += fj[t];
+        }
+    }
+}
+
+/// [`psi2_tiles`] for the pairs `p0..p0 + TW` of every point; `W = 4 TW` lanes hold four
+/// points' exponents, so four `exp` chains run interleaved.
+#[inline(always)]
+fn psi2_tile<const TW: usize, const W: usize>(
+    prep: &PsiPrep,
+    scratch: &Psi2Scratch,
+    p0: usize,
+    out: &mut [f64],
+    sum: Option<&mut [f64]>,
+) {
+    let k = out.len() / prep.num_pairs();
+    let mut acc = [0.0; TW];
+    let mut start = 0;
+    while start + W / TW <= k {
+        psi2_points::<TW, 4, W>(prep, scratch, p0, start, out, &mut acc);
+        start += 4;
+    }
+    while start < k {
+        psi2_points::<TW, 1, TW>(prep, scratch, p0, start, out, &mut acc);
+        start += 1;
+    }
+    if let Some(sum) = sum {
+        add_into(&mut sum[p0..p0 + TW], &acc);
     }
 }
 
 simd_dispatch! {
     /// `out[q] = x . rows_q` for the rows of `rows` (row-major, rows of `x.len()`), lane-blocked:
-    /// the single-point form of the chain rule's `zw` GEMM (see [`row_times`]).
+    /// the single-point form of the chain rule's `zw` (see [`zw_cw_sums`]).
     pub fn dots => dots_impl(x: &[f64], rows: &[f64], out: &mut [f64])
 }
 
@@ -509,30 +567,6 @@ fn dots_impl(x: &[f64], rows: &[f64], out: &mut [f64]) {
         }
         *o = acc.iter().sum::<f64>() + tail;
     }
-}
-
-simd_dispatch! {
-    /// `block[p] = exp(block[p] + kz[p] + h[a] + h[b] + shift)` for one point.
-    pub fn psi2_finish => psi2_finish_impl(prep: &PsiPrep, h: &[f64], shift: f64, block: &mut [f64])
-}
-
-#[inline(always)]
-fn psi2_finish_impl(prep: &PsiPrep, h: &[f64], shift: f64, block: &mut [f64]) {
-    let m = prep.m;
-    let mut start = 0;
-    for a in 0..m {
-        let span = start..start + m - a;
-        start = span.end;
-        let base = shift + h[a];
-        for ((x, &kz), &hb) in block[span.clone()]
-            .iter_mut()
-            .zip(&prep.kz[span])
-            .zip(&h[a..])
-        {
-            *x += kz + hb + base;
-        }
-    }
-    exp_in_place(block);
 }
 
 /// Contractions of one point's block with `dL_dpsi2` (full symmetric sums).
@@ -637,35 +671,40 @@ impl Psi2GradScratch {
     }
 }
 
-/// psi2's chain rule for `k` points whose packed blocks are `blocks` (k x P): `zw` for all
-/// of them as one GEMM against `weights.gzz`, then point by point into `dmu`, `ds` (k x Q,
-/// added to) and `shared` (training). Returns `sum_n sum T_n`, the points' share of
-/// `sum dL_dpsi2 .* psi2`.
+/// psi2's chain rule for `k` points whose packed blocks are `blocks` (k x P): `zw` point by
+/// point against `weights.gzz`, then [`psi2_grads_with_zw`]. Returns `sum_n sum T_n`, the
+/// points' share of `sum dL_dpsi2 .* psi2`.
 pub fn psi2_grads(
+    prep: &PsiPrep,
+    points: (&[f64], &[f64]),
+    blocks: &[f64],
+    weights: &Psi2Weights,
+    scratch: &mut Psi2GradScratch,
+    grads: (&mut [f64], &mut [f64]),
+    shared: Option<&mut SharedSums>,
+) -> f64 {
+    let (q, p_len) = (prep.q, prep.num_pairs());
+    let Psi2GradScratch { zw, r } = scratch;
+    for (block, zw_i) in blocks.chunks_exact(p_len).zip(zw.chunks_exact_mut(q)) {
+        dots(block, &weights.gzz, zw_i);
+    }
+    psi2_grads_with_zw(prep, points, blocks, weights, (zw, q, r), grads, shared)
+}
+
+/// psi2's chain rule for `k` points given their `zw_q = z_q' T z_q` (row `i` of `zw` at
+/// `i * stride`), point by point into `dmu`, `ds` (k x Q, added to) and `shared` (training);
+/// `r` is scratch of length M. Returns `sum_n sum T_n`.
+fn psi2_grads_with_zw(
     prep: &PsiPrep,
     (mu, s): (&[f64], &[f64]),
     blocks: &[f64],
     weights: &Psi2Weights,
-    scratch: &mut Psi2GradScratch,
+    (zw, stride, r): (&[f64], usize, &mut [f64]),
     (dmu, ds): (&mut [f64], &mut [f64]),
     mut shared: Option<&mut SharedSums>,
 ) -> f64 {
     let (q, p_len) = (prep.q, prep.num_pairs());
-    let k = blocks.len() / p_len;
-    let Psi2GradScratch { zw, r } = scratch;
     let mut sum = 0.0;
-    if k == 1 {
-        dots(blocks, &weights.gzz, &mut zw[..q]);
-    } else {
-        matmul(
-            MatMut::from_row_major_slice_mut(&mut zw[..k * q], k, q),
-            Accum::Replace,
-            MatRef::from_row_major_slice(blocks, k, p_len),
-            MatRef::from_row_major_slice(&weights.gzz, q, p_len).transpose(),
-            1.0,
-            Par::Seq,
-        );
-    }
     for (i, (block, (dmu_i, ds_i))) in blocks
         .chunks_exact(p_len)
         .zip(dmu.chunks_exact_mut(q).zip(ds.chunks_exact_mut(q)))
@@ -675,7 +714,7 @@ pub fn psi2_grads(
         let sums = BlockSums {
             total: r.iter().sum(),
             r,
-            zw: &zw[i * q..(i + 1) * q],
+            zw: &zw[i * stride..i * stride + q],
         };
         let span = i * q..(i + 1) * q;
         let mut out = PointGrad {
@@ -689,6 +728,76 @@ pub fn psi2_grads(
     sum
 }
 
+/// Lanes of the fused `zw` / `cw` kernel: latent dims are padded to a multiple of this.
+const LANES: usize = 8;
+/// Pairs per tile of the fused kernel (their weights and `cw` sums stay in registers).
+const TILE_PAIRS: usize = 8;
+
+simd_dispatch! {
+    /// For the `k` packed blocks `blocks` (k x P) of a chunk, in one sweep over them:
+    /// `zw[n, q] = sum_p blocks[n, p] gzzt[p, q]` and `part[p, q] = sum_n blocks[n, p] cw[n, q]`,
+    /// with `gzzt` (P x qp), `cw` and `zw` (k x qp) and `part` (P x qp) row-major, `qp` a
+    /// multiple of [`LANES`]. Every sum runs in a fixed order (n, respectively p, ascending).
+    pub fn zw_cw_sums => zw_cw_sums_impl(
+        qp: usize, blocks: &[f64], gzzt: &[f64], cw: &[f64], zw: &mut [f64], part: &mut [f64],
+    )
+}
+
+#[inline(always)]
+fn zw_cw_sums_impl(
+    qp: usize,
+    blocks: &[f64],
+    gzzt: &[f64],
+    cw: &[f64],
+    zw: &mut [f64],
+    part: &mut [f64],
+) {
+    let p_len = gzzt.len() / qp;
+    let k = blocks.len() / p_len;
+    zw[..k * qp].fill(0.0);
+    let full = p_len / TILE_PAIRS * TILE_PAIRS;
+    for g in (0..qp).step_by(LANES) {
+        for p0 in (0..full).step_by(TILE_PAIRS) {
+            zw_cw_tile::<TILE_PAIRS>((qp, g, p0), blocks, gzzt, cw, zw, part);
+        }
+        for p0 in full..p_len {
+            zw_cw_tile::<1>((qp, g, p0), blocks, gzzt, cw, zw, part);
+        }
+    }
+}
+
+/// [`zw_cw_sums`] for the pairs `p0..p0 + TP` and the lanes `g..g + LANES`.
+#[inline(always)]
+fn zw_cw_tile<const TP: usize>(
+    (qp, g, p0): (usize, usize, usize),
+    blocks: &[f64],
+    gzzt: &[f64],
+    cw: &[f64],
+    zw: &mut [f64],
+    part: &mut [f64],
+) {
+    let p_len = gzzt.len() / qp;
+    let mut gz = [[0.0; LANES]; TP];
+    let mut acc = [[0.0; LANES]; TP];
+    for (t, gv) in gz.iter_mut().enumerate() {
+        gv.copy_from_slice(&gzzt[(p0 + t) * qp + g..][..LANES]);
+    }
+    for (n, b) in blocks.chunks_exact(p_len).enumerate() {
+        let b = &b[p0..p0 + TP];
+        let c = &cw[n * qp + g..][..LANES];
+        let z = &mut zw[n * qp + g..][..LANES];
+        for t in 0..TP {
+            for l in 0..LANES {
+                z[l] = b[t].mul_add(gz[t][l], z[l]);
+                acc[t][l] = b[t].mul_add(c[l], acc[t][l]);
+            }
+        }
+    }
+    for (t, a) in acc.iter().enumerate() {
+        part[(p0 + t) * qp + g..][..LANES].copy_from_slice(a);
+    }
+}
+
 /// One chunk of points: its scratch and partial sums.
 #[derive(Clone, Debug, Default)]
 struct Chunk {
@@ -698,6 +807,12 @@ struct Chunk {
     psi2: Vec<f64>,
     shared: SharedSums,
     t1: Vec<f64>,
+    /// `1 / l_q^2 - d_nq` of the chunk's points (rows x qp, padding lanes zero).
+    cw: Vec<f64>,
+    /// `z_q' T_n z_q` of the chunk's points (rows x qp).
+    zw: Vec<f64>,
+    /// `sum_n cw_nq psi2n[p]` over the chunk's points (P x qp).
+    cw_part: Vec<f64>,
 }
 
 /// Reusable buffers for the psi passes of one view, and the forward pass's blocks that the
@@ -707,32 +822,40 @@ pub struct PsiWorkspace {
     chunks: Vec<Chunk>,
     /// Every point's packed psi2n block (N x P).
     blocks: Vec<f64>,
-    /// `1 / l_q^2 - d_nq` (N x Q), the Z-gradient GEMM's right factor.
-    cw: Vec<f64>,
-    /// `sum_n cw_nq psi2n[p]` (P x Q row-major).
+    /// `w g2[p] zz_q[p]` (P x qp), pair-major for the fused kernel.
+    gzzt: Vec<f64>,
+    /// `sum_n cw_nq psi2n[p]` (P x qp row-major), the chunks' parts added in chunk order.
     cw_sums: Vec<f64>,
 }
 
 impl PsiWorkspace {
     /// Sizes the buffers for `n` points, `m` inducing points and `q` latent dims.
     fn ensure(&mut self, n: usize, m: usize, q: usize) {
-        let p_len = packed_len(m);
+        let (p_len, qp) = (packed_len(m), q.div_ceil(LANES) * LANES);
         let count = n.div_ceil(CHUNK_POINTS);
-        let fits =
-            self.chunks.len() == count && self.blocks.len() == n * p_len && self.cw.len() == n * q;
+        let fits = self.chunks.len() == count
+            && self.blocks.len() == n * p_len
+            && self.cw_sums.len() == p_len * qp
+            && self
+                .chunks
+                .first()
+                .is_none_or(|c| c.shared.zt.len() == q * m);
         if !fits {
             self.chunks = (0..count)
                 .map(|_| Chunk {
-                    scratch: Psi2Scratch::new(CHUNK_POINTS, m, q),
+                    scratch: Psi2Scratch::new(CHUNK_POINTS, q),
                     grad_scratch: Psi2GradScratch::new(CHUNK_POINTS, m, q),
                     psi2: vec![0.0; p_len],
                     shared: SharedSums::zeros(m, q),
                     t1: vec![0.0; m],
+                    cw: vec![0.0; CHUNK_POINTS * qp],
+                    zw: vec![0.0; CHUNK_POINTS * qp],
+                    cw_part: vec![0.0; p_len * qp],
                 })
                 .collect();
             self.blocks = vec![0.0; n * p_len];
-            self.cw = vec![0.0; n * q];
-            self.cw_sums = vec![0.0; p_len * q];
+            self.gzzt = vec![0.0; p_len * qp];
+            self.cw_sums = vec![0.0; p_len * qp];
         }
     }
 }
@@ -818,7 +941,7 @@ pub struct PsiPartials<'a> {
 /// and `s`. The psi0 part (`d sf2 += sum_n dL_dpsi0[n]`) is the caller's.
 ///
 /// Z's `T Z` part, `sum_n (1 / l^2 - d_n) T_n z`, is `g2 .* (sum_n cw_n psi2n)` times Z:
-/// the n-sum is one GEMM over all points.
+/// each chunk sums its points ([`zw_cw_sums`]), and the chunks' sums are added in order.
 pub fn psi_gradients(
     prep: &PsiPrep,
     (mu, s): (&Matrix, &Matrix),
@@ -836,18 +959,27 @@ pub fn psi_gradients(
     let p_len = prep.num_pairs();
     ws.ensure(n, m, q);
     let weights = Psi2Weights::new(prep, dl_dpsi2);
+    let qp = q.div_ceil(LANES) * LANES;
+    for (p, row) in ws.gzzt.chunks_exact_mut(qp).enumerate() {
+        for (d, v) in row[..q].iter_mut().enumerate() {
+            *v = weights.gzz[d * p_len + p];
+        }
+    }
+    let gzzt = &ws.gzzt;
     ws.chunks
         .par_iter_mut()
         .zip(ws.blocks.par_chunks(CHUNK_POINTS * p_len))
         .zip(dmu.par_chunks_mut(CHUNK_POINTS * q))
         .zip(ds.par_chunks_mut(CHUNK_POINTS * q))
-        .zip(ws.cw.par_chunks_mut(CHUNK_POINTS * q))
         .enumerate()
-        .for_each(|(c, ((((chunk, blocks), dmu_rows), ds_rows), cw_rows))| {
+        .for_each(|(c, (((chunk, blocks), dmu_rows), ds_rows))| {
             let Chunk {
                 grad_scratch,
                 shared,
                 t1,
+                cw,
+                zw,
+                cw_part,
                 ..
             } = chunk;
             shared.reset();
@@ -857,7 +989,7 @@ pub fn psi_gradients(
             for (j, ((dmu_i, ds_i), cw_i)) in dmu_rows
                 .chunks_exact_mut(q)
                 .zip(ds_rows.chunks_exact_mut(q))
-                .zip(cw_rows.chunks_exact_mut(q))
+                .zip(cw.chunks_exact_mut(qp))
                 .enumerate()
             {
                 let i = rows.start + j;
@@ -877,45 +1009,42 @@ pub fn psi_gradients(
                     t1,
                     &mut out,
                 );
-                for (d, cw) in cw_i.iter_mut().enumerate() {
+                for (d, cw) in cw_i[..q].iter_mut().enumerate() {
                     *cw = prep.inv_l2[d] - prep.precision(s_i, d);
                 }
             }
+            let k = rows.len();
+            zw_cw_sums(qp, blocks, gzzt, &cw[..k * qp], zw, cw_part);
             let span = rows.start * q..rows.end * q;
-            psi2_grads(
+            psi2_grads_with_zw(
                 prep,
                 (&mu.data()[span.clone()], &s.data()[span]),
                 blocks,
                 &weights,
-                grad_scratch,
+                (zw, qp, &mut grad_scratch.r),
                 (dmu_rows, ds_rows),
                 Some(shared),
             );
         });
-    // sum_n cw_n psi2n, pair-chunk by pair-chunk (disjoint outputs).
-    let blocks = MatRef::from_row_major_slice(&ws.blocks, n, p_len);
-    let cw = MatRef::from_row_major_slice(&ws.cw, n, q);
+    // sum_n cw_n psi2n: the chunks' parts in chunk order, pair-chunk by pair-chunk.
+    let chunks = &ws.chunks;
     ws.cw_sums
-        .par_chunks_mut(CHUNK_PAIRS * q)
+        .par_chunks_mut(CHUNK_PAIRS * qp)
         .enumerate()
         .for_each(|(c, out)| {
-            let rows = out.len() / q;
-            matmul(
-                MatMut::from_row_major_slice_mut(out, rows, q),
-                Accum::Replace,
-                blocks.subcols(c * CHUNK_PAIRS, rows).transpose(),
-                cw,
-                1.0,
-                Par::Seq,
-            );
+            let span = c * CHUNK_PAIRS * qp..c * CHUNK_PAIRS * qp + out.len();
+            out.fill(0.0);
+            for chunk in chunks {
+                add_into(out, &chunk.cw_part[span.clone()]);
+            }
         });
     let mut total = SharedGrad::zeros(m, q);
     for chunk in &ws.chunks {
         chunk.shared.add_to(&mut total);
     }
     // dL/dz_a += sum_b g2[a, b] (sum_n cw_n psi2n)[a, b] z_b (both entries of each pair).
-    for ((a, b), (&g, sums)) in pairs(m).zip(weights.g.iter().zip(ws.cw_sums.chunks_exact(q))) {
-        for (d, &sum) in sums.iter().enumerate() {
+    for ((a, b), (&g, sums)) in pairs(m).zip(weights.g.iter().zip(ws.cw_sums.chunks_exact(qp))) {
+        for (d, &sum) in sums[..q].iter().enumerate() {
             let v = g * sum;
             total.z[a * q + d] += v * prep.z[b * q + d];
             if a != b {
