@@ -29,6 +29,38 @@ nodes:
     params: {median_window: 1}
 ";
 
+/// The three-node chain launched and ready, with a test session linked to it.
+struct Chain {
+    _dir: TempDir,
+    path: std::path::PathBuf,
+    g: dressflow::graph::LoadedGraph,
+    launcher: Proc,
+    session: zenoh::Session,
+}
+
+impl Chain {
+    fn start(name: &str) -> Chain {
+        operator_binary("dressflow-preprocessor");
+        let dir = TempDir::new(name);
+        let (path, g) = write_graph(dir.path(), name, CHAIN, free_port());
+        let launcher = launch(&path, &[]);
+        let session = peer(&g);
+        wait_ready(
+            &session,
+            &g,
+            &["pre-a", "pre-b", "pre-c"],
+            Duration::from_secs(60),
+        );
+        Chain {
+            _dir: dir,
+            path,
+            g,
+            launcher,
+            session,
+        }
+    }
+}
+
 fn joint_sample(i: u64) -> Vec<u8> {
     Sample {
         header: Header {
@@ -47,17 +79,13 @@ fn joint_sample(i: u64) -> Vec<u8> {
 
 #[test]
 fn three_nodes_deliver_every_message_in_order_and_drop_bad_samples() {
-    operator_binary("dressflow-preprocessor");
-    let dir = TempDir::new("chain");
-    let (path, g) = write_graph(dir.path(), "chain", CHAIN, free_port());
-    let mut launcher = launch(&path, &[]);
-    let session = peer(&g);
-    wait_ready(
-        &session,
-        &g,
-        &["pre-a", "pre-b", "pre-c"],
-        Duration::from_secs(60),
-    );
+    let Chain {
+        _dir,
+        g,
+        mut launcher,
+        session,
+        ..
+    } = Chain::start("chain");
 
     let seen = Arc::new(Mutex::new(Vec::<(u64, f64)>::new()));
     let sink = seen.clone();
@@ -157,17 +185,13 @@ fn launch_reports_the_reason_of_a_node_that_fails_to_start() {
 
 #[test]
 fn ps_lists_live_nodes_and_echo_prints_decoded_samples() {
-    operator_binary("dressflow-preprocessor");
-    let dir = TempDir::new("ps-echo");
-    let (path, g) = write_graph(dir.path(), "psecho", CHAIN, free_port());
-    let _launcher = launch(&path, &[]);
-    let session = peer(&g);
-    wait_ready(
-        &session,
-        &g,
-        &["pre-a", "pre-b", "pre-c"],
-        Duration::from_secs(60),
-    );
+    let Chain {
+        _dir,
+        path,
+        g,
+        launcher: _launcher,
+        session,
+    } = Chain::start("psecho");
 
     let ps = Command::new(dressflow())
         .args(["ps", "--json", "--graph"])

@@ -691,8 +691,10 @@ impl<O: Operator> Core<O> {
                 return;
             }
             self.clock_barriers.pop_front();
-            let split = partition_in_place(&mut self.pending, |p| p.epoch <= clock.epoch);
-            let mut batch: Vec<Pending> = self.pending.drain(..split).collect();
+            let mut batch: Vec<Pending> = self
+                .pending
+                .extract_if(.., |p| p.epoch <= clock.epoch)
+                .collect();
             // Stable sort: equal stamps keep port order, then arrival order on that port.
             batch.sort_by_key(|p| (p.sample.header.stamp_ns, p.port));
             for p in batch {
@@ -768,16 +770,6 @@ struct Pending {
     epoch: u64,
     port: usize,
     sample: Sample,
-}
-
-/// Moves the items satisfying `keep_first` to the front, preserving the order of both parts;
-/// returns how many satisfy it.
-fn partition_in_place<T>(v: &mut Vec<T>, keep_first: impl Fn(&T) -> bool) -> usize {
-    let (first, rest): (Vec<T>, Vec<T>) = v.drain(..).partition(|x| keep_first(x));
-    let n = first.len();
-    v.extend(first);
-    v.extend(rest);
-    n
 }
 
 fn wall_ns() -> u64 {
