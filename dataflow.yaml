@@ -32,6 +32,7 @@ nodes:
     outputs: [joint_state]
     params:
       median_window: 5
+      rate_hz: 20
 
   - id: latent-sampler
     operator: latent-sampler
@@ -59,6 +60,7 @@ nodes:
       arm_command: latent-sampler/joint_command
       wheelchair_state: whill-bridge/state
       control: external/control
+      trajectory: latent-sampler/latent
     outputs: [wheelchair_command, arm_command, status]
 
   - id: recorder

@@ -145,7 +145,8 @@ pub struct WhillBridgeParams {
     pub rate_hz: f64,
     /// Simulated distance from the chair's front to the robot base at start (m).
     pub start_distance_m: f64,
-    /// Simulated speed at full forward tilt (100), m/s.
+    /// Simulated speed at full forward tilt (100), m/s (the WHILL's slowest speed mode; the
+    /// demonstrations' tilts of 0..~10 then roll the chair a few centimetres per second).
     pub max_speed_mps: f64,
     /// Simulated acceleration limit, m/s².
     pub max_accel_mps2: f64,
@@ -156,7 +157,7 @@ impl Default for WhillBridgeParams {
             backend: Backend::Sim,
             rate_hz: 50.0,
             start_distance_m: 1.0,
-            max_speed_mps: 1.0,
+            max_speed_mps: 0.5,
             max_accel_mps2: 0.5,
         }
     }
@@ -180,16 +181,25 @@ impl Params for WhillBridgeParams {
 pub struct PreprocessorParams {
     /// Samples in the causal median filter (1 = pass-through).
     pub median_window: usize,
+    /// Output rate, the control rate (Hz): the filtered stream resampled by a cubic spline.
+    /// None: one output per input sample.
+    pub rate_hz: Option<f64>,
 }
 impl Default for PreprocessorParams {
     fn default() -> Self {
-        Self { median_window: 5 }
+        Self {
+            median_window: 5,
+            rate_hz: None,
+        }
     }
 }
 impl Params for PreprocessorParams {
     fn check(&self) -> Result<(), (String, String)> {
         if self.median_window == 0 || self.median_window > 101 {
             return Err(("median_window".into(), "must be 1..=101".into()));
+        }
+        if let Some(r) = self.rate_hz {
+            positive("rate_hz", r)?;
         }
         Ok(())
     }
@@ -280,6 +290,9 @@ pub struct SafetyGateParams {
     pub braking_mps2: f64,
     /// Control period of the command output.
     pub rate_hz: f64,
+    /// Move the chair only while the latent sampler reports the trajectory playing (input
+    /// `trajectory`): no motion while the arms home, pause or have finished.
+    pub require_trajectory: bool,
 }
 impl Default for SafetyGateParams {
     fn default() -> Self {
@@ -291,6 +304,7 @@ impl Default for SafetyGateParams {
             clearance_m: 0.35,
             braking_mps2: 0.5,
             rate_hz: 20.0,
+            require_trajectory: true,
         }
     }
 }
@@ -391,6 +405,7 @@ pub static KINDS: &[OperatorKind] = &[
             ("arm_command", JointCommand),
             ("wheelchair_state", WheelchairState),
             ("control", Control),
+            ("trajectory", LatentPoint),
         ],
         outputs: &[
             ("wheelchair_command", WheelchairCommand),

@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 /// First two bytes of every dressflow sample ("DF").
 pub const MAGIC: [u8; 2] = *b"DF";
 /// Bumped whenever any message type below changes shape.
-pub const WIRE_VERSION: u16 = 1;
+pub const WIRE_VERSION: u16 = 2;
 
 /// Baxter's 14 arm joints in the order used everywhere in dressflow (Baxter's own order per arm).
 pub const JOINT_NAMES: [&str; 14] = [
@@ -89,6 +89,8 @@ pub struct LatentPoint {
     pub variance: Vec<f64>,
     /// Progress along the played trajectory, 0..1 (0 when not from a trajectory).
     pub progress: f64,
+    /// The dressing motion is under way: not homing, paused, finished or aborted.
+    pub playing: bool,
 }
 
 /// Which cross-view predictor produced a prediction.
@@ -163,12 +165,19 @@ pub enum SafetyReason {
     SlewLimited,
     ArmClamped,
     NoInput,
+    /// The arm trajectory is not playing (homing, paused, finished, aborted, or silent).
+    NotPlaying,
 }
 
 #[derive(Serialize, Deserialize, JsonSchema, Clone, Debug, PartialEq)]
 pub struct SafetyStatus {
     pub state: SafetyState,
     pub reasons: Vec<SafetyReason>,
+    /// The forward command sent with this status.
+    pub forward: i8,
+    /// Stamp of the joint state behind the prediction this decision used (None: none yet),
+    /// so latency from a joint sample to the command it caused can be measured anywhere.
+    pub input_stamp_ns: Option<u64>,
 }
 
 /// Graph time, published by whoever owns the clock (simulator or replay).

@@ -98,6 +98,66 @@ pub fn cubic_resample(t: &[f64], y: &[f64], at: &[f64]) -> Vec<f64> {
         .collect()
 }
 
+/// Online resampling of a stream onto another rate: the natural cubic of [`cubic_resample`]
+/// (the offline path's spline) through the newest few samples, evaluated where asked and
+/// clamped into their span, so it never extrapolates.
+pub struct CausalResampler {
+    knots: std::collections::VecDeque<(u64, Vec<f64>)>,
+    capacity: usize,
+}
+
+impl CausalResampler {
+    /// `capacity` samples span the spline (at least 3 make it cubic).
+    pub fn new(capacity: usize) -> CausalResampler {
+        CausalResampler {
+            knots: std::collections::VecDeque::with_capacity(capacity),
+            capacity: capacity.max(2),
+        }
+    }
+
+    /// Adds a sample; one not newer than the newest is ignored (the spline needs increasing
+    /// times, and a late sample must not move the estimate back).
+    pub fn push(&mut self, stamp_ns: u64, row: &[f64]) {
+        if self.newest_ns().is_some_and(|t| stamp_ns <= t) {
+            return;
+        }
+        if self.knots.len() == self.capacity {
+            self.knots.pop_front();
+        }
+        self.knots.push_back((stamp_ns, row.to_vec()));
+    }
+
+    pub fn newest_ns(&self) -> Option<u64> {
+        self.knots.back().map(|k| k.0)
+    }
+
+    /// Mean interval between the samples held (None with fewer than two).
+    pub fn interval_ns(&self) -> Option<u64> {
+        let (first, last) = (self.knots.front()?.0, self.knots.back()?.0);
+        let gaps = self.knots.len().checked_sub(1).filter(|&g| g > 0)?;
+        Some((last - first) / gaps as u64)
+    }
+
+    /// The stream at `t_ns` (clamped into the held span); false when nothing is held.
+    pub fn at(&self, t_ns: u64, out: &mut [f64]) -> bool {
+        let (Some(first), Some(last)) = (self.knots.front(), self.knots.back()) else {
+            return false;
+        };
+        let t = t_ns.clamp(first.0, last.0);
+        let times: Vec<f64> = self
+            .knots
+            .iter()
+            .map(|k| (k.0 - first.0) as f64 * 1e-9)
+            .collect();
+        let at = [(t - first.0) as f64 * 1e-9];
+        for (c, o) in out.iter_mut().enumerate() {
+            let column: Vec<f64> = self.knots.iter().map(|k| k.1[c]).collect();
+            *o = cubic_resample(&times, &column, &at)[0];
+        }
+        true
+    }
+}
+
 fn linear(t: &[f64], y: &[f64], x: f64) -> f64 {
     match t.len() {
         0 => f64::NAN,
@@ -122,6 +182,22 @@ mod tests {
             out.iter().map(|r| r[0]).collect::<Vec<_>>(),
             vec![1.0, 1.0, 1.0, 1.0, 1.0]
         );
+    }
+
+    #[test]
+    fn online_resampling_follows_a_line_without_extrapolating() {
+        let mut r = CausalResampler::new(4);
+        let mut out = [0.0];
+        assert!(!r.at(0, &mut out));
+        for i in 0..10u64 {
+            r.push(i * 10_000_000, &[i as f64]);
+        }
+        r.push(50_000_000, &[-100.0]); // late: ignored
+        assert_eq!(r.interval_ns(), Some(10_000_000));
+        assert!(r.at(85_000_000, &mut out));
+        assert!((out[0] - 8.5).abs() < 1e-9, "{}", out[0]);
+        r.at(500_000_000, &mut out);
+        assert!((out[0] - 9.0).abs() < 1e-12, "clamped to the newest sample");
     }
 
     #[test]

@@ -193,6 +193,7 @@ impl Operator for Sampler {
                         mean: self.latents[i].clone(),
                         variance: vec![0.0; self.latents[i].len()],
                         progress,
+                        playing: matches!(self.phase, Phase::Playing { .. }),
                     }),
                 )?;
             }

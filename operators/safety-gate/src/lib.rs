@@ -1,8 +1,11 @@
 //! Safety gate: the only producer of wheelchair commands, and the last stage of arm commands.
 //!
-//! Every rule is evaluated on every control tick from the latest inputs and their stamps
-//! (never arrival times), so a replay is judged exactly as the live run was. Stops take
-//! effect immediately; only increases of the forward command are slew-limited.
+//! Every rule is evaluated from the latest inputs and their stamps (never arrival times), so a
+//! replay is judged exactly as the live run was. A decision is made as soon as a prediction
+//! arrives (the chair reacts without waiting for a tick) and on every control tick (so a
+//! stale or missing input stops it even when nothing arrives). Stops take effect immediately;
+//! only increases of the forward command are slew-limited, by the time since the last
+//! decision.
 use dressflow::catalog::SafetyGateParams;
 use dressflow::msg::{
     ArmCommand, Body, Control, JointCommand, SafetyReason, SafetyState, SafetyStatus, Sample,
@@ -15,11 +18,17 @@ pub struct SafetyGate {
     p: SafetyGateParams,
     period_ns: u64,
     joints: Option<(u64, bool)>,
-    prediction: Option<(u64, f64, f64)>,
+    /// (stamp, mean, variance, stamp of the joint state it was computed from).
+    prediction: Option<(u64, f64, f64, u64)>,
     wheelchair: Option<(u64, Option<f64>, f64)>,
+    /// (stamp, playing) of the newest trajectory sample.
+    trajectory: Option<(u64, bool)>,
     estop: bool,
     lost: BTreeSet<String>,
     forward: i8,
+    /// The slew-limited forward level (fractional: decisions may come faster than one step).
+    level: f64,
+    last_decision_ns: Option<u64>,
     last_arm: Option<(u64, BTreeMap<String, f64>)>,
     interventions: BTreeMap<SafetyReason, u64>,
 }
@@ -32,9 +41,12 @@ impl SafetyGate {
             joints: None,
             prediction: None,
             wheelchair: None,
+            trajectory: None,
             estop: false,
             lost: BTreeSet::new(),
             forward: 0,
+            level: 0.0,
+            last_decision_ns: None,
             last_arm: None,
             interventions: BTreeMap::new(),
         }
@@ -59,11 +71,18 @@ impl SafetyGate {
             }
             Body::WheelchairPrediction(pr) if Self::newer(self.prediction.map(|p| p.0), stamp) => {
                 // A prediction is as old as the joint state it was computed from.
-                self.prediction =
-                    Some((stamp.min(pr.input_stamp_ns), pr.tilt_mean, pr.tilt_variance));
+                self.prediction = Some((
+                    stamp.min(pr.input_stamp_ns),
+                    pr.tilt_mean,
+                    pr.tilt_variance,
+                    pr.input_stamp_ns,
+                ));
             }
             Body::WheelchairState(ws) if Self::newer(self.wheelchair.map(|w| w.0), stamp) => {
                 self.wheelchair = Some((stamp, ws.distance_to_robot_m, ws.speed_mps));
+            }
+            Body::LatentPoint(lp) if Self::newer(self.trajectory.map(|t| t.0), stamp) => {
+                self.trajectory = Some((stamp, lp.playing));
             }
             Body::Control(Control::EStop) => self.estop = true,
             Body::Control(Control::Reset) => self.estop = false,
@@ -89,10 +108,17 @@ impl SafetyGate {
         }
         match self.prediction {
             None => r.push(NoInput),
-            Some((t, _, _)) if self.stale(now, t) => r.push(StalePrediction),
-            Some((_, m, v)) if !m.is_finite() || !v.is_finite() => r.push(NonFiniteInput),
-            Some((_, _, v)) if v > self.p.max_variance => r.push(HighVariance),
+            Some((t, ..)) if self.stale(now, t) => r.push(StalePrediction),
+            Some((_, m, v, _)) if !m.is_finite() || !v.is_finite() => r.push(NonFiniteInput),
+            Some((_, _, v, _)) if v > self.p.max_variance => r.push(HighVariance),
             _ => {}
+        }
+        if self.p.require_trajectory
+            && !self
+                .trajectory
+                .is_some_and(|(t, playing)| playing && !self.stale(now, t))
+        {
+            r.push(NotPlaying);
         }
         match self.wheelchair {
             None => r.push(NoInput),
@@ -116,6 +142,7 @@ impl SafetyGate {
         r
     }
 
+    /// One decision: the command and the status with its reasons, emitted together.
     fn control(&mut self, ctx: &mut Context) -> Result<(), StepError> {
         let now = ctx.now_ns();
         let mut reasons = self.stop_reasons(now);
@@ -126,19 +153,23 @@ impl SafetyGate {
         } else {
             SafetyState::Stopped
         };
+        let dt = self
+            .last_decision_ns
+            .map_or(0.0, |t| now.saturating_sub(t) as f64 * 1e-9);
+        self.last_decision_ns = Some(now);
         let forward = if state == SafetyState::Active {
-            let (_, mean, _) = self.prediction.unwrap_or_default();
+            let (_, mean, ..) = self.prediction.unwrap_or_default();
             let wanted = mean.round().clamp(0.0, f64::from(self.p.max_forward));
             if wanted != mean.round() {
                 reasons.push(SafetyReason::ForwardClamped);
             }
-            let max_step = (self.p.slew_per_s * self.period_ns as f64 * 1e-9).max(1.0);
-            let limited = wanted.min(f64::from(self.forward) + max_step.floor());
-            if limited < wanted {
+            self.level = wanted.min(self.level + self.p.slew_per_s * dt);
+            if self.level < wanted {
                 reasons.push(SafetyReason::SlewLimited);
             }
-            limited as i8
+            self.level.floor() as i8
         } else {
+            self.level = 0.0;
             0
         };
         self.forward = forward;
@@ -154,7 +185,12 @@ impl SafetyGate {
         )?;
         ctx.emit(
             "status",
-            Body::SafetyStatus(SafetyStatus { state, reasons }),
+            Body::SafetyStatus(SafetyStatus {
+                state,
+                reasons,
+                forward,
+                input_stamp_ns: self.prediction.map(|p| p.3),
+            }),
         )?;
         Ok(())
     }
@@ -233,6 +269,9 @@ impl Operator for SafetyGate {
                     ctx.emit("arm_command", Body::JointCommand(out))?;
                 } else {
                     self.take(port, sample);
+                    if port == "prediction" {
+                        self.control(ctx)?;
+                    }
                 }
             }
             Event::Tick => self.control(ctx)?,

@@ -1,7 +1,7 @@
 //! Property tests: whatever arrives, in whatever order, no output of the gate breaks a rule.
 use dressflow::catalog::{Params, SafetyGateParams};
 use dressflow::msg::{
-    ArmCommand, Body, CommandMode, Control, Header, JointCommand, JointState, PredictionMethod,
+    ArmCommand, Body, CommandMode, Control, Header, JointCommand, JointState, LatentPoint, PredictionMethod,
     Sample, WheelchairCommand, WheelchairPrediction, WheelchairState, ARM_JOINTS, JOINT_LIMITS,
     JOINT_NAMES, JOINT_VELOCITY_LIMITS,
 };
@@ -41,6 +41,10 @@ enum In {
         speed: f64,
     },
     Control(Control),
+    Trajectory {
+        age_ms: i64,
+        playing: bool,
+    },
     Arm {
         q: Vec<f64>,
     },
@@ -61,6 +65,7 @@ fn input() -> impl Strategy<Value = In> {
             .prop_map(|(age_ms, distance, speed)| In::Wheelchair { age_ms, distance, speed }),
         1 => prop_oneof![Just(Control::EStop), Just(Control::Reset), Just(Control::Pause)].prop_map(In::Control),
         2 => proptest::collection::vec(wild(), 14).prop_map(|q| In::Arm { q }),
+        2 => (-50i64..400, prop_oneof![4 => Just(true), 1 => Just(false)]).prop_map(|(age_ms, playing)| In::Trajectory { age_ms, playing }),
         4 => (1u64..120).prop_map(|advance_ms| In::Tick { advance_ms }),
     ]
 }
@@ -86,6 +91,7 @@ struct Newest {
     joints: Option<(u64, bool)>,
     prediction: Option<(u64, f64, f64)>,
     wheelchair: Option<(u64, Option<f64>, f64)>,
+    trajectory: Option<(u64, bool)>,
     estop: bool,
 }
 
@@ -110,6 +116,7 @@ proptest! {
         let mut now: u64 = 10_000 * MS;
         let mut newest = Newest::default();
         let mut last_forward: i8 = 0;
+        let mut last_decision: Option<u64> = None;
         let mut last_arm: Option<(u64, Vec<(String, f64)>)> = None;
         for i in inputs {
             let event_sample;
@@ -144,6 +151,12 @@ proptest! {
                         speed_mps: speed, travelled_m: 0.0, distance_to_robot_m: distance,
                         applied: WheelchairCommand::default(), powered: true, host_control: true,
                     })));
+                }
+                In::Trajectory { age_ms, playing } => {
+                    let t = stamp(now, age_ms);
+                    keep(&mut newest.trajectory, t, (t, playing), |o| o.0);
+                    port = "trajectory";
+                    event_sample = Some(sample(t, Body::LatentPoint(LatentPoint { mean: vec![], variance: vec![], progress: 0.5, playing })));
                 }
                 In::Control(c) => {
                     match c {
@@ -182,15 +195,20 @@ proptest! {
                             prop_assert!(m.is_finite() && v.is_finite() && v <= p.max_variance, "moved on a bad prediction");
                             let (tw, d, speed) = newest.wheelchair.expect("moved without wheelchair state");
                             prop_assert!(now.saturating_sub(tw) <= stale, "moved on a stale wheelchair state");
+                            let (tt, playing) = newest.trajectory.expect("moved without a trajectory");
+                            prop_assert!(playing && now.saturating_sub(tt) <= stale, "moved while the trajectory was not playing");
                             let d = d.expect("moved without a distance estimate");
                             prop_assert!(d.is_finite() && speed.is_finite(), "moved on a broken wheelchair state");
                             let v = speed.max(0.0);
                             let rest = d - v * period as f64 * 1e-9 - v * v / (2.0 * p.braking_mps2);
                             prop_assert!(rest > p.clearance_m, "moved although it would stop inside the clearance");
-                            let step = (p.slew_per_s * period as f64 * 1e-9).max(1.0).floor() as i8;
-                            prop_assert!(c.forward - last_forward <= step, "slew limit broken: {} -> {}", last_forward, c.forward);
+                            // The level rises by at most slew x time; its floor by one more.
+                            let dt = last_decision.map_or(0.0, |t| now.saturating_sub(t) as f64 * 1e-9);
+                            let step = (p.slew_per_s * dt).floor() as i8 + 1;
+                            prop_assert!(c.forward - last_forward <= step, "slew limit broken: {} -> {} in {} s", last_forward, c.forward, dt);
                         }
                         last_forward = c.forward;
+                        last_decision = Some(now);
                     }
                     Body::JointCommand(cmd) => {
                         prop_assert_eq!(out.as_str(), "arm_command");
@@ -228,6 +246,7 @@ proptest! {
         let fresh = |gate: &mut SafetyGate, ctx: &mut Context, now: u64| {
             ctx.set_now_ns(now);
             for (port, body) in [
+                ("trajectory", Body::LatentPoint(LatentPoint { mean: vec![], variance: vec![], progress: 0.5, playing: true })),
                 ("joints", Body::JointState(JointState { positions: [0.1; 14], velocities: None })),
                 ("prediction", Body::WheelchairPrediction(WheelchairPrediction { tilt_mean: 8.0, tilt_variance: 0.1, method: PredictionMethod::Paper, input_stamp_ns: now })),
                 ("wheelchair_state", Body::WheelchairState(WheelchairState { speed_mps: 0.0, travelled_m: 0.0, distance_to_robot_m: Some(1.0), applied: WheelchairCommand::default(), powered: true, host_control: true })),
@@ -235,10 +254,11 @@ proptest! {
                 gate.step(ctx, Event::Input { port, sample: &sample(now, body) }).unwrap();
             }
         };
+        // The tick a control period after fresh inputs (the slew limit needs time to rise).
         let forward_after_tick = |gate: &mut SafetyGate, ctx: &mut Context, now: u64| -> i8 {
-            ctx.set_now_ns(now);
+            ctx.set_now_ns(now + 100 * MS);
             gate.step(ctx, Event::Tick).unwrap();
-            ctx.take_emitted().into_iter().find_map(|(_, b)| match b { Body::WheelchairCommand(c) => Some(c.forward), _ => None }).unwrap()
+            ctx.take_emitted().into_iter().filter_map(|(_, b)| match b { Body::WheelchairCommand(c) => Some(c.forward), _ => None }).last().unwrap()
         };
         fresh(&mut gate, &mut ctx, now);
         prop_assert!(forward_after_tick(&mut gate, &mut ctx, now) > 0, "fresh, certain inputs far from the robot move the chair");
