@@ -68,6 +68,9 @@ pub struct LaunchOptions {
     pub ready_timeout: Duration,
     /// Print node output prefixed with the node id (false: keep it only for error reports).
     pub echo_logs: bool,
+    /// Where relative paths in params (models, recording dirs) resolve; default: the graph
+    /// file's directory.
+    pub base_dir: Option<PathBuf>,
 }
 
 impl Default for LaunchOptions {
@@ -78,6 +81,7 @@ impl Default for LaunchOptions {
             node_flags: vec![],
             ready_timeout: Duration::from_secs(30),
             echo_logs: true,
+            base_dir: None,
         }
     }
 }
@@ -179,8 +183,9 @@ impl Launched {
             })?;
             (p.clone(), Some(TempGraph(p)))
         };
-        let base_dir = match graph_path.parent() {
-            Some(d) if temp.is_none() => d.to_path_buf(),
+        let base_dir = match (&opts.base_dir, graph_path.parent()) {
+            (Some(d), _) => d.clone(),
+            (None, Some(d)) if temp.is_none() => d.to_path_buf(),
             _ => std::env::current_dir().unwrap_or_else(|_| PathBuf::from(".")),
         };
 

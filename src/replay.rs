@@ -12,7 +12,7 @@ use crate::graph::{Graph, LoadedGraph};
 use crate::launch::{LaunchError, LaunchOptions, Launched};
 use crate::msg::{Barrier, Body, Header, Sample};
 use crate::record::{
-    GraphMeta, MessageEncoding, RecordError, RecordedMessage, RecordingReader, RecordingWriter,
+    GraphMeta, MessageEncoding, RecordError, NOTE_METADATA_NAME, RecordedMessage, RecordingReader, RecordingWriter,
     WriterOptions,
 };
 use crate::runtime::session::keys;
@@ -205,10 +205,20 @@ pub async fn replay(opts: ReplayOptions) -> Result<ReplayReport, ReplayError> {
         .flat_map(|n| n.kind().outputs.iter().map(|(o, _)| g.key(&n.id, o)))
         .collect();
 
+    // Relative params (models) resolve as for the original graph: beside the given graph
+    // file, or in the current directory for the graph stored in the recording.
+    let base_dir = match &opts.graph {
+        Some(p) => std::fs::canonicalize(p)?
+            .parent()
+            .map(Path::to_path_buf),
+        None => None,
+    }
+    .unwrap_or(std::env::current_dir()?);
     let launch_opts = LaunchOptions {
         skip: idle.clone(),
         node_flags: vec!["--lockstep".into()],
         echo_logs: opts.echo_logs,
+        base_dir: Some(base_dir),
         ..Default::default()
     };
     let session_graph = loaded.clone();
@@ -220,7 +230,15 @@ pub async fn replay(opts: ReplayOptions) -> Result<ReplayReport, ReplayError> {
         &running,
         &plays,
         &barrier_keys,
-        &original_yaml,
+        &OutputMeta {
+            graph_yaml: &original_yaml,
+            notes: reader
+                .info()
+                .metadata
+                .iter()
+                .filter(|m| m.name == NOTE_METADATA_NAME)
+                .collect(),
+        },
     )
     .await;
     launched.shutdown().await;
@@ -236,7 +254,7 @@ async fn drive(
     running: &[String],
     plays: &[(String, RecordedMessage)],
     barrier_keys: &[String],
-    graph_yaml: &str,
+    meta: &OutputMeta<'_>,
 ) -> Result<ReplayReport, ReplayError> {
     let session = launched.session.clone();
     let z = |e: zenoh::Error| ReplayError::Zenoh(e.to_string());
@@ -297,7 +315,7 @@ async fn drive(
         &opts.out,
         &GraphMeta {
             name: g.graph.clone(),
-            yaml: graph_yaml.to_string(),
+            yaml: meta.graph_yaml.to_string(),
         },
         WriterOptions {
             encoding: MessageEncoding::Wire,
@@ -305,6 +323,9 @@ async fn drive(
             flush_after_ns: u64::MAX,
         },
     )?;
+    for note in &meta.notes {
+        writer.add_metadata(&note.name, note.entries.clone())?;
+    }
 
     let epoch_ns = opts.epoch_ns.max(1);
     let (first, last) = match (plays.first(), plays.last()) {
@@ -568,6 +589,13 @@ impl Collector {
         }
         Ok(())
     }
+}
+
+/// What the output recording keeps of its origin besides the messages.
+struct OutputMeta<'a> {
+    graph_yaml: &'a str,
+    /// The input recording's notes (e.g. that it is synthetic), carried over.
+    notes: Vec<&'a crate::record::Metadata>,
 }
 
 struct TempFile(PathBuf);

@@ -5,6 +5,7 @@
 //! head and down the torso, while the joystick gives the short forward pulses that keep the
 //! torso within reach (none in the first half, as in the HSI2020 demonstrations). Subjects
 //! differ in height, shoulder width and start distance.
+use crate::catalog::WhillBridgeParams;
 use crate::msg::{
     Body, Header, JointState, Sample, WheelchairCommand, WheelchairState, ARM_JOINTS, JOINT_LIMITS,
 };
@@ -41,16 +42,15 @@ pub fn pose(s: &Subject, u: f64) -> ([f64; 14], f64) {
     // home, at the arm holes, arms through, over the head, down the torso.
     let h = s.height_offset_m * 4.0;
     let w = s.shoulder_offset_m * 5.0;
+    // The arms move steadily one way, as in the HSI2020 demonstrations: elbows open, shoulders
+    // rise and turn out, so most of the motion is one smooth progression through the dressing.
     let keys: [(f64, [f64; 7]); 6] = [
         (0.00, [0.08, -1.00, -0.40, 2.50, -0.70, 1.00, 0.20]),
-        (0.15, [0.20 + w, -0.70, -0.30, 2.10, -0.60, 0.90, 0.20]),
-        (0.40, [0.35 + w, -0.35 - h, -0.20, 1.30, -0.40, 0.70, 0.25]),
-        (0.55, [0.25 + w, -0.95 - h, -0.10, 1.10, -0.30, 0.50, 0.25]),
-        (
-            0.80,
-            [0.15 + w, -0.25 - h * 0.5, -0.25, 1.60, -0.45, 0.80, 0.20],
-        ),
-        (1.00, [0.10 + w, 0.15, -0.35, 2.00, -0.55, 1.00, 0.20]),
+        (0.15, [0.08 + w, -0.90 - h, -0.52, 2.10, -1.00, 1.15, 0.22]),
+        (0.35, [-0.15 + w, -0.45 - h, -0.53, 1.20, -1.13, 0.98, 0.22]),
+        (0.55, [-0.25 + w, -0.27 - h, -0.54, 0.72, -1.34, 1.20, 0.21]),
+        (0.75, [-0.43 + w, -0.14 - h, -0.42, 0.54, -1.38, 0.72, 0.21]),
+        (1.00, [-0.64 + w, 0.38 - h, -0.19, 0.19, -1.37, 0.36, 0.29]),
     ];
     // Down the torso the arms pull while the chair rolls: their progress there is the
     // integral of the joystick pulses, so arms and chair move together.
@@ -86,8 +86,12 @@ pub fn pose(s: &Subject, u: f64) -> ([f64; 14], f64) {
 
 /// Where the torso phase starts (normalised time).
 const TORSO_START: f64 = 0.55;
-/// Centre and half-width of each joystick pulse (normalised time).
-const PULSES: [(f64, f64); 3] = [(0.62, 0.05), (0.75, 0.05), (0.88, 0.06)];
+/// Where the joystick is let go again (normalised time).
+const TORSO_END: f64 = 0.95;
+/// Rise and fall time of the joystick at the torso phase's ends (normalised time).
+const EDGE: f64 = 0.04;
+/// Centre and half-width of the extra pushes on top of the steady tilt (normalised time).
+const PULSES: [(f64, f64); 3] = [(0.64, 0.04), (0.76, 0.04), (0.88, 0.04)];
 
 /// A raised-cosine bump of height 1.
 fn bump(u: f64, c: f64, half: f64) -> f64 {
@@ -99,24 +103,40 @@ fn bump(u: f64, c: f64, half: f64) -> f64 {
     }
 }
 
-/// Joystick pulses in the torso phase; a subject further away needs larger pulses.
-fn tilt(s: &Subject, u: f64) -> f64 {
-    let gain = 8.0 * s.start_distance_m;
-    PULSES
-        .iter()
-        .map(|&(c, half)| gain * bump(u, c, half))
-        .sum()
+/// The joystick's shape in [0, 1]: held forward through the torso phase, as in the HSI2020
+/// demonstrations (zero in the first half, then a steady tilt with a few pushes on top).
+fn tilt_shape(u: f64) -> f64 {
+    let rise = ((u - TORSO_START) / EDGE).clamp(0.0, 1.0);
+    let fall = ((TORSO_END - u) / EDGE).clamp(0.0, 1.0);
+    let smooth = |x: f64| x * x * (3.0 - 2.0 * x);
+    let pushes: f64 = PULSES.iter().map(|&(c, h)| bump(u, c, h)).sum();
+    smooth(rise) * smooth(fall) * (0.7 + 0.3 * pushes)
 }
 
-/// Fraction of the pulses' total integral given by time `u` (0 before, 1 after them all).
+/// Joystick tilt; a subject further away needs a stronger one.
+fn tilt(s: &Subject, u: f64) -> f64 {
+    8.0 * s.start_distance_m * tilt_shape(u)
+}
+
+/// Fraction of the joystick's total integral given by time `u` (0 before the torso phase,
+/// 1 after it): the trapezoid rule on a fixed grid, so it is exactly 1 at the end.
 fn pulse_progress(u: f64) -> f64 {
-    // The integral of a raised cosine of half-width h is h (its mean over [c-h, c+h] is 1/2).
-    let part = |&(c, h): &(f64, f64)| {
-        let d = ((u - c) / h).clamp(-1.0, 1.0);
-        h * (d + 1.0 + (std::f64::consts::PI * d).sin() / std::f64::consts::PI)
+    const STEPS: usize = 400;
+    let h = (TORSO_END - TORSO_START) / STEPS as f64;
+    let integral = |upto: f64| {
+        (0..STEPS)
+            .map(|i| {
+                let a = TORSO_START + i as f64 * h;
+                let b = (a + h).min(upto);
+                if b <= a {
+                    0.0
+                } else {
+                    0.5 * (b - a) * (tilt_shape(a) + tilt_shape(b))
+                }
+            })
+            .sum::<f64>()
     };
-    let total: f64 = PULSES.iter().map(|&(_, h)| 2.0 * h).sum();
-    PULSES.iter().map(part).sum::<f64>() / total
+    integral(u) / integral(TORSO_END)
 }
 
 /// Options of one synthetic demonstration.
@@ -172,6 +192,7 @@ pub fn write_demo(path: &Path, o: &DemoOptions, graph_yaml: &str) -> Result<Subj
     // Stamps start at a fixed epoch so the same seed writes the same bytes.
     let t0 = 1_700_000_000_000_000_000u64;
     let (mut speed, mut travelled) = (0.0f64, 0.0f64);
+    let chair = WhillBridgeParams::default();
     for i in 0..n {
         let stamp = t0 + i * period_ns;
         let u = i as f64 / (n - 1).max(1) as f64;
@@ -191,10 +212,11 @@ pub fn write_demo(path: &Path, o: &DemoOptions, graph_yaml: &str) -> Result<Subj
                 velocities: None,
             }),
         )?;
-        // The chair follows the joystick (1 m/s at full tilt, 0.5 m/s² limit).
+        // The chair follows the joystick as the simulated WHILL does.
         let dt = period_ns as f64 * 1e-9;
-        let target = tilt / 100.0;
-        speed += (target - speed).clamp(-0.5 * dt, 0.5 * dt);
+        let target = tilt / 100.0 * chair.max_speed_mps;
+        let dv = chair.max_accel_mps2 * dt;
+        speed += (target - speed).clamp(-dv, dv);
         travelled += speed * dt;
         if i % 2 == 0 {
             let forward = tilt.round().clamp(0.0, 100.0) as i8;

@@ -161,9 +161,58 @@ fn the_default_graph_launches_records_and_replays_with_the_shipped_model() {
     let out = dir.path().join("replayed.mcap");
     let report = replay(&rec, &out, &["--max"]);
     assert_eq!(report["lost"], 0, "{report}");
-    // The inferencer saw every replayed joint state once.
+    // The inferencer saw every preprocessed joint state once.
     assert_eq!(
         count(&out, "mrd-inferencer/prediction"),
-        count(&rec, "baxter-bridge/joint_state")
+        count(&out, "preprocessor/joint_state")
     );
+}
+
+/// (key, log time, bytes) of every message on the channels of `nodes`, in file order.
+fn messages_of(path: &Path, nodes: &[&str]) -> Vec<(String, u64, Vec<u8>)> {
+    RecordingReader::open(path)
+        .unwrap()
+        .messages_by_time()
+        .unwrap()
+        .into_iter()
+        .filter(|m| nodes.iter().any(|n| m.channel.key.contains(&format!("/{n}/"))))
+        .map(|m| (m.channel.key.clone(), m.log_time_ns, m.data.clone()))
+        .collect()
+}
+
+#[test]
+fn the_shipped_recording_replayed_through_the_graph_reproduces_its_outputs_exactly() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let shipped = root.join("recordings/demo.mcap");
+    let dir = TempDir::new("shipped-replay");
+    let out = dir.path().join("replayed.mcap");
+    // The graph stored in the recording, its model path relative to the repository root.
+    let o = Command::new(dressflow())
+        .current_dir(root)
+        .arg("replay")
+        .arg(&shipped)
+        .args(["--max", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "replay failed: {}", String::from_utf8_lossy(&o.stderr));
+    let computed = ["preprocessor", "mrd-inferencer", "latent-sampler", "safety-gate"];
+    let want = messages_of(&shipped, &computed);
+    let got = messages_of(&out, &computed);
+    assert!(
+        want.iter().any(|m| m.0.ends_with("safety-gate/wheelchair_command")),
+        "the shipped recording holds the graph's outputs"
+    );
+    assert_eq!(got.len(), want.len(), "message count differs");
+    for (g, w) in got.iter().zip(&want) {
+        assert!(g == w, "first difference on {} at {}", w.0, w.1);
+    }
+    // The chair moved in the recorded session: the outputs are not a trivial stream of stops.
+    let reader = RecordingReader::open(&shipped).unwrap();
+    let moved = reader
+        .messages()
+        .unwrap()
+        .filter(|m| m.channel.key.ends_with("safety-gate/wheelchair_command"))
+        .any(|m| matches!(m.sample().unwrap().body, dressflow::msg::Body::WheelchairCommand(c) if c.forward > 0));
+    assert!(moved, "the gate never let the chair move in the shipped session");
 }
