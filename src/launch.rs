@@ -104,6 +104,8 @@ impl NodeProcess {
 pub struct Launched {
     pub graph: Arc<LoadedGraph>,
     pub session: zenoh::Session,
+    /// Where the nodes resolve relative params.
+    pub base_dir: PathBuf,
     nodes: Vec<NodeProcess>,
     clock: Option<tokio::task::JoinHandle<()>>,
     sim_now: Arc<Mutex<u64>>,
@@ -235,6 +237,7 @@ impl Launched {
         let mut launched = Launched {
             graph: graph.clone(),
             session,
+            base_dir,
             nodes,
             clock: None,
             sim_now: Arc::new(Mutex::new(wall_ns())),

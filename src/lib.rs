@@ -14,5 +14,6 @@ pub mod msg;
 pub mod record;
 pub mod replay;
 pub mod runtime;
+pub mod session;
 pub mod signal;
 pub mod synth;

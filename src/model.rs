@@ -67,4 +67,13 @@ impl LoadedModel {
         }
         q
     }
+
+    /// The demonstration's joystick tilt per training row (the WHILL view's copies averaged),
+    /// the reference a played trajectory's predictions are compared with.
+    pub fn demonstrated_tilt(&self) -> Vec<f64> {
+        let y = &self.mrd.params().views[1].y;
+        (0..y.rows())
+            .map(|r| y.row(r).iter().sum::<f64>() / y.cols().max(1) as f64)
+            .collect()
+    }
 }

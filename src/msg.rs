@@ -89,8 +89,21 @@ pub struct LatentPoint {
     pub variance: Vec<f64>,
     /// Progress along the played trajectory, 0..1 (0 when not from a trajectory).
     pub progress: f64,
-    /// The dressing motion is under way: not homing, paused, finished or aborted.
-    pub playing: bool,
+    pub phase: TrajectoryPhase,
+}
+
+/// Where the latent sampler is in its trajectory.
+#[derive(Serialize, Deserialize, JsonSchema, Clone, Copy, Debug, PartialEq, Eq, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum TrajectoryPhase {
+    /// Holding the first pose while the arms get there.
+    #[default]
+    Homing,
+    /// The dressing motion is under way.
+    Playing,
+    Paused,
+    /// Finished or aborted: the last pose is held and the session is over.
+    Done,
 }
 
 /// Which cross-view predictor produced a prediction.

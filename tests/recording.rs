@@ -39,7 +39,7 @@ fn sample(key_index: usize, i: u64) -> Sample {
             mean: vec![i as f64, -(i as f64)],
             variance: vec![0.5, f64::NAN],
             progress: i as f64 / 1000.0,
-            playing: i % 2 == 0,
+            phase: dressflow::msg::TrajectoryPhase::Playing,
         }),
     };
     Sample {
@@ -219,7 +219,10 @@ fn sigterm_finishes_a_file_python_mcap_reads_whole() {
     assert!(py["chunks"].as_u64().unwrap() > 1, "{py}");
     let meta = &py["metadata"]["dressflow"];
     assert_eq!(meta["graph"], rig.graph.graph.graph.as_str());
-    assert_eq!(meta["wire_version"], dressflow::msg::WIRE_VERSION.to_string());
+    assert_eq!(
+        meta["wire_version"],
+        dressflow::msg::WIRE_VERSION.to_string()
+    );
     let yaml = meta["graph_yaml"].as_str().expect("graph yaml");
     LoadedGraph::from_text(Path::new("<recorded>"), yaml.into()).expect("recorded graph loads");
 

@@ -3,6 +3,7 @@ use crate::graph::LoadedGraph;
 use crate::launch::{self, LaunchOptions, Launched};
 use crate::msg::{Body, Header, Sample};
 use crate::runtime::session::{self, keys, Role};
+use crate::session::SessionMonitor;
 use anyhow::{bail, Context as _};
 use clap::Args;
 use std::io::Write;
@@ -37,9 +38,12 @@ pub struct LaunchArgs {
     /// Run simulated time K times faster (graphs with `clock: sim`).
     #[arg(long, default_value_t = 1.0)]
     pub speed: f64,
-    /// Stop after this many seconds of graph time.
+    /// Stop after this many seconds of graph time (default: when the trajectory is done).
     #[arg(long)]
     pub duration: Option<f64>,
+    /// Also write the session summary as JSON here.
+    #[arg(long)]
+    pub summary_json: Option<PathBuf>,
 }
 
 pub fn launch(a: LaunchArgs) -> anyhow::Result<()> {
@@ -62,7 +66,9 @@ pub fn launch(a: LaunchArgs) -> anyhow::Result<()> {
             ..Default::default()
         };
         let name = g.graph.graph.clone();
+        let graph = g.graph.clone();
         let mut launched = Launched::start(g, &opts).await?;
+        let monitor = SessionMonitor::start(&launched.session, &graph, &launched.base_dir)?;
         if sim {
             launched.start_sim_clock(a.speed);
         }
@@ -85,15 +91,35 @@ pub fn launch(a: LaunchArgs) -> anyhow::Result<()> {
             if reported.len() == launched.node_ids().len() {
                 break;
             }
-            if let Some(d) = a.duration {
-                if launched.graph_now_ns().saturating_sub(start) as f64 >= d * 1e9 {
-                    break;
-                }
+            let now = launched.graph_now_ns();
+            if a.duration.is_some_and(|d| now.saturating_sub(start) as f64 >= d * 1e9)
+                || monitor.is_over(now)
+            {
+                break;
             }
         }
+        // Judged before the shutdown, whose stops are not part of the session.
+        let duration_ns = launched.graph_now_ns().saturating_sub(start);
+        let recording = recording_file(&launched.session, &name).await;
+        let summary = monitor.summary(duration_ns, recording);
+        drop(monitor);
         launched.shutdown().await;
+        println!("{summary}");
+        if let Some(path) = &a.summary_json {
+            std::fs::write(path, serde_json::to_string_pretty(&summary)? + "\n")
+                .with_context(|| format!("writing the summary to {}", path.display()))?;
+        }
         anyhow::Ok(())
     })
+}
+
+/// The file the graph's recorder is writing, from its status.
+async fn recording_file(session: &zenoh::Session, graph: &str) -> Option<PathBuf> {
+    launch::query_status(session, graph, Duration::from_millis(500))
+        .await
+        .into_iter()
+        .filter(|s| s.operator == "recorder")
+        .find_map(|s| s.operator_status["file"].as_str().map(PathBuf::from))
 }
 
 #[derive(Args)]

@@ -9,7 +9,8 @@
 use dressflow::catalog::LatentSamplerParams;
 use dressflow::model::LoadedModel;
 use dressflow::msg::{
-    ArmCommand, Body, CommandMode, Control, JointCommand, LatentPoint, ARM_JOINTS, JOINT_NAMES,
+    ArmCommand, Body, CommandMode, Control, JointCommand, LatentPoint, TrajectoryPhase, ARM_JOINTS,
+    JOINT_NAMES,
 };
 use dressflow::runtime::{Context, Event, Operator, StepError};
 use dressflow::signal::cubic_resample;
@@ -193,7 +194,12 @@ impl Operator for Sampler {
                         mean: self.latents[i].clone(),
                         variance: vec![0.0; self.latents[i].len()],
                         progress,
-                        playing: matches!(self.phase, Phase::Playing { .. }),
+                        phase: match self.phase {
+                            Phase::Idle | Phase::Homing { .. } => TrajectoryPhase::Homing,
+                            Phase::Playing { .. } => TrajectoryPhase::Playing,
+                            Phase::Paused { .. } => TrajectoryPhase::Paused,
+                            Phase::Done { .. } => TrajectoryPhase::Done,
+                        },
                     }),
                 )?;
             }

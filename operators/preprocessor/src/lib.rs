@@ -87,7 +87,10 @@ impl Operator for Preprocessor {
                 }
             }
             Event::Tick => {
-                if let Some(js) = self.resampling.as_mut().and_then(|r| r.resample(ctx.now_ns()))
+                if let Some(js) = self
+                    .resampling
+                    .as_mut()
+                    .and_then(|r| r.resample(ctx.now_ns()))
                 {
                     ctx.emit("joint_state", Body::JointState(js))?;
                 }
@@ -134,7 +137,14 @@ mod tests {
             let now = i * 10 * ms;
             ctx.set_now_ns(now);
             let s = joint(now, now as f64 * 1e-9);
-            pre.step(&mut ctx, Event::Input { port: "joints", sample: &s }).unwrap();
+            pre.step(
+                &mut ctx,
+                Event::Input {
+                    port: "joints",
+                    sample: &s,
+                },
+            )
+            .unwrap();
             assert!(ctx.take_emitted().is_empty(), "no output between ticks");
             if now % (50 * ms) == 0 {
                 pre.step(&mut ctx, Event::Tick).unwrap();

@@ -9,7 +9,8 @@
 use dressflow::catalog::SafetyGateParams;
 use dressflow::msg::{
     ArmCommand, Body, Control, JointCommand, SafetyReason, SafetyState, SafetyStatus, Sample,
-    WheelchairCommand, ARM_JOINTS, JOINT_LIMITS, JOINT_NAMES, JOINT_VELOCITY_LIMITS,
+    TrajectoryPhase, WheelchairCommand, ARM_JOINTS, JOINT_LIMITS, JOINT_NAMES,
+    JOINT_VELOCITY_LIMITS,
 };
 use dressflow::runtime::{Context, Event, Operator, StepError};
 use std::collections::{BTreeMap, BTreeSet};
@@ -82,7 +83,7 @@ impl SafetyGate {
                 self.wheelchair = Some((stamp, ws.distance_to_robot_m, ws.speed_mps));
             }
             Body::LatentPoint(lp) if Self::newer(self.trajectory.map(|t| t.0), stamp) => {
-                self.trajectory = Some((stamp, lp.playing));
+                self.trajectory = Some((stamp, lp.phase == TrajectoryPhase::Playing));
             }
             Body::Control(Control::EStop) => self.estop = true,
             Body::Control(Control::Reset) => self.estop = false,

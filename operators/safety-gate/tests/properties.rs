@@ -1,9 +1,9 @@
 //! Property tests: whatever arrives, in whatever order, no output of the gate breaks a rule.
 use dressflow::catalog::{Params, SafetyGateParams};
 use dressflow::msg::{
-    ArmCommand, Body, CommandMode, Control, Header, JointCommand, JointState, LatentPoint, PredictionMethod,
-    Sample, WheelchairCommand, WheelchairPrediction, WheelchairState, ARM_JOINTS, JOINT_LIMITS,
-    JOINT_NAMES, JOINT_VELOCITY_LIMITS,
+    ArmCommand, Body, CommandMode, Control, Header, JointCommand, JointState, LatentPoint,
+    PredictionMethod, Sample, TrajectoryPhase, WheelchairCommand, WheelchairPrediction,
+    WheelchairState, ARM_JOINTS, JOINT_LIMITS, JOINT_NAMES, JOINT_VELOCITY_LIMITS,
 };
 use dressflow::runtime::{Context, Event, Operator};
 use proptest::prelude::*;
@@ -156,7 +156,7 @@ proptest! {
                     let t = stamp(now, age_ms);
                     keep(&mut newest.trajectory, t, (t, playing), |o| o.0);
                     port = "trajectory";
-                    event_sample = Some(sample(t, Body::LatentPoint(LatentPoint { mean: vec![], variance: vec![], progress: 0.5, playing })));
+                    event_sample = Some(sample(t, Body::LatentPoint(LatentPoint { mean: vec![], variance: vec![], progress: 0.5, phase: if playing { TrajectoryPhase::Playing } else { TrajectoryPhase::Paused } })));
                 }
                 In::Control(c) => {
                     match c {
@@ -246,7 +246,7 @@ proptest! {
         let fresh = |gate: &mut SafetyGate, ctx: &mut Context, now: u64| {
             ctx.set_now_ns(now);
             for (port, body) in [
-                ("trajectory", Body::LatentPoint(LatentPoint { mean: vec![], variance: vec![], progress: 0.5, playing: true })),
+                ("trajectory", Body::LatentPoint(LatentPoint { mean: vec![], variance: vec![], progress: 0.5, phase: TrajectoryPhase::Playing })),
                 ("joints", Body::JointState(JointState { positions: [0.1; 14], velocities: None })),
                 ("prediction", Body::WheelchairPrediction(WheelchairPrediction { tilt_mean: 8.0, tilt_variance: 0.1, method: PredictionMethod::Paper, input_stamp_ns: now })),
                 ("wheelchair_state", Body::WheelchairState(WheelchairState { speed_mps: 0.0, travelled_m: 0.0, distance_to_robot_m: Some(1.0), applied: WheelchairCommand::default(), powered: true, host_control: true })),
