@@ -16,3 +16,4 @@ pub mod replay;
 pub mod runtime;
 pub mod signal;
 pub mod synth;
+pub mod whill;
