@@ -141,7 +141,7 @@ impl Params for BaxterBridgeParams {
 #[serde(deny_unknown_fields, default)]
 pub struct WhillBridgeParams {
     pub backend: Backend,
-    /// Wheelchair-state publication rate.
+    /// Wheelchair-state publication rate (and the command watchdog's resolution).
     pub rate_hz: f64,
     /// Simulated distance from the chair's front to the robot base at start (m).
     pub start_distance_m: f64,
@@ -149,6 +149,16 @@ pub struct WhillBridgeParams {
     pub max_speed_mps: f64,
     /// Simulated acceleration limit, m/s².
     pub max_accel_mps2: f64,
+    /// Serial device of the USB-RS232 adapter (backend serial), e.g. /dev/ttyUSB0.
+    pub port: Option<String>,
+    /// Serial speed; the WHILL speaks 38400.
+    pub baud: u32,
+    /// 2 as in the WHILL manual and whillpy; 1 as the official drivers' default.
+    pub stop_bits: u8,
+    /// Switch the chair off at shutdown (it is always stopped and handed back to the user).
+    pub power_off_at_shutdown: bool,
+    /// The node whose wheelchair commands are obeyed; commands from any other are dropped.
+    pub gate: String,
 }
 impl Default for WhillBridgeParams {
     fn default() -> Self {
@@ -158,6 +168,11 @@ impl Default for WhillBridgeParams {
             start_distance_m: 1.0,
             max_speed_mps: 1.0,
             max_accel_mps2: 0.5,
+            port: None,
+            baud: 38400,
+            stop_bits: 2,
+            power_off_at_shutdown: false,
+            gate: "safety-gate".into(),
         }
     }
 }
@@ -168,6 +183,27 @@ impl Params for WhillBridgeParams {
                 "backend".into(),
                 "the WHILL has no ros1 backend: use sim or serial".into(),
             ));
+        }
+        if self.backend == Backend::Serial && self.port.as_deref().is_none_or(str::is_empty) {
+            return Err((
+                "port".into(),
+                "backend serial needs the serial device, e.g. `port: /dev/ttyUSB0`".into(),
+            ));
+        }
+        if !crate::whill::serial::SUPPORTED_BAUDS.contains(&self.baud) {
+            return Err((
+                "baud".into(),
+                format!(
+                    "must be one of {:?} (the WHILL speaks 38400)",
+                    crate::whill::serial::SUPPORTED_BAUDS
+                ),
+            ));
+        }
+        if !(1..=2).contains(&self.stop_bits) {
+            return Err(("stop_bits".into(), "must be 1 or 2".into()));
+        }
+        if self.gate.is_empty() {
+            return Err(("gate".into(), "must name the safety gate's node id".into()));
         }
         positive("rate_hz", self.rate_hz)?;
         positive("max_speed_mps", self.max_speed_mps)?;

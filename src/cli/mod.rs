@@ -8,6 +8,7 @@ pub mod graph;
 pub mod mrd;
 pub mod record;
 pub mod replay;
+pub mod whill;
 
 #[derive(Parser)]
 #[command(
@@ -49,6 +50,13 @@ enum Command {
     Infer(mrd::InferArgs),
     /// Inspect a model file.
     Model(mrd::ModelArgs),
+    /// WHILL Model CK helpers for wiring a chair (`whill frame joystick 10 0`).
+    Whill {
+        #[command(subcommand)]
+        command: whill::WhillCommand,
+    },
+    /// A simulated WHILL on a pseudo-terminal: prints its path, logs every frame it parses.
+    WhillSim(whill::SimArgs),
     /// Benchmarks that print ratios against a baseline measured in the same run.
     Bench {
         #[command(subcommand)]
@@ -83,6 +91,8 @@ pub fn main() -> ExitCode {
         Command::Train(a) => mrd::train(a),
         Command::Infer(a) => mrd::infer(a),
         Command::Model(a) => mrd::model(a),
+        Command::Whill { command } => whill::whill(command),
+        Command::WhillSim(a) => whill::sim(a),
         Command::Bench { target } => match target {
             BenchTarget::Mrd(a) => mrd::bench(a),
             BenchTarget::Hop(a) => bench_runtime::hop(a),

@@ -1,41 +1,85 @@
 //! WHILL bridge. Backend `sim`: joystick forward tilt → target speed, reached under an
 //! acceleration limit, integrated to position; a 300 ms command watchdog zeroes the joystick,
-//! as the real bridge does.
+//! as the real bridge does. Backend `serial`: a real WHILL Model CK (see [`serial`]).
+pub mod serial;
+
 use dressflow::catalog::{Backend, WhillBridgeParams};
 use dressflow::msg::{Body, WheelchairCommand, WheelchairState};
 use dressflow::runtime::{Context, Event, Operator, StepError};
+use dressflow::whill::chair::Motion;
 
 /// Without a fresh command the joystick is set to (0, 0).
 pub const COMMAND_WATCHDOG_NS: u64 = 300_000_000;
 
+/// The bridge for the backend its params name.
+pub enum WhillBridge {
+    Sim(SimWhill),
+    Serial(serial::SerialWhill),
+}
+
+impl WhillBridge {
+    pub fn new(p: &WhillBridgeParams) -> Result<WhillBridge, StepError> {
+        match p.backend {
+            Backend::Sim => Ok(WhillBridge::Sim(SimWhill::new(p))),
+            Backend::Serial => Ok(WhillBridge::Serial(serial::SerialWhill::new(p)?)),
+            Backend::Ros1 => {
+                Err("the WHILL has no ros1 backend: use `backend: sim` or `backend: serial`".into())
+            }
+        }
+    }
+
+    fn operator(&self) -> &dyn Operator {
+        match self {
+            WhillBridge::Sim(o) => o,
+            WhillBridge::Serial(o) => o,
+        }
+    }
+
+    fn operator_mut(&mut self) -> &mut dyn Operator {
+        match self {
+            WhillBridge::Sim(o) => o,
+            WhillBridge::Serial(o) => o,
+        }
+    }
+}
+
+impl Operator for WhillBridge {
+    fn tick_period_ns(&self) -> Option<u64> {
+        self.operator().tick_period_ns()
+    }
+
+    fn step(&mut self, ctx: &mut Context, event: Event<'_>) -> Result<(), StepError> {
+        self.operator_mut().step(ctx, event)
+    }
+
+    fn stop(&mut self, ctx: &mut Context) {
+        self.operator_mut().stop(ctx)
+    }
+
+    fn status(&self) -> serde_json::Value {
+        self.operator().status()
+    }
+}
+
 pub struct SimWhill {
     params: WhillBridgeParams,
     period_ns: u64,
-    speed: f64,
-    travelled: f64,
+    motion: Motion,
     command: WheelchairCommand,
     last_command_ns: Option<u64>,
     last_step_ns: Option<u64>,
 }
 
 impl SimWhill {
-    pub fn new(p: &WhillBridgeParams) -> Result<SimWhill, StepError> {
-        if p.backend != Backend::Sim {
-            return Err(format!(
-                "backend `{:?}` is not available in this build of the WHILL bridge; use `backend: sim`",
-                p.backend
-            )
-            .into());
-        }
-        Ok(SimWhill {
+    pub fn new(p: &WhillBridgeParams) -> SimWhill {
+        SimWhill {
             params: p.clone(),
             period_ns: (1e9 / p.rate_hz) as u64,
-            speed: 0.0,
-            travelled: 0.0,
+            motion: Motion::new(p.max_speed_mps, p.max_accel_mps2),
             command: WheelchairCommand::default(),
             last_command_ns: None,
             last_step_ns: None,
-        })
+        }
     }
 
     fn integrate(&mut self, now: u64) {
@@ -49,21 +93,14 @@ impl SimWhill {
             .last_step_ns
             .map_or(0.0, |t| now.saturating_sub(t) as f64 * 1e-9);
         self.last_step_ns = Some(now);
-        let target = f64::from(self.command.forward) / 100.0 * self.params.max_speed_mps;
-        let dv = (target - self.speed).clamp(
-            -self.params.max_accel_mps2 * dt,
-            self.params.max_accel_mps2 * dt,
-        );
-        let v0 = self.speed;
-        self.speed += dv;
-        self.travelled += 0.5 * (v0 + self.speed) * dt;
+        self.motion.advance(self.command.forward, dt);
     }
 
     pub fn state(&self) -> WheelchairState {
         WheelchairState {
-            speed_mps: self.speed,
-            travelled_m: self.travelled,
-            distance_to_robot_m: Some(self.params.start_distance_m - self.travelled),
+            speed_mps: self.motion.speed_mps,
+            travelled_m: self.motion.travelled_m,
+            distance_to_robot_m: Some(self.params.start_distance_m - self.motion.travelled_m),
             applied: self.command,
             powered: true,
             host_control: true,
