@@ -107,9 +107,14 @@ fn joystick(forward: i8, sideways: i8) -> Command {
 const POWER_ON: Command = Command::Power { on: true };
 
 /// A graph with only the bridge; the test's session listens where the launcher would.
-fn bridge_graph(dir: &Path, name: &str, port: &Path) -> (std::path::PathBuf, LoadedGraph) {
+fn bridge_graph(
+    dir: &Path,
+    name: &str,
+    port: &Path,
+    params: &str,
+) -> (std::path::PathBuf, LoadedGraph) {
     let body = format!(
-        "nodes:\n  - id: whill\n    operator: whill-bridge\n    inputs: {{command: external/wheelchair_command}}\n    outputs: [state]\n    params: {{backend: serial, port: '{}'}}\n",
+        "nodes:\n  - id: whill\n    operator: whill-bridge\n    inputs: {{command: external/wheelchair_command}}\n    outputs: [state]\n    params: {{backend: serial, port: '{}'{params}}}\n",
         port.display()
     );
     write_graph(dir, name, &body, free_port())
@@ -224,7 +229,7 @@ fn assert_paced(frames: &[(Instant, Command)]) {
 fn the_bridge_sends_exactly_the_gates_commands_paced_with_watchdog_and_shutdown() {
     let dir = TempDir::new("whill-serial");
     let device = Device::start();
-    let (path, g) = bridge_graph(dir.path(), "whillserial", device.path());
+    let (path, g) = bridge_graph(dir.path(), "whillserial", device.path(), "");
     let (mut bridge, _log) = start_bridge(&path);
     let peer = Peer::start(g);
 
@@ -316,7 +321,7 @@ fn the_bridge_sends_exactly_the_gates_commands_paced_with_watchdog_and_shutdown(
 fn a_missing_port_is_retried_and_a_lost_line_reported() {
     let dir = TempDir::new("whill-missing");
     let link = dir.path().join("ttyWHILL");
-    let (path, g) = bridge_graph(dir.path(), "whillmissing", &link);
+    let (path, g) = bridge_graph(dir.path(), "whillmissing", &link, "");
     let (mut bridge, log) = start_bridge(&path);
     let peer = Peer::start(g);
 
@@ -348,6 +353,41 @@ fn a_missing_port_is_retried_and_a_lost_line_reported() {
         log.lock().unwrap().contains("WHILL serial line lost").then_some(())
     });
     assert!(bridge.terminate().success());
+}
+
+#[test]
+fn power_off_at_shutdown_keeps_five_seconds_from_the_power_on() {
+    let dir = TempDir::new("whill-poweroff");
+    let device = Device::start();
+    let (path, g) = bridge_graph(
+        dir.path(),
+        "whillpoweroff",
+        device.path(),
+        ", power_off_at_shutdown: true, stop_bits: 1",
+    );
+    let (mut bridge, _log) = start_bridge(&path);
+    let _peer = Peer::start(g);
+    let start = device.wait_frames(3, "the start sequence");
+    // Stop 3.5 s after the last power-on: the bridge waits out the rest of the 5 s.
+    let powered_at = start[1].0;
+    std::thread::sleep((powered_at + Duration::from_millis(3500)).saturating_duration_since(Instant::now()));
+    assert!(bridge.terminate().success());
+    let frames = device.wait_frames(6, "the shutdown sequence with power off");
+    let commands: Vec<Command> = frames.iter().map(|f| f.1).collect();
+    assert_eq!(
+        commands,
+        [
+            POWER_ON,
+            POWER_ON,
+            Command::STOP,
+            Command::STOP,
+            Command::RELEASE,
+            Command::Power { on: false }
+        ]
+    );
+    let apart = frames[5].0 - powered_at;
+    assert!(apart >= Duration::from_millis(4900), "power commands {apart:?} apart");
+    assert_paced(&frames);
 }
 
 /// `dressflow` on a command line; returns (success, stdout, stderr).
