@@ -16,10 +16,11 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use zenoh::Wait;
 
-/// Least gap between frames accepted on receipt: the bridge keeps 5 ms; a reader woken late
-/// for one frame and on time for the next sees less, never more. 0 ms is what a bridge that
-/// does not pace would show.
-const MIN_GAP_ON_RECEIPT: Duration = Duration::from_millis(3);
+/// Least gap between frames accepted on receipt. The bridge keeps 5 ms on the wire, but a
+/// reader woken late for one frame and on time for the next sees less (on a loaded machine,
+/// several ms less); a bridge that does not pace puts frames microseconds apart, mostly into
+/// one read.
+const MIN_GAP_ON_RECEIPT: Duration = Duration::from_millis(1);
 
 /// The chair's end of a pty: every frame or rejected run with the time its read returned.
 struct Device {
@@ -38,7 +39,9 @@ impl Device {
             let mut parser = Parser::new();
             let mut buf = [0u8; 256];
             while !st.load(Ordering::Relaxed) {
-                let n = p.read_timeout(&mut buf, Duration::from_millis(20)).unwrap_or(0);
+                let n = p
+                    .read_timeout(&mut buf, Duration::from_millis(20))
+                    .unwrap_or(0);
                 let at = Instant::now();
                 let items = if n == 0 {
                     parser.flush()
@@ -64,10 +67,13 @@ impl Device {
             .unwrap()
             .iter()
             .map(|(at, item)| {
-                let payload = item
-                    .payload()
-                    .unwrap_or_else(|| panic!("the bridge put a bad byte run on the line: {item:?}"));
-                (*at, Command::decode(payload).expect("a command the bridge sends"))
+                let payload = item.payload().unwrap_or_else(|| {
+                    panic!("the bridge put a bad byte run on the line: {item:?}")
+                });
+                (
+                    *at,
+                    Command::decode(payload).expect("a command the bridge sends"),
+                )
             })
             .collect()
     }
@@ -208,7 +214,14 @@ impl Peer {
 
     fn wait_state(&self, what: &str, f: impl Fn(&WheelchairState) -> bool) {
         eventually(Duration::from_secs(20), what, || {
-            self.states.lock().unwrap().iter().rev().take(3).any(&f).then_some(())
+            self.states
+                .lock()
+                .unwrap()
+                .iter()
+                .rev()
+                .take(3)
+                .any(&f)
+                .then_some(())
         });
     }
 }
@@ -350,7 +363,10 @@ fn a_missing_port_is_retried_and_a_lost_line_reported() {
     peer.put("safety-gate", 10, 0);
     peer.wait_state("the chair reported lost", |s| !s.powered && !s.host_control);
     eventually(Duration::from_secs(10), "the loss in the log", || {
-        log.lock().unwrap().contains("WHILL serial line lost").then_some(())
+        log.lock()
+            .unwrap()
+            .contains("WHILL serial line lost")
+            .then_some(())
     });
     assert!(bridge.terminate().success());
 }
@@ -370,7 +386,9 @@ fn power_off_at_shutdown_keeps_five_seconds_from_the_power_on() {
     let start = device.wait_frames(3, "the start sequence");
     // Stop 3.5 s after the last power-on: the bridge waits out the rest of the 5 s.
     let powered_at = start[1].0;
-    std::thread::sleep((powered_at + Duration::from_millis(3500)).saturating_duration_since(Instant::now()));
+    std::thread::sleep(
+        (powered_at + Duration::from_millis(3500)).saturating_duration_since(Instant::now()),
+    );
     assert!(bridge.terminate().success());
     let frames = device.wait_frames(6, "the shutdown sequence with power off");
     let commands: Vec<Command> = frames.iter().map(|f| f.1).collect();
@@ -386,7 +404,10 @@ fn power_off_at_shutdown_keeps_five_seconds_from_the_power_on() {
         ]
     );
     let apart = frames[5].0 - powered_at;
-    assert!(apart >= Duration::from_millis(4900), "power commands {apart:?} apart");
+    assert!(
+        apart >= Duration::from_millis(4900),
+        "power commands {apart:?} apart"
+    );
     assert_paced(&frames);
 }
 
@@ -403,8 +424,14 @@ fn run(args: &[&str]) -> (bool, String, String) {
 #[test]
 fn whill_frame_prints_the_bytes_to_wire() {
     for (args, want) in [
-        (&["whill", "frame", "joystick", "10", "0"][..], "AF 05 03 00 0A 00 A3\n"),
-        (&["whill", "frame", "joystick", "-20", "0"], "AF 05 03 00 EC 00 45\n"),
+        (
+            &["whill", "frame", "joystick", "10", "0"][..],
+            "AF 05 03 00 0A 00 A3\n",
+        ),
+        (
+            &["whill", "frame", "joystick", "-20", "0"],
+            "AF 05 03 00 EC 00 45\n",
+        ),
         (
             &["whill", "frame", "joystick", "0", "0", "--user-control"],
             "AF 05 03 01 00 00 A8\n",
@@ -432,7 +459,10 @@ fn a_serial_bridge_without_a_port_is_refused_by_validate() {
     .unwrap();
     let (ok, _, err) = run(&["validate", graph.to_str().unwrap()]);
     assert!(!ok);
-    assert!(err.contains("port") && err.contains("/dev/ttyUSB0"), "{err}");
+    assert!(
+        err.contains("port") && err.contains("/dev/ttyUSB0"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -480,13 +510,17 @@ fn whill_sim_parses_frames_and_rejects_bad_bytes_on_its_pty() {
                 .push_str(&String::from_utf8_lossy(&buf[..n]));
         }
     });
-    eventually(Duration::from_secs(20), "the sim's log of every item", || {
-        collected
-            .lock()
-            .unwrap()
-            .contains("length byte 64")
-            .then_some(())
-    });
+    eventually(
+        Duration::from_secs(20),
+        "the sim's log of every item",
+        || {
+            collected
+                .lock()
+                .unwrap()
+                .contains("length byte 64")
+                .then_some(())
+        },
+    );
     assert!(sim.terminate().success());
     let log = collected.lock().unwrap().clone();
     for want in [

@@ -28,10 +28,8 @@ impl Motion {
     /// Moves on by `dt_s` seconds with the joystick tilted `forward` (-100..100).
     pub fn advance(&mut self, forward: i8, dt_s: f64) {
         let target = f64::from(forward) / 100.0 * self.max_speed_mps;
-        let dv = (target - self.speed_mps).clamp(
-            -self.max_accel_mps2 * dt_s,
-            self.max_accel_mps2 * dt_s,
-        );
+        let dv = (target - self.speed_mps)
+            .clamp(-self.max_accel_mps2 * dt_s, self.max_accel_mps2 * dt_s);
         let v0 = self.speed_mps;
         self.speed_mps += dv;
         self.travelled_m += 0.5 * (v0 + self.speed_mps) * dt_s;
@@ -116,7 +114,10 @@ mod tests {
         chair.advance(0.5);
         assert!((chair.motion.speed_mps - 0.25).abs() < 1e-12, "{chair:?}");
         chair.advance(1.0);
-        assert!((chair.motion.speed_mps - 0.5).abs() < 1e-12, "target reached");
+        assert!(
+            (chair.motion.speed_mps - 0.5).abs() < 1e-12,
+            "target reached"
+        );
         chair.apply(Command::RELEASE);
         assert!(!chair.host_control);
         assert_eq!(chair.effective(), WheelchairCommand::default());

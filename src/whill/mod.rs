@@ -133,7 +133,11 @@ impl fmt::Display for Command {
             } => write!(
                 f,
                 "SetJoystick forward {forward} sideways {sideways} ({})",
-                if *host_control { "host control" } else { "user control" }
+                if *host_control {
+                    "host control"
+                } else {
+                    "user control"
+                }
             ),
         }
     }
@@ -180,10 +184,9 @@ impl fmt::Display for Reject {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             Reject::NoSync => write!(f, "no 0xAF sync byte"),
-            Reject::BadLength(l) => write!(
-                f,
-                "length byte {l} outside {MIN_LENGTH}..={MAX_LENGTH}"
-            ),
+            Reject::BadLength(l) => {
+                write!(f, "length byte {l} outside {MIN_LENGTH}..={MAX_LENGTH}")
+            }
             Reject::BadChecksum { expected, got } => {
                 write!(f, "checksum 0x{got:02X}, expected 0x{expected:02X}")
             }

@@ -164,10 +164,16 @@ impl SerialPort {
             return Err(read_back("8N", format!("c_cflag {:#o}", back.c_cflag)));
         }
         if (back.c_cflag & libc::CSTOPB != 0) != (settings.stop_bits == 2) {
-            return Err(read_back("stop bits", format!("c_cflag {:#o}", back.c_cflag)));
+            return Err(read_back(
+                "stop bits",
+                format!("c_cflag {:#o}", back.c_cflag),
+            ));
         }
         if back.c_oflag & libc::OPOST != 0 {
-            return Err(read_back("raw output", format!("c_oflag {:#o}", back.c_oflag)));
+            return Err(read_back(
+                "raw output",
+                format!("c_oflag {:#o}", back.c_oflag),
+            ));
         }
         Ok(())
     }
@@ -327,7 +333,9 @@ mod tests {
     fn a_file_that_is_not_a_terminal_is_refused() {
         let path = std::env::temp_dir().join(format!("dressflow-not-a-tty-{}", std::process::id()));
         std::fs::write(&path, b"").unwrap();
-        let e = SerialPort::open(&path, LineSettings::default()).err().unwrap();
+        let e = SerialPort::open(&path, LineSettings::default())
+            .err()
+            .unwrap();
         std::fs::remove_file(&path).unwrap();
         assert!(e.to_string().contains("is it a terminal?"), "{e}");
     }
@@ -335,11 +343,23 @@ mod tests {
     #[test]
     fn unsupported_settings_are_refused_before_opening() {
         assert!(matches!(
-            SerialPort::open(Path::new("/dev/null"), LineSettings { baud: 1234, stop_bits: 2 }),
+            SerialPort::open(
+                Path::new("/dev/null"),
+                LineSettings {
+                    baud: 1234,
+                    stop_bits: 2
+                }
+            ),
             Err(SerialError::Baud(1234))
         ));
         assert!(matches!(
-            SerialPort::open(Path::new("/dev/null"), LineSettings { baud: 38400, stop_bits: 3 }),
+            SerialPort::open(
+                Path::new("/dev/null"),
+                LineSettings {
+                    baud: 38400,
+                    stop_bits: 3
+                }
+            ),
             Err(SerialError::StopBits(3))
         ));
     }

@@ -201,7 +201,10 @@ fn a_frame_split_across_reads_parses_once_complete() {
     assert!(parser.feed(&bytes("00 0A")).is_empty());
     let parsed = parser.feed(&bytes("00 A3"));
     assert_eq!(parsed.len(), 1);
-    assert_eq!(Command::decode(parsed[0].payload().unwrap()), Ok(joystick(10, 0)));
+    assert_eq!(
+        Command::decode(parsed[0].payload().unwrap()),
+        Ok(joystick(10, 0))
+    );
 }
 
 #[test]
@@ -245,13 +248,15 @@ fn valid_frames_of_other_commands_are_reported_as_such() {
 fn any_command() -> impl Strategy<Value = Command> {
     prop_oneof![
         any::<bool>().prop_map(|on| Command::Power { on }),
-        (any::<bool>(), -100i8..=100, -100i8..=100).prop_map(|(host_control, forward, sideways)| {
-            Command::Joystick {
-                host_control,
-                forward,
-                sideways,
+        (any::<bool>(), -100i8..=100, -100i8..=100).prop_map(
+            |(host_control, forward, sideways)| {
+                Command::Joystick {
+                    host_control,
+                    forward,
+                    sideways,
+                }
             }
-        }),
+        ),
     ]
 }
 

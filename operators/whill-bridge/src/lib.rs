@@ -11,6 +11,13 @@ use dressflow::whill::chair::Motion;
 /// Without a fresh command the joystick is set to (0, 0).
 pub const COMMAND_WATCHDOG_NS: u64 = 300_000_000;
 
+/// Seconds of graph time from `*last` to `now` (0 the first time); `*last` becomes `now`.
+fn seconds_since(last: &mut Option<u64>, now: u64) -> f64 {
+    let dt = last.map_or(0.0, |t| now.saturating_sub(t) as f64 * 1e-9);
+    *last = Some(now);
+    dt
+}
+
 /// The bridge for the backend its params name.
 pub enum WhillBridge {
     Sim(SimWhill),
@@ -89,10 +96,7 @@ impl SimWhill {
         {
             self.command = WheelchairCommand::default();
         }
-        let dt = self
-            .last_step_ns
-            .map_or(0.0, |t| now.saturating_sub(t) as f64 * 1e-9);
-        self.last_step_ns = Some(now);
+        let dt = seconds_since(&mut self.last_step_ns, now);
         self.motion.advance(self.command.forward, dt);
     }
 

@@ -154,7 +154,11 @@ impl SerialWhill {
         if !(JOYSTICK_RANGE.contains(&c.forward) && JOYSTICK_RANGE.contains(&c.sideways)) {
             self.out_of_range += 1;
             if self.out_of_range == 1 {
-                warn!(forward = c.forward, sideways = c.sideways, "ignoring a wheelchair command outside -100..100");
+                warn!(
+                    forward = c.forward,
+                    sideways = c.sideways,
+                    "ignoring a wheelchair command outside -100..100"
+                );
             }
             return;
         }
@@ -188,10 +192,7 @@ impl SerialWhill {
     }
 
     fn advance(&mut self, now: u64) {
-        let dt = self
-            .last_tick_ns
-            .map_or(0.0, |t| now.saturating_sub(t) as f64 * 1e-9);
-        self.last_tick_ns = Some(now);
+        let dt = crate::seconds_since(&mut self.last_tick_ns, now);
         lock(&self.link).chair.advance(dt);
     }
 }
@@ -366,7 +367,14 @@ impl Writer {
                 link.connected = false;
                 link.chair.apply(Command::Power { on: false });
                 link.last_error = Some(format!("line lost: {e}"));
-                Ended::Lost
+                drop(link);
+                match pending.shutdown.take() {
+                    Some(s) => {
+                        acknowledge(s);
+                        Ended::Shutdown
+                    }
+                    None => Ended::Lost,
+                }
             }
         }
     }
@@ -386,10 +394,9 @@ impl Writer {
             if pending.shutdown.is_some() {
                 return Ok(());
             }
-            if let Some(c) = pending.joystick.take() {
+            if pending.joystick.is_some() {
+                // Whatever comes in during the gap supersedes what is pending.
                 self.wait_gap();
-                // Whatever came in during the gap supersedes `c`.
-                pending.joystick = Some(c);
                 self.drain(pending);
                 if pending.shutdown.is_some() {
                     return Ok(());
@@ -426,8 +433,7 @@ impl Writer {
     }
 
     fn power_allowed_at(&self) -> Instant {
-        self.last_power
-            .map_or_else(Instant::now, |t| t + POWER_GAP)
+        self.last_power.map_or_else(Instant::now, |t| t + POWER_GAP)
     }
 
     fn wait_gap(&self) {
