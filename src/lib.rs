@@ -17,3 +17,4 @@ pub mod runtime;
 pub mod session;
 pub mod signal;
 pub mod synth;
+pub mod whill;
