@@ -12,8 +12,8 @@ use crate::graph::{Graph, LoadedGraph};
 use crate::launch::{LaunchError, LaunchOptions, Launched};
 use crate::msg::{Barrier, Body, Header, Sample};
 use crate::record::{
-    GraphMeta, MessageEncoding, RecordError, NOTE_METADATA_NAME, RecordedMessage, RecordingReader, RecordingWriter,
-    WriterOptions,
+    GraphMeta, MessageEncoding, RecordError, RecordedMessage, RecordingReader, RecordingWriter,
+    WriterOptions, NOTE_METADATA_NAME,
 };
 use crate::runtime::session::keys;
 use std::collections::{BTreeMap, HashMap};
@@ -208,9 +208,7 @@ pub async fn replay(opts: ReplayOptions) -> Result<ReplayReport, ReplayError> {
     // Relative params (models) resolve as for the original graph: beside the given graph
     // file, or in the current directory for the graph stored in the recording.
     let base_dir = match &opts.graph {
-        Some(p) => std::fs::canonicalize(p)?
-            .parent()
-            .map(Path::to_path_buf),
+        Some(p) => std::fs::canonicalize(p)?.parent().map(Path::to_path_buf),
         None => None,
     }
     .unwrap_or(std::env::current_dir()?);

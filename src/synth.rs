@@ -6,6 +6,7 @@
 //! torso within reach (none in the first half, as in the HSI2020 demonstrations). Subjects
 //! differ in height, shoulder width and start distance.
 use crate::catalog::WhillBridgeParams;
+use crate::whill::chair::Motion;
 use crate::msg::{
     Body, Header, JointState, Sample, WheelchairCommand, WheelchairState, ARM_JOINTS, JOINT_LIMITS,
 };
@@ -191,8 +192,8 @@ pub fn write_demo(path: &Path, o: &DemoOptions, graph_yaml: &str) -> Result<Subj
     let period_ns = (1e9 / o.rate_hz) as u64;
     // Stamps start at a fixed epoch so the same seed writes the same bytes.
     let t0 = 1_700_000_000_000_000_000u64;
-    let (mut speed, mut travelled) = (0.0f64, 0.0f64);
-    let chair = WhillBridgeParams::default();
+    let defaults = WhillBridgeParams::default();
+    let mut chair = Motion::new(defaults.max_speed_mps, defaults.max_accel_mps2);
     for i in 0..n {
         let stamp = t0 + i * period_ns;
         let u = i as f64 / (n - 1).max(1) as f64;
@@ -213,17 +214,13 @@ pub fn write_demo(path: &Path, o: &DemoOptions, graph_yaml: &str) -> Result<Subj
             }),
         )?;
         // The chair follows the joystick as the simulated WHILL does.
-        let dt = period_ns as f64 * 1e-9;
-        let target = tilt / 100.0 * chair.max_speed_mps;
-        let dv = chair.max_accel_mps2 * dt;
-        speed += (target - speed).clamp(-dv, dv);
-        travelled += speed * dt;
+        let forward = tilt.round().clamp(0.0, 100.0) as i8;
+        chair.advance(forward, period_ns as f64 * 1e-9);
         if i % 2 == 0 {
-            let forward = tilt.round().clamp(0.0, 100.0) as i8;
             let state = WheelchairState {
-                speed_mps: speed,
-                travelled_m: travelled,
-                distance_to_robot_m: Some(subject.start_distance_m - travelled),
+                speed_mps: chair.speed_mps,
+                travelled_m: chair.travelled_m,
+                distance_to_robot_m: Some(subject.start_distance_m - chair.travelled_m),
                 applied: WheelchairCommand {
                     forward,
                     sideways: 0,

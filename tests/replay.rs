@@ -175,7 +175,11 @@ fn messages_of(path: &Path, nodes: &[&str]) -> Vec<(String, u64, Vec<u8>)> {
         .messages_by_time()
         .unwrap()
         .into_iter()
-        .filter(|m| nodes.iter().any(|n| m.channel.key.contains(&format!("/{n}/"))))
+        .filter(|m| {
+            nodes
+                .iter()
+                .any(|n| m.channel.key.contains(&format!("/{n}/")))
+        })
         .map(|m| (m.channel.key.clone(), m.log_time_ns, m.data.clone()))
         .collect()
 }
@@ -195,12 +199,22 @@ fn the_shipped_recording_replayed_through_the_graph_reproduces_its_outputs_exact
         .arg(&out)
         .output()
         .unwrap();
-    assert!(o.status.success(), "replay failed: {}", String::from_utf8_lossy(&o.stderr));
-    let computed = ["preprocessor", "mrd-inferencer", "latent-sampler", "safety-gate"];
+    assert!(
+        o.status.success(),
+        "replay failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let computed = [
+        "preprocessor",
+        "mrd-inferencer",
+        "latent-sampler",
+        "safety-gate",
+    ];
     let want = messages_of(&shipped, &computed);
     let got = messages_of(&out, &computed);
     assert!(
-        want.iter().any(|m| m.0.ends_with("safety-gate/wheelchair_command")),
+        want.iter()
+            .any(|m| m.0.ends_with("safety-gate/wheelchair_command")),
         "the shipped recording holds the graph's outputs"
     );
     assert_eq!(got.len(), want.len(), "message count differs");
@@ -214,5 +228,8 @@ fn the_shipped_recording_replayed_through_the_graph_reproduces_its_outputs_exact
         .unwrap()
         .filter(|m| m.channel.key.ends_with("safety-gate/wheelchair_command"))
         .any(|m| matches!(m.sample().unwrap().body, dressflow::msg::Body::WheelchairCommand(c) if c.forward > 0));
-    assert!(moved, "the gate never let the chair move in the shipped session");
+    assert!(
+        moved,
+        "the gate never let the chair move in the shipped session"
+    );
 }
