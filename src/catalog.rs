@@ -298,12 +298,16 @@ pub enum Method {
 pub struct MrdInferencerParams {
     pub model: PathBuf,
     pub method: Method,
+    /// `paper`: start each infer_newX from the previous sample's solution (false: from the
+    /// nearest training row, as GPy's offline evaluation does).
+    pub warm_start: bool,
 }
 impl Default for MrdInferencerParams {
     fn default() -> Self {
         Self {
             model: PathBuf::from("models/demo.mrd"),
             method: Method::Paper,
+            warm_start: true,
         }
     }
 }

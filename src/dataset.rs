@@ -4,10 +4,15 @@
 //! preprocessor applies (the causal median filter of `dressflow::signal`), then resamples the
 //! joints and the joystick tilt onto N evenly spaced instants of the demonstration, which is how
 //! the HSI2020 demonstrations were prepared (median filter, cubic interpolation to 200 samples).
-use crate::catalog;
+use crate::catalog::{self, WhillBridgeParams};
 use crate::graph::Graph;
-use crate::msg::{Body, JOINT_NAMES};
-use crate::record::{RecordError, RecordingReader};
+use crate::msg::{
+    Body, Header, JointState, Sample, WheelchairCommand, WheelchairState, JOINT_NAMES,
+};
+use crate::record::{
+    GraphMeta, MessageEncoding, RecordError, RecordingReader, RecordingWriter, WriterOptions,
+};
+use crate::whill::chair::Motion;
 use crate::signal::{cubic_resample, median_filter};
 use mrd::data::Demonstration;
 use mrd::matrix::Matrix;
@@ -54,6 +59,8 @@ pub enum DatasetError {
     },
     #[error("{}: {problem}", path.display())]
     Model { problem: String, path: PathBuf },
+    #[error(transparent)]
+    Csv(#[from] mrd::data::DataError),
 }
 
 /// The key of the recorded graph's `operator` node's `output`: found through the graph stored
@@ -185,4 +192,169 @@ pub fn demonstrations(
         all.whill.extend(part.whill);
     }
     Ok(all)
+}
+
+/// Stamps of written demonstrations start at a fixed epoch, so the same input writes the same
+/// bytes.
+const DEMONSTRATION_EPOCH_NS: u64 = 1_700_000_000_000_000_000;
+
+/// Writes a demonstration as the two bridges would have published it: joint states, and the
+/// WHILL's state as the simulator's chair model rolls under the demonstrated tilt.
+pub struct DemonstrationWriter {
+    writer: RecordingWriter,
+    keys: (String, String),
+    chair: Motion,
+    start_distance_m: f64,
+    last_ns: Option<u64>,
+    seq: (u64, u64),
+}
+
+impl DemonstrationWriter {
+    /// A new recording of `graph` with `note` (say where the demonstration comes from).
+    pub fn create(
+        path: &Path,
+        graph: &GraphMeta,
+        start_distance_m: f64,
+        note: &str,
+    ) -> Result<DemonstrationWriter, RecordError> {
+        let mut writer = RecordingWriter::create(
+            path,
+            graph,
+            WriterOptions {
+                encoding: MessageEncoding::Wire,
+                chunk_bytes: 256 * 1024,
+                flush_after_ns: u64::MAX,
+            },
+        )?;
+        writer.add_note(0, note)?;
+        let chair = WhillBridgeParams::default();
+        Ok(DemonstrationWriter {
+            writer,
+            keys: (
+                format!("dressflow/{}/baxter-bridge/joint_state", graph.name),
+                format!("dressflow/{}/whill-bridge/state", graph.name),
+            ),
+            chair: Motion::new(chair.max_speed_mps, chair.max_accel_mps2),
+            start_distance_m,
+            last_ns: None,
+            seq: (0, 0),
+        })
+    }
+
+    /// The demonstration `offset_ns` after its start: the arms at `joints` (dressflow order)
+    /// and the joystick at `tilt`; the WHILL's state too if `with_whill`.
+    pub fn write(
+        &mut self,
+        offset_ns: u64,
+        joints: &[f64; 14],
+        tilt: f64,
+        with_whill: bool,
+    ) -> Result<(), RecordError> {
+        let forward = tilt.round().clamp(-100.0, 100.0) as i8;
+        let dt = self
+            .last_ns
+            .map_or(0.0, |t| offset_ns.saturating_sub(t) as f64 * 1e-9);
+        self.last_ns = Some(offset_ns);
+        self.chair.advance(forward, dt);
+        let stamp = DEMONSTRATION_EPOCH_NS + offset_ns;
+        let joint_state = Body::JointState(JointState {
+            positions: *joints,
+            velocities: None,
+        });
+        let key = self.keys.0.clone();
+        self.put(&key, "baxter-bridge", stamp, joint_state, false)?;
+        if with_whill {
+            let state = Body::WheelchairState(WheelchairState {
+                speed_mps: self.chair.speed_mps,
+                travelled_m: self.chair.travelled_m,
+                distance_to_robot_m: Some(self.start_distance_m - self.chair.travelled_m),
+                applied: WheelchairCommand {
+                    forward,
+                    sideways: 0,
+                },
+                powered: true,
+                host_control: false,
+            });
+            let key = self.keys.1.clone();
+            self.put(&key, "whill-bridge", stamp, state, true)?;
+        }
+        Ok(())
+    }
+
+    fn put(
+        &mut self,
+        key: &str,
+        source: &str,
+        stamp_ns: u64,
+        body: Body,
+        whill: bool,
+    ) -> Result<(), RecordError> {
+        let seq = if whill {
+            &mut self.seq.1
+        } else {
+            &mut self.seq.0
+        };
+        let sample = Sample {
+            header: Header {
+                seq: *seq,
+                stamp_ns,
+                source: source.into(),
+                instance: 0,
+                generation: 0,
+            },
+            body,
+        };
+        *seq += 1;
+        self.writer.write(key, &sample, &sample.encode(), stamp_ns)
+    }
+
+    pub fn finish(self) -> Result<(), RecordError> {
+        self.writer.finish().map(|_| ())
+    }
+}
+
+/// An HSI2020 CSV pair (`joint_angles_N.csv`, `whill_movement_N.csv`) as a recording of the
+/// bridges, its rows spread evenly over `duration_s` (the files' timestamps are normalised).
+pub fn import_csv_demonstration(
+    joints_csv: &Path,
+    whill_csv: &Path,
+    duration_s: f64,
+    out: &Path,
+    graph: &GraphMeta,
+) -> Result<usize, DatasetError> {
+    let demo = mrd::data::load_demonstration(joints_csv, whill_csv, 1)?;
+    let columns = demo
+        .joint_names
+        .iter()
+        .map(|n| {
+            JOINT_NAMES
+                .iter()
+                .position(|j| j == n)
+                .ok_or_else(|| DatasetError::Model {
+                    problem: format!("column `{n}` is not a Baxter arm joint"),
+                    path: joints_csv.into(),
+                })
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut w = DemonstrationWriter::create(
+        out,
+        graph,
+        WhillBridgeParams::default().start_distance_m,
+        &format!(
+            "demonstration imported from {} and {}",
+            joints_csv.display(),
+            whill_csv.display()
+        ),
+    )?;
+    let n = demo.whill.len();
+    for (i, &tilt) in demo.whill.iter().enumerate() {
+        let mut q = [0.0; 14];
+        for (&v, &j) in demo.joints.row(i).iter().zip(&columns) {
+            q[j] = v;
+        }
+        let offset = (duration_s * 1e9 * i as f64 / (n - 1).max(1) as f64) as u64;
+        w.write(offset, &q, tilt, true)?;
+    }
+    w.finish()?;
+    Ok(n)
 }

@@ -5,12 +5,9 @@
 //! head and down the torso, while the joystick gives the short forward pulses that keep the
 //! torso within reach (none in the first half, as in the HSI2020 demonstrations). Subjects
 //! differ in height, shoulder width and start distance.
-use crate::catalog::WhillBridgeParams;
-use crate::whill::chair::Motion;
-use crate::msg::{
-    Body, Header, JointState, Sample, WheelchairCommand, WheelchairState, ARM_JOINTS, JOINT_LIMITS,
-};
-use crate::record::{GraphMeta, MessageEncoding, RecordError, RecordingWriter, WriterOptions};
+use crate::dataset::DemonstrationWriter;
+use crate::msg::{ARM_JOINTS, JOINT_LIMITS};
+use crate::record::{GraphMeta, RecordError};
 use std::path::Path;
 
 /// A seated person and where they start.
@@ -169,20 +166,13 @@ impl Default for DemoOptions {
 pub fn write_demo(path: &Path, o: &DemoOptions, graph_yaml: &str) -> Result<Subject, RecordError> {
     let subject = Subject::sample(o.seed);
     let mut rng = SplitMix(o.seed ^ 0x5eed);
-    let mut w = RecordingWriter::create(
+    let mut w = DemonstrationWriter::create(
         path,
         &GraphMeta {
             name: o.graph.clone(),
             yaml: graph_yaml.to_string(),
         },
-        WriterOptions {
-            encoding: MessageEncoding::Wire,
-            chunk_bytes: 256 * 1024,
-            flush_after_ns: u64::MAX,
-        },
-    )?;
-    w.add_note(
-        0,
+        subject.start_distance_m,
         &format!(
             "synthetic demonstration (dressflow synth-demo, seed {}): {subject:?}",
             o.seed
@@ -190,79 +180,17 @@ pub fn write_demo(path: &Path, o: &DemoOptions, graph_yaml: &str) -> Result<Subj
     )?;
     let n = (o.duration_s * o.rate_hz).round() as u64;
     let period_ns = (1e9 / o.rate_hz) as u64;
-    // Stamps start at a fixed epoch so the same seed writes the same bytes.
-    let t0 = 1_700_000_000_000_000_000u64;
-    let defaults = WhillBridgeParams::default();
-    let mut chair = Motion::new(defaults.max_speed_mps, defaults.max_accel_mps2);
     for i in 0..n {
-        let stamp = t0 + i * period_ns;
         let u = i as f64 / (n - 1).max(1) as f64;
         let (mut q, tilt) = pose(&subject, u);
         for x in &mut q {
             *x += o.noise_std * rng.normal();
         }
-        let key = format!("dressflow/{}/baxter-bridge/joint_state", o.graph);
-        write(
-            &mut w,
-            &key,
-            "baxter-bridge",
-            i,
-            stamp,
-            Body::JointState(JointState {
-                positions: q,
-                velocities: None,
-            }),
-        )?;
-        // The chair follows the joystick as the simulated WHILL does.
-        let forward = tilt.round().clamp(0.0, 100.0) as i8;
-        chair.advance(forward, period_ns as f64 * 1e-9);
-        if i % 2 == 0 {
-            let state = WheelchairState {
-                speed_mps: chair.speed_mps,
-                travelled_m: chair.travelled_m,
-                distance_to_robot_m: Some(subject.start_distance_m - chair.travelled_m),
-                applied: WheelchairCommand {
-                    forward,
-                    sideways: 0,
-                },
-                powered: true,
-                host_control: false,
-            };
-            let key = format!("dressflow/{}/whill-bridge/state", o.graph);
-            write(
-                &mut w,
-                &key,
-                "whill-bridge",
-                i / 2,
-                stamp,
-                Body::WheelchairState(state),
-            )?;
-        }
+        // The WHILL state goes at half the joint rate, as the bridges publish them.
+        w.write(i * period_ns, &q, tilt, i % 2 == 0)?;
     }
     w.finish()?;
     Ok(subject)
-}
-
-fn write(
-    w: &mut RecordingWriter,
-    key: &str,
-    source: &str,
-    seq: u64,
-    stamp_ns: u64,
-    body: Body,
-) -> Result<(), RecordError> {
-    let sample = Sample {
-        header: Header {
-            seq,
-            stamp_ns,
-            source: source.into(),
-            instance: 0,
-            generation: 0,
-        },
-        body,
-    };
-    let bytes = sample.encode();
-    w.write(key, &sample, &bytes, stamp_ns)
 }
 
 /// splitmix64: a small seeded generator, the same on every platform.

@@ -36,3 +36,45 @@ pub fn synth_demo(a: SynthDemoArgs) -> anyhow::Result<()> {
     );
     Ok(())
 }
+
+#[derive(Args)]
+pub struct ImportArgs {
+    /// Joint-angle CSV (timestamp + 14 joints, HSI2020 layout).
+    #[arg(long)]
+    pub joints: PathBuf,
+    /// WHILL movement CSV (timestamp,movement), rows paired with --joints by index.
+    #[arg(long)]
+    pub whill: PathBuf,
+    /// Output recording (refused if it exists).
+    #[arg(short, long)]
+    pub out: PathBuf,
+    /// Length the rows are spread over (s): the HSI2020 files' timestamps are normalised.
+    #[arg(long, default_value_t = 40.0)]
+    pub duration: f64,
+}
+
+/// A demonstration from CSV files as a recording of the bridges, to replay through a graph.
+pub fn import(a: ImportArgs) -> anyhow::Result<()> {
+    if !(a.duration.is_finite() && a.duration > 0.0) {
+        anyhow::bail!("--duration must be a positive number of seconds, got {}", a.duration);
+    }
+    let graph = crate::graph::LoadedGraph::load_default(None)?;
+    let rows = crate::dataset::import_csv_demonstration(
+        &a.joints,
+        &a.whill,
+        a.duration,
+        &a.out,
+        &crate::record::GraphMeta {
+            name: graph.graph.graph.clone(),
+            yaml: graph.text.clone(),
+        },
+    )?;
+    println!(
+        "{}: {rows} rows from {} and {} over {:.0} s",
+        a.out.display(),
+        a.joints.display(),
+        a.whill.display(),
+        a.duration
+    );
+    Ok(())
+}

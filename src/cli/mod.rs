@@ -42,6 +42,8 @@ enum Command {
     BenchEcho(bench_runtime::EchoArgs),
     /// Write a synthetic kinesthetic demonstration as a recording.
     SynthDemo(demo::SynthDemoArgs),
+    /// Turn a demonstration's CSV pair (HSI2020 layout) into a recording of the bridges.
+    Import(demo::ImportArgs),
     /// Play a recording through the graph and record what it produces.
     Replay(replay::ReplayArgs),
     /// Train an MRD model from a demonstration (CSV pair) or recordings.
@@ -87,6 +89,7 @@ pub fn main() -> ExitCode {
         Command::Info(a) => record::info(a),
         Command::Replay(a) => replay::replay(a),
         Command::SynthDemo(a) => demo::synth_demo(a),
+        Command::Import(a) => demo::import(a),
         Command::BenchEcho(a) => bench_runtime::bare_echo(a),
         Command::Train(a) => mrd::train(a),
         Command::Infer(a) => mrd::infer(a),

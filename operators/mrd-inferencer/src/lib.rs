@@ -1,7 +1,7 @@
 //! MRD inferencer: each preprocessed joint state becomes a wheelchair-tilt prediction.
 //!
 //! `paper` (default) infers q(x*) from the joints, warm-started from the previous sample's
-//! solution, and takes the WHILL-private latent dims from the training point nearest in the
+//! solution (or, with `warm_start: false`, from the nearest training row), and takes the WHILL-private latent dims from the training point nearest in the
 //! shared dims; `nn` uses the latent mean of the nearest training row in joint space. The
 //! tilt is the mean over the model's WHILL columns.
 use dressflow::catalog::{Method, MrdInferencerParams};
@@ -20,6 +20,7 @@ pub struct Inferencer {
     cross: CrossView,
     whill: Posterior,
     method: Method,
+    warm_start: bool,
     warm: Option<InferredX>,
     y: Vec<f64>,
 }
@@ -35,6 +36,7 @@ impl Inferencer {
             cross,
             whill,
             method: p.method,
+            warm_start: p.warm_start,
             warm: None,
         })
     }
@@ -45,7 +47,7 @@ impl Inferencer {
         let (mean, variance) = match self.method {
             Method::Paper => {
                 let p = self.cross.paper(&self.y, self.warm.as_ref())?;
-                self.warm = Some(p.inferred);
+                self.warm = self.warm_start.then_some(p.inferred);
                 (p.mean, p.variance)
             }
             Method::Nn => {
