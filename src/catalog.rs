@@ -110,6 +110,16 @@ pub struct BaxterBridgeParams {
     /// Standard deviation of simulated sensor noise (rad).
     pub noise_std: f64,
     pub seed: u64,
+    /// ros1: the master, e.g. `http://baxter.local:11311` (default: env ROS_MASTER_URI).
+    pub ros_master_uri: Option<String>,
+    /// ros1: this machine's IPv4 address as the robot reaches it (default: env ROS_IP).
+    pub ros_ip: Option<String>,
+    /// ros1: how often the latest command is republished; Baxter drops a command after 0.2 s.
+    pub command_rate_hz: f64,
+    /// ros1: a command older than this is no longer republished, so the arm holds its pose.
+    pub command_hold_ms: u64,
+    /// ros1: Baxter's joint speed ratio (0..=1) set on every connection; none keeps the robot's.
+    pub speed_ratio: Option<f64>,
 }
 impl Default for BaxterBridgeParams {
     fn default() -> Self {
@@ -118,6 +128,11 @@ impl Default for BaxterBridgeParams {
             rate_hz: 100.0,
             noise_std: 0.0005,
             seed: 1,
+            ros_master_uri: None,
+            ros_ip: None,
+            command_rate_hz: 50.0,
+            command_hold_ms: 200,
+            speed_ratio: None,
         }
     }
 }
@@ -133,7 +148,53 @@ impl Params for BaxterBridgeParams {
         if !(self.noise_std >= 0.0 && self.noise_std.is_finite()) {
             return Err(("noise_std".into(), "must be ≥ 0".into()));
         }
+        if let Some(uri) = &self.ros_master_uri {
+            check_master_uri(uri).map_err(|m| ("ros_master_uri".to_string(), m))?;
+        }
+        if let Some(ip) = &self.ros_ip {
+            if ip.parse::<std::net::Ipv4Addr>().is_err() {
+                return Err((
+                    "ros_ip".into(),
+                    format!("must be an IPv4 address such as 192.168.1.10, got `{ip}`"),
+                ));
+            }
+        }
+        if !(self.command_rate_hz.is_finite() && self.command_rate_hz >= 10.0) {
+            return Err((
+                "command_rate_hz".into(),
+                format!(
+                    "must be ≥ 10 (Baxter drops commands older than 0.2 s), got {}",
+                    self.command_rate_hz
+                ),
+            ));
+        }
+        if self.command_hold_ms == 0 {
+            return Err(("command_hold_ms".into(), "must be > 0".into()));
+        }
+        if let Some(r) = self.speed_ratio {
+            if !(0.0..=1.0).contains(&r) {
+                return Err((
+                    "speed_ratio".into(),
+                    format!("must be within 0..=1, got {r}"),
+                ));
+            }
+        }
         Ok(())
+    }
+}
+
+/// A ROS master URI as ROS expects it: `http://HOST:PORT`.
+pub fn check_master_uri(uri: &str) -> Result<(), String> {
+    let port = uri
+        .strip_prefix("http://")
+        .and_then(|rest| rest.trim_end_matches('/').rsplit_once(':'))
+        .filter(|(host, _)| !host.is_empty())
+        .map(|(_, port)| port);
+    match port.map(str::parse::<u16>) {
+        Some(Ok(_)) => Ok(()),
+        _ => Err(format!(
+            "must look like http://HOST:PORT (e.g. http://baxter.local:11311), got `{uri}`"
+        )),
     }
 }
 

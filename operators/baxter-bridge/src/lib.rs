@@ -1,6 +1,9 @@
 //! Baxter bridge. Backend `sim`: a kinematic Baxter that tracks joint position commands within
 //! Baxter's joint and velocity limits, holds position when commands stop for 0.2 s (as the
-//! real arm does), and publishes noisy joint states.
+//! real arm does), and publishes noisy joint states. Backend `ros1`: the real robot (see
+//! [`ros`]).
+pub mod ros;
+
 use dressflow::catalog::{Backend, BaxterBridgeParams};
 use dressflow::msg::{
     Body, JointCommand, JointState, ARM_JOINTS, JOINT_LIMITS, JOINT_NAMES, JOINT_VELOCITY_LIMITS,
@@ -34,22 +37,15 @@ pub struct SimBaxter {
 }
 
 impl SimBaxter {
-    pub fn new(p: &BaxterBridgeParams) -> Result<SimBaxter, StepError> {
-        if p.backend != Backend::Sim {
-            return Err(format!(
-                "backend `{:?}` is not available in this build of the Baxter bridge; use `backend: sim`",
-                p.backend
-            )
-            .into());
-        }
-        Ok(SimBaxter {
+    pub fn new(p: &BaxterBridgeParams) -> SimBaxter {
+        SimBaxter {
             period_ns: (1e9 / p.rate_hz) as u64,
             position: HOME,
             target: HOME,
             last_command_ns: None,
             noise_std: p.noise_std,
             rng: p.seed.max(1),
-        })
+        }
     }
 
     fn apply(&mut self, cmd: &JointCommand, now: u64) {
@@ -125,5 +121,53 @@ impl Operator for SimBaxter {
             _ => {}
         }
         Ok(())
+    }
+}
+
+/// The bridge with the backend its params name.
+pub enum Baxter {
+    Sim(SimBaxter),
+    Ros(ros::RosBaxter),
+}
+
+impl Baxter {
+    pub fn new(p: &BaxterBridgeParams, node_id: &str) -> Result<Baxter, StepError> {
+        match p.backend {
+            Backend::Sim => Ok(Baxter::Sim(SimBaxter::new(p))),
+            Backend::Ros1 => Ok(Baxter::Ros(ros::RosBaxter::new(p, node_id)?)),
+            Backend::Serial => Err("Baxter has no serial backend: use sim or ros1".into()),
+        }
+    }
+
+    fn backend(&self) -> &dyn Operator {
+        match self {
+            Baxter::Sim(b) => b,
+            Baxter::Ros(b) => b,
+        }
+    }
+
+    fn backend_mut(&mut self) -> &mut dyn Operator {
+        match self {
+            Baxter::Sim(b) => b,
+            Baxter::Ros(b) => b,
+        }
+    }
+}
+
+impl Operator for Baxter {
+    fn tick_period_ns(&self) -> Option<u64> {
+        self.backend().tick_period_ns()
+    }
+
+    fn step(&mut self, ctx: &mut Context, event: Event<'_>) -> Result<(), StepError> {
+        self.backend_mut().step(ctx, event)
+    }
+
+    fn stop(&mut self, ctx: &mut Context) {
+        self.backend_mut().stop(ctx)
+    }
+
+    fn status(&self) -> serde_json::Value {
+        self.backend().status()
     }
 }

@@ -2,6 +2,6 @@ use dressflow::catalog::BaxterBridgeParams;
 
 fn main() -> std::process::ExitCode {
     dressflow::runtime::run_node(|init| {
-        baxter_bridge::SimBaxter::new(&init.params::<BaxterBridgeParams>()?)
+        baxter_bridge::Baxter::new(&init.params::<BaxterBridgeParams>()?, &init.node.id)
     })
 }
