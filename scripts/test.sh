@@ -7,5 +7,14 @@ cd "$(dirname "$0")/.."
 # The independent MCAP reader and JSON-schema validator the recording tests compare against.
 python3 -m pip install --quiet --disable-pip-version-check -r tests/py/requirements.txt
 
+# A ROS 1 master, rostopic and rospy + genpy for the Baxter bridge's ros1 test (Debian's own
+# ROS packages; they run on /usr/bin/python3).
+if ! { [ -x /usr/bin/rosmaster ] && [ -x /usr/bin/rostopic ] &&
+       /usr/bin/python3 -c 'import rospy, genpy, sensor_msgs.msg' 2>/dev/null; }; then
+    apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends \
+        python3-rosmaster python3-rostopic python3-sensor-msgs python3-genpy python3-genmsg >/dev/null
+fi
+
 cargo build --release --workspace --locked
 cargo nextest run --release --workspace --locked --no-fail-fast
