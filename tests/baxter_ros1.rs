@@ -408,3 +408,28 @@ fn baxter_over_ros1_survives_a_master_restart() {
     // The bridge stops while the master is still there to unregister from.
     launcher.terminate();
 }
+
+#[test]
+fn without_a_master_address_the_bridge_says_how_to_give_one() {
+    let dir = TempDir::new("ros1-nomaster");
+    let body = "clock: wall
+nodes:
+  - id: baxter-bridge
+    operator: baxter-bridge
+    outputs: [joint_state]
+    params: {backend: ros1}
+";
+    let (path, _) = write_graph(dir.path(), "baxter-nomaster", body, free_port());
+    let out = Command::new(operator_binary("dressflow-baxter-bridge"))
+        .args(["--node", "baxter-bridge", "--graph"])
+        .arg(&path)
+        .env_remove("ROS_MASTER_URI")
+        .output()
+        .expect("run the bridge");
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("ros_master_uri") && err.contains("ROS_MASTER_URI"),
+        "{err}"
+    );
+}

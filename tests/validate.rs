@@ -2,6 +2,8 @@
 mod common;
 
 use common::{dressflow, TempDir};
+use dressflow::graph::{ClockSource, LoadedGraph};
+use std::path::Path;
 use std::process::Command;
 
 const GOOD: &str = "\
@@ -113,4 +115,62 @@ fn unreadable_file_is_named() {
         err.contains("/nonexistent/dataflow.yaml: cannot read the graph file"),
         "{err}"
     );
+}
+
+#[test]
+fn bad_ros1_params() {
+    let with = |params: &str| {
+        GOOD.replace(
+            "    outputs: [joint_state]\n  - id: preprocessor",
+            &format!("    outputs: [joint_state]\n    params: {{backend: ros1, {params}}}\n  - id: preprocessor"),
+        )
+    };
+    for (params, needle) in [
+        (
+            "ros_master_uri: baxter:11311",
+            "bad param `ros_master_uri` of node `baxter-bridge`: must look like http://HOST:PORT",
+        ),
+        (
+            "ros_ip: baxter.local",
+            "bad param `ros_ip` of node `baxter-bridge`: must be an IPv4 address",
+        ),
+        (
+            "command_rate_hz: 5",
+            "bad param `command_rate_hz` of node `baxter-bridge`: must be ≥ 10",
+        ),
+        (
+            "speed_ratio: 1.5",
+            "bad param `speed_ratio` of node `baxter-bridge`: must be within 0..=1",
+        ),
+    ] {
+        assert_rejected(&with(params), 6, needle);
+    }
+    let (ok, err) = validate(&with(
+        "ros_master_uri: 'http://baxter.local:11311', ros_ip: 10.0.0.2",
+    ));
+    assert!(ok, "{err}");
+}
+
+#[test]
+fn the_robot_graph_is_valid_and_placed_on_two_machines() {
+    let path = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/dataflow.robot.yaml"));
+    let (ok, err) = validate(&std::fs::read_to_string(path).unwrap());
+    assert!(ok, "{err}");
+    let g = LoadedGraph::load(path).unwrap().graph;
+    assert_eq!(g.clock, ClockSource::Wall);
+    let on = |machine| -> Vec<&str> {
+        g.nodes_for(Some(machine))
+            .iter()
+            .map(|n| n.id.as_str())
+            .collect()
+    };
+    assert_eq!(on("whill-pi"), ["whill-bridge"]);
+    assert_eq!(
+        on("baxter-pc").len(),
+        g.nodes.len() - 1,
+        "every other node on baxter-pc"
+    );
+    let backend = |id| g.node(id).unwrap().params["backend"].as_str();
+    assert_eq!(backend("baxter-bridge"), Some("ros1"));
+    assert_eq!(backend("whill-bridge"), Some("serial"));
 }

@@ -1,0 +1,90 @@
+# The dressing session on the real robot: the same graph as dataflow.yaml with the real device
+# backends, split over two machines. Start it on each machine with
+#   dressflow launch dataflow.robot.yaml --machine baxter-pc    (the PC on Baxter's network)
+#   dressflow launch dataflow.robot.yaml --machine whill-pi     (the Raspberry Pi on the WHILL)
+# (README: "Running on the robot"). `dressflow validate dataflow.robot.yaml` checks it.
+graph: dressing
+clock: wall
+zenoh:
+  mode: peer
+  # Each machine's launcher listens on all its interfaces; its nodes connect to it.
+  listen: [tcp/0.0.0.0:7447]
+  # Placeholder: the Baxter PC's address as the Pi reaches it. The Pi's launcher links to it,
+  # and gossip links the nodes of both machines directly.
+  connect: [tcp/baxter-pc.local:7447]
+  multicast_scouting: false
+nodes:
+  - id: baxter-bridge
+    operator: baxter-bridge
+    machine: baxter-pc
+    inputs:
+      command: safety-gate/arm_command
+    outputs: [joint_state]
+    params:
+      backend: ros1
+      # The master and this PC's address come from ROS_MASTER_URI and ROS_IP (as Baxter's
+      # baxter.sh sets them); ros_master_uri / ros_ip here would override them.
+      rate_hz: 100
+      command_rate_hz: 50
+      command_hold_ms: 200
+      speed_ratio: 0.3
+
+  - id: whill-bridge
+    operator: whill-bridge
+    machine: whill-pi
+    inputs:
+      command: safety-gate/wheelchair_command
+    outputs: [state]
+    params:
+      backend: serial
+      # Serial settings of the WHILL Model CK (whillpy): add once the serial backend's params
+      # are in the catalog:
+      # port: /dev/ttyUSB0
+      # baud: 38400
+      # stop_bits: 2
+
+  - id: preprocessor
+    operator: preprocessor
+    machine: baxter-pc
+    inputs:
+      joints: baxter-bridge/joint_state
+    outputs: [joint_state]
+    params:
+      median_window: 5
+
+  - id: latent-sampler
+    operator: latent-sampler
+    machine: baxter-pc
+    inputs:
+      control: external/control
+    outputs: [joint_command, latent]
+    params:
+      model: models/demo.mrd
+      duration_s: 40
+
+  - id: mrd-inferencer
+    operator: mrd-inferencer
+    machine: baxter-pc
+    inputs:
+      joints: preprocessor/joint_state
+    outputs: [prediction]
+    params:
+      model: models/demo.mrd
+      method: paper
+
+  - id: safety-gate
+    operator: safety-gate
+    machine: baxter-pc
+    inputs:
+      joints: preprocessor/joint_state
+      prediction: mrd-inferencer/prediction
+      arm_command: latent-sampler/joint_command
+      wheelchair_state: whill-bridge/state
+      control: external/control
+    outputs: [wheelchair_command, arm_command, status]
+
+  - id: recorder
+    operator: recorder
+    machine: baxter-pc
+    params:
+      dir: recordings
