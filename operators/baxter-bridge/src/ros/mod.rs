@@ -54,8 +54,16 @@ fn resolve_master(p: &BaxterBridgeParams) -> Result<String, StepError> {
             std::env::remove_var("ROS_HOSTNAME");
             std::env::set_var("ROS_IP", ip);
         }
-        None if std::env::var_os("ROS_IP").is_some()
-            || std::env::var_os("ROS_HOSTNAME").is_some() => {}
+        None if std::env::var_os("ROS_HOSTNAME").is_some() => {}
+        None if std::env::var_os("ROS_IP").is_some() => {
+            let ip = std::env::var("ROS_IP").unwrap_or_default();
+            if ip.parse::<std::net::Ipv4Addr>().is_err() {
+                return Err(format!(
+                    "environment ROS_IP must be an IPv4 address such as 192.168.1.10, got `{ip}`"
+                )
+                .into());
+            }
+        }
         None => {
             return Err(
                 "backend ros1 needs this machine's address as the robot reaches it: \
