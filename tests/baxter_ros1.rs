@@ -32,12 +32,13 @@ int32 TORQUE_MODE=3
 int32 RAW_POSITION_MODE=4
 ";
 
-/// Subscribes both limbs' joint_command with a class genpy generates from the .msg file in
-/// argv[1]; prints one JSON line per message.
+/// Subscribes both limbs' joint_command, with a class genpy generates from the .msg file in
+/// argv[1], and set_speed_ratio; prints one JSON line per message.
 const LISTENER_PY: &str = r#"
 import json, sys, threading, time
 import genpy.dynamic
 import rospy
+from std_msgs.msg import Float64
 
 JointCommand = genpy.dynamic.generate_dynamic(
     "baxter_core_msgs/JointCommand", open(sys.argv[1]).read()
@@ -53,9 +54,18 @@ def on(limb):
             sys.stdout.flush()
     return callback
 
+def on_ratio(limb):
+    def callback(m):
+        with out:
+            sys.stdout.write(json.dumps({"limb": limb, "speed_ratio": m.data}) + "\n")
+            sys.stdout.flush()
+    return callback
+
 rospy.init_node("joint_command_listener", anonymous=True, disable_signals=True)
 subs = [rospy.Subscriber("/robot/limb/%s/joint_command" % limb, JointCommand, on(limb),
                          queue_size=10, tcp_nodelay=True) for limb in ("left", "right")]
+subs += [rospy.Subscriber("/robot/limb/%s/set_speed_ratio" % limb, Float64, on_ratio(limb))
+         for limb in ("left", "right")]
 rospy.spin()
 "#;
 
@@ -127,17 +137,13 @@ impl RosEnv {
     /// `rostopic pub -r 50` of a Baxter joint state: the 19 names shuffled, arm joint `j`
     /// at `base + j / 100` rad moving at `-j` rad/s, the others at 9.
     fn publish_joint_states(&self, base: f64) -> Proc {
-        let mut names: Vec<&str> = EXTRA_JOINTS.iter().chain(&JOINT_NAMES).copied().collect();
+        let all: Vec<&str> = EXTRA_JOINTS.iter().chain(&JOINT_NAMES).copied().collect();
         // A fixed shuffle: every 7th name, wrapping (19 and 7 are coprime).
-        let shuffled: Vec<&str> = (0..names.len())
-            .map(|i| names[(i * 7 + 3) % names.len()])
+        let names: Vec<&str> = (0..all.len())
+            .map(|i| all[(i * 7 + 3) % all.len()])
             .collect();
-        names = shuffled;
         let value = |n: &str, f: &dyn Fn(usize) -> f64| {
-            JOINT_NAMES
-                .iter()
-                .position(|j| *j == n)
-                .map_or(9.0, |j| f(j))
+            JOINT_NAMES.iter().position(|j| *j == n).map_or(9.0, f)
         };
         let list = |f: &dyn Fn(usize) -> f64| {
             names
@@ -193,6 +199,8 @@ fn expected_position(base: f64, joint: usize) -> f64 {
     base + joint as f64 / 100.0
 }
 
+const SPEED_RATIO: f64 = 0.4;
+
 /// The bridge's graph: ros1 against `master_uri`, commands from an external key.
 fn bridge_graph(dir: &Path, master_uri: &str) -> (PathBuf, LoadedGraph) {
     let body = format!(
@@ -210,6 +218,7 @@ nodes:
       rate_hz: 100
       command_rate_hz: 50
       command_hold_ms: 1000
+      speed_ratio: {SPEED_RATIO}
 "
     );
     write_graph(dir, "baxter-ros1", &body, free_port())
@@ -258,7 +267,7 @@ struct Rig {
 
 impl Rig {
     /// Joint states at `base` reach zenoh, and commands at `base` reach rospy on both limbs,
-    /// in position mode, at 10 Hz or more.
+    /// in position mode, at 10 Hz or more, after the latched speed ratio.
     fn check_both_directions(&self, base: f64) -> Vec<Proc> {
         let publisher = self.ros.publish_joint_states(base);
         let state = eventually(Duration::from_secs(30), "joint states on zenoh", || {
@@ -302,6 +311,14 @@ impl Rig {
             let (left, right) = (of("left"), of("right"));
             (left.len() >= 40 && right.len() >= 40).then_some([left, right])
         });
+        for side in ["left", "right"] {
+            let ratio = lines
+                .lock()
+                .unwrap()
+                .iter()
+                .any(|l| l["limb"] == side && l["speed_ratio"] == SPEED_RATIO);
+            assert!(ratio, "no speed ratio {SPEED_RATIO} on the {side} limb");
+        }
         for (side, limb) in received.iter().enumerate() {
             let last = limb.last().unwrap();
             assert_eq!(last["mode"], 1, "POSITION_MODE");

@@ -125,49 +125,32 @@ impl Operator for SimBaxter {
 }
 
 /// The bridge with the backend its params name.
-pub enum Baxter {
-    Sim(SimBaxter),
-    Ros(ros::RosBaxter),
-}
+pub struct Baxter(Box<dyn Operator>);
 
 impl Baxter {
     pub fn new(p: &BaxterBridgeParams, node_id: &str) -> Result<Baxter, StepError> {
-        match p.backend {
-            Backend::Sim => Ok(Baxter::Sim(SimBaxter::new(p))),
-            Backend::Ros1 => Ok(Baxter::Ros(ros::RosBaxter::new(p, node_id)?)),
-            Backend::Serial => Err("Baxter has no serial backend: use sim or ros1".into()),
-        }
-    }
-
-    fn backend(&self) -> &dyn Operator {
-        match self {
-            Baxter::Sim(b) => b,
-            Baxter::Ros(b) => b,
-        }
-    }
-
-    fn backend_mut(&mut self) -> &mut dyn Operator {
-        match self {
-            Baxter::Sim(b) => b,
-            Baxter::Ros(b) => b,
-        }
+        Ok(Baxter(match p.backend {
+            Backend::Sim => Box::new(SimBaxter::new(p)),
+            Backend::Ros1 => Box::new(ros::RosBaxter::new(p, node_id)?),
+            Backend::Serial => return Err("Baxter has no serial backend: use sim or ros1".into()),
+        }))
     }
 }
 
 impl Operator for Baxter {
     fn tick_period_ns(&self) -> Option<u64> {
-        self.backend().tick_period_ns()
+        self.0.tick_period_ns()
     }
 
     fn step(&mut self, ctx: &mut Context, event: Event<'_>) -> Result<(), StepError> {
-        self.backend_mut().step(ctx, event)
+        self.0.step(ctx, event)
     }
 
     fn stop(&mut self, ctx: &mut Context) {
-        self.backend_mut().stop(ctx)
+        self.0.stop(ctx)
     }
 
     fn status(&self) -> serde_json::Value {
-        self.backend().status()
+        self.0.status()
     }
 }

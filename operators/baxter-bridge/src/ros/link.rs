@@ -265,23 +265,21 @@ impl Registration {
                     }
                 }
                 _ = watchdog.tick() => {
-                    match timeout(MASTER_TIMEOUT, self.master.get_system_state()).await {
-                        Ok(Ok(state)) if !state.is_publishing(left_topic, &cfg.node_name) => {
+                    let answer = timeout(MASTER_TIMEOUT, self.master.get_system_state())
+                        .await
+                        .map_err(|_| format!("no answer within {MASTER_TIMEOUT:?}"))
+                        .and_then(|r| r.map_err(|e| e.to_string()));
+                    match answer {
+                        Ok(state) if !state.is_publishing(left_topic, &cfg.node_name) => {
                             return Ended::Forgotten("the ROS master no longer knows this node (it restarted?)".into());
                         }
-                        Ok(Ok(_)) => {
-                            if master_lost {
-                                info!(master = %cfg.master_uri, "the ROS master answers again");
-                                master_lost = false;
-                            }
+                        Ok(_) if master_lost => {
+                            info!(master = %cfg.master_uri, "the ROS master answers again");
+                            master_lost = false;
                         }
-                        Ok(Err(e)) if !master_lost => {
+                        Err(e) if !master_lost => {
                             master_lost = true;
                             warn!(master = %cfg.master_uri, "the ROS master does not answer ({e}); topics already connected keep working");
-                        }
-                        Err(_) if !master_lost => {
-                            master_lost = true;
-                            warn!(master = %cfg.master_uri, "the ROS master does not answer within {MASTER_TIMEOUT:?}; topics already connected keep working");
                         }
                         _ => {}
                     }

@@ -4,6 +4,16 @@
 use roslibrust::{MessageDescriptor, RosMessageType};
 use serde::{Deserialize, Serialize};
 
+/// Implements [`RosMessageType`] from a ROS 1 type name, md5sum and definition.
+macro_rules! ros_message {
+    ($ty:ident, $name:literal, $md5:literal, $definition:expr) => {
+        impl RosMessageType for $ty {
+            const DESCRIPTION: MessageDescriptor =
+                MessageDescriptor::new::<Self>($name, $md5, $definition, "", &[0; 32]);
+        }
+    };
+}
+
 /// ROS `time`.
 #[derive(Serialize, Deserialize, Clone, Copy, Debug, Default, PartialEq)]
 pub struct Time {
@@ -43,15 +53,12 @@ time stamp
 string frame_id
 ";
 
-impl RosMessageType for JointState {
-    const DESCRIPTION: MessageDescriptor = MessageDescriptor::new::<Self>(
-        "sensor_msgs/JointState",
-        "3066dcd76a6cfaef579bd0f34173e9fd",
-        JOINT_STATE_DEFINITION,
-        "sensor_msgs/msg/JointState",
-        &[0; 32],
-    );
-}
+ros_message!(
+    JointState,
+    "sensor_msgs/JointState",
+    "3066dcd76a6cfaef579bd0f34173e9fd",
+    JOINT_STATE_DEFINITION
+);
 
 /// baxter_core_msgs/JointCommand, what `/robot/limb/<side>/joint_command` takes.
 #[derive(Serialize, Deserialize, Clone, Debug, Default, PartialEq)]
@@ -72,15 +79,12 @@ int32 TORQUE_MODE=3
 int32 RAW_POSITION_MODE=4
 ";
 
-impl RosMessageType for JointCommand {
-    const DESCRIPTION: MessageDescriptor = MessageDescriptor::new::<Self>(
-        "baxter_core_msgs/JointCommand",
-        "19bfec8434dd568ab3c633d187c36f2e",
-        JOINT_COMMAND_DEFINITION,
-        "baxter_core_msgs/msg/JointCommand",
-        &[0; 32],
-    );
-}
+ros_message!(
+    JointCommand,
+    "baxter_core_msgs/JointCommand",
+    "19bfec8434dd568ab3c633d187c36f2e",
+    JOINT_COMMAND_DEFINITION
+);
 
 /// std_msgs/Float64, what `/robot/limb/<side>/set_speed_ratio` takes.
 #[derive(Serialize, Deserialize, Clone, Copy, Debug, Default, PartialEq)]
@@ -88,15 +92,12 @@ pub struct Float64 {
     pub data: f64,
 }
 
-impl RosMessageType for Float64 {
-    const DESCRIPTION: MessageDescriptor = MessageDescriptor::new::<Self>(
-        "std_msgs/Float64",
-        "fdb28210bfa9d7c91146260178d9a584",
-        "float64 data\n",
-        "std_msgs/msg/Float64",
-        &[0; 32],
-    );
-}
+ros_message!(
+    Float64,
+    "std_msgs/Float64",
+    "fdb28210bfa9d7c91146260178d9a584",
+    "float64 data\n"
+);
 
 #[cfg(test)]
 mod tests {
