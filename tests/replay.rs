@@ -127,23 +127,8 @@ fn the_default_graph_launches_records_and_replays_with_the_shipped_model() {
     for b in ["dressflow-latent-sampler", "dressflow-mrd-inferencer"] {
         operator_binary(b);
     }
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let dir = TempDir::new("default-graph");
-    let model = root.join("models/demo.mrd");
-    let text = std::fs::read_to_string(root.join("dataflow.yaml"))
-        .unwrap()
-        .replace(
-            "tcp/127.0.0.1:7447",
-            &format!("tcp/127.0.0.1:{}", free_port()),
-        )
-        .replace(
-            "model: models/demo.mrd",
-            &format!("model: {}", model.display()),
-        )
-        .replace("dir: recordings", "dir: rec");
-    let graph = dir.path().join("dataflow.yaml");
-    std::fs::write(&graph, text).unwrap();
-    std::fs::create_dir_all(dir.path().join("rec")).unwrap();
+    let graph = default_graph_copy(dir.path(), &[]);
     let rec = session_recording(
         &graph,
         &dir.path().join("rec"),

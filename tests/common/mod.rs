@@ -160,3 +160,29 @@ pub fn eventually<T>(timeout: Duration, what: &str, mut f: impl FnMut() -> Optio
         std::thread::sleep(Duration::from_millis(50));
     }
 }
+
+/// The repository's `dataflow.yaml`, made runnable from `dir`: its own loopback port, the
+/// shipped model by absolute path, recordings into `dir/rec`; then each `(from, to)` edit.
+pub fn default_graph_copy(dir: &Path, edits: &[(&str, &str)]) -> PathBuf {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let model = root.join("models/demo.mrd");
+    let mut text = std::fs::read_to_string(root.join("dataflow.yaml"))
+        .expect("dataflow.yaml")
+        .replace(
+            "tcp/127.0.0.1:7447",
+            &format!("tcp/127.0.0.1:{}", free_port()),
+        )
+        .replace(
+            "model: models/demo.mrd",
+            &format!("model: {}", model.display()),
+        )
+        .replace("dir: recordings", "dir: rec");
+    for (from, to) in edits {
+        assert!(text.contains(from), "dataflow.yaml has no `{from}`");
+        text = text.replace(from, to);
+    }
+    std::fs::create_dir_all(dir.join("rec")).expect("recording dir");
+    let graph = dir.join("dataflow.yaml");
+    std::fs::write(&graph, text).expect("write graph");
+    graph
+}
