@@ -82,15 +82,42 @@ impl Default for LaunchOptions {
     }
 }
 
-struct NodeProcess {
-    id: String,
+pub(crate) struct NodeProcess {
+    pub(crate) id: String,
     operator: String,
-    child: Child,
+    pub(crate) child: Child,
     tail: Arc<Mutex<VecDeque<String>>>,
+    /// Hot-swap generation of this instance.
+    pub(crate) generation: u32,
+    /// What this instance runs (a swap may have changed it from the graph file's).
+    pub(crate) spec: NodeSpec,
+    /// The graph file written for a swapped-in instance whose spec differs.
+    pub(crate) _graph_file: Option<TempGraph>,
 }
 
 impl NodeProcess {
-    fn tail(&self) -> String {
+    /// Asks the process to stop (SIGTERM: the operator's `stop` runs).
+    pub(crate) fn terminate(&self) {
+        if let Some(pid) = self.child.id() {
+            // SAFETY: kill(2) on our own child's pid has no memory effects.
+            unsafe {
+                libc::kill(pid as i32, libc::SIGTERM);
+            }
+        }
+    }
+
+    /// Waits for a terminated process to exit, killing it after 5 s.
+    pub(crate) async fn reap(&mut self) {
+        if tokio::time::timeout(Duration::from_secs(5), self.child.wait())
+            .await
+            .is_err()
+        {
+            warn!(node = %self.id, "did not stop within 5 s; killing it");
+            let _ = self.child.kill().await;
+        }
+    }
+
+    pub(crate) fn tail(&self) -> String {
         let t = self.tail.lock().unwrap_or_else(|e| e.into_inner());
         t.iter().cloned().collect::<Vec<_>>().join("\n")
     }
@@ -100,14 +127,16 @@ impl NodeProcess {
 pub struct Launched {
     pub graph: Arc<LoadedGraph>,
     pub session: zenoh::Session,
-    nodes: Vec<NodeProcess>,
+    pub(crate) nodes: Vec<NodeProcess>,
+    /// How node processes are started (kept for hot-swaps).
+    pub(crate) spawner: Spawner,
     clock: Option<tokio::task::JoinHandle<()>>,
     sim_now: Arc<Mutex<u64>>,
     _graph_file: Option<TempGraph>,
 }
 
-/// The embedded graph written out for node processes; removed when the launch ends.
-struct TempGraph(PathBuf);
+/// A graph file written out for node processes; removed when the launch (or instance) ends.
+pub(crate) struct TempGraph(pub(crate) PathBuf);
 impl Drop for TempGraph {
     fn drop(&mut self) {
         let _ = std::fs::remove_file(&self.0);
@@ -206,31 +235,27 @@ impl Launched {
                 .map_err(|e| LaunchError::Zenoh(e.to_string()))?
         };
 
+        let spawner = Spawner {
+            graph_path,
+            base_dir,
+            machine: opts.machine.clone(),
+            node_flags: opts.node_flags.clone(),
+            echo_logs: opts.echo_logs,
+            session_id: format!("{:016x}", wall_ns() ^ u64::from(std::process::id()) << 40),
+        };
         let mut nodes = Vec::new();
         for spec in g.nodes_for(opts.machine.as_deref()) {
             if opts.skip.contains(&spec.id) {
                 continue;
             }
-            let (program, mut args) = resolve_program(spec)?;
-            args.extend([
-                "--graph".into(),
-                graph_path.display().to_string(),
-                "--node".into(),
-                spec.id.clone(),
-                "--base-dir".into(),
-                base_dir.display().to_string(),
-            ]);
-            if let Some(m) = &opts.machine {
-                args.extend(["--machine".into(), m.clone()]);
-            }
-            args.extend(opts.node_flags.iter().cloned());
-            nodes.push(spawn(spec, &program, &args, opts.echo_logs)?);
+            nodes.push(spawner.spawn(spec, &spawner.graph_path, 0)?);
         }
 
         let mut launched = Launched {
             graph: graph.clone(),
             session,
             nodes,
+            spawner,
             clock: None,
             sim_now: Arc::new(Mutex::new(wall_ns())),
             _graph_file: temp,
@@ -390,22 +415,10 @@ impl Launched {
                 .filter(|&i| rank(&self.nodes[i].operator) == stage)
                 .collect();
             for &i in &group {
-                if let Some(pid) = self.nodes[i].child.id() {
-                    // SAFETY: kill(2) on our own child's pid has no memory effects.
-                    unsafe {
-                        libc::kill(pid as i32, libc::SIGTERM);
-                    }
-                }
+                self.nodes[i].terminate();
             }
             for &i in &group {
-                let n = &mut self.nodes[i];
-                match tokio::time::timeout(Duration::from_secs(5), n.child.wait()).await {
-                    Ok(_) => {}
-                    Err(_) => {
-                        warn!(node = %n.id, "did not stop within 5 s; killing it");
-                        let _ = n.child.kill().await;
-                    }
-                }
+                self.nodes[i].reap().await;
             }
         }
         if let Some(c) = self.clock.take() {
@@ -415,11 +428,53 @@ impl Launched {
     }
 }
 
+/// Starts node processes the same way for a launch and for its hot-swaps.
+pub(crate) struct Spawner {
+    /// The graph file every node of the launch reads.
+    pub(crate) graph_path: PathBuf,
+    base_dir: PathBuf,
+    machine: Option<String>,
+    node_flags: Vec<String>,
+    echo_logs: bool,
+    /// Passed to every node as `--session`: one id per launch.
+    pub(crate) session_id: String,
+}
+
+impl Spawner {
+    /// Starts `spec` as generation `generation`, reading its spec from `graph_file`.
+    pub(crate) fn spawn(
+        &self,
+        spec: &NodeSpec,
+        graph_file: &Path,
+        generation: u32,
+    ) -> Result<NodeProcess, LaunchError> {
+        let (program, mut args) = resolve_program(spec)?;
+        args.extend([
+            "--graph".into(),
+            graph_file.display().to_string(),
+            "--node".into(),
+            spec.id.clone(),
+            "--base-dir".into(),
+            self.base_dir.display().to_string(),
+            "--generation".into(),
+            generation.to_string(),
+            "--session".into(),
+            self.session_id.clone(),
+        ]);
+        if let Some(m) = &self.machine {
+            args.extend(["--machine".into(), m.clone()]);
+        }
+        args.extend(self.node_flags.iter().cloned());
+        spawn(spec, &program, &args, self.echo_logs, generation)
+    }
+}
+
 fn spawn(
     spec: &NodeSpec,
     program: &Path,
     args: &[String],
     echo: bool,
+    generation: u32,
 ) -> Result<NodeProcess, LaunchError> {
     let mut child = Command::new(program)
         .args(args)
@@ -460,6 +515,9 @@ fn spawn(
         operator: spec.operator.clone(),
         child,
         tail,
+        generation,
+        spec: spec.clone(),
+        _graph_file: None,
     })
 }
 
@@ -469,7 +527,17 @@ pub async fn query_status(
     graph: &str,
     timeout: Duration,
 ) -> Vec<NodeStatus> {
-    let selector = format!("dressflow/{graph}/*/_status/*");
+    query_node_status(session, graph, "*", timeout).await
+}
+
+/// Asks every live instance of `node` (`*`: of every node) for its status.
+pub async fn query_node_status(
+    session: &zenoh::Session,
+    graph: &str,
+    node: &str,
+    timeout: Duration,
+) -> Vec<NodeStatus> {
+    let selector = format!("dressflow/{graph}/{node}/_status/*");
     let Ok(replies) = session.get(selector).timeout(timeout).await else {
         return vec![];
     };

@@ -15,4 +15,5 @@ pub mod record;
 pub mod replay;
 pub mod runtime;
 pub mod signal;
+pub mod swap;
 pub mod synth;

@@ -37,7 +37,8 @@ pub const JOINT_VELOCITY_LIMITS: [f64; ARM_JOINTS] = [1.5, 1.5, 1.5, 1.5, 4.0, 4
 /// Identifies who sent a sample and when; carried by every sample.
 #[derive(Serialize, Deserialize, JsonSchema, Clone, Debug, PartialEq, Eq, Default)]
 pub struct Header {
-    /// Per (instance, output) counter, starting at 0.
+    /// Per (instance, output) counter, starting at `runtime::first_seq(generation)`
+    /// (0 for generation 0), so seqs never repeat across hot-swaps.
     pub seq: u64,
     /// Source time in nanoseconds: the graph clock (wall, simulator or recording) at emission.
     pub stamp_ns: u64,

@@ -3,6 +3,7 @@ use crate::graph::LoadedGraph;
 use crate::launch::{self, LaunchOptions, Launched};
 use crate::msg::{Body, Header, Sample};
 use crate::runtime::session::{self, keys, Role};
+use crate::swap::SwapService;
 use anyhow::{bail, Context as _};
 use clap::Args;
 use std::io::Write;
@@ -66,6 +67,7 @@ pub fn launch(a: LaunchArgs) -> anyhow::Result<()> {
         if sim {
             launched.start_sim_clock(a.speed);
         }
+        let mut swaps = SwapService::declare(&launched, a.machine.as_deref()).await?;
         tracing::info!(graph = %name, nodes = ?launched.node_ids(), "graph running; Ctrl-C stops it");
         let start = launched.graph_now_ns();
         let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
@@ -74,6 +76,7 @@ pub fn launch(a: LaunchArgs) -> anyhow::Result<()> {
             tokio::select! {
                 _ = tokio::signal::ctrl_c() => break,
                 _ = term.recv() => break,
+                q = swaps.next() => swaps.serve(&mut launched, q).await,
                 _ = tokio::time::sleep(Duration::from_millis(20)) => {}
             }
             for (node, status) in launched.exited() {

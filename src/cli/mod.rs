@@ -8,6 +8,7 @@ pub mod graph;
 pub mod mrd;
 pub mod record;
 pub mod replay;
+pub mod swap;
 
 #[derive(Parser)]
 #[command(
@@ -32,6 +33,8 @@ enum Command {
     Echo(graph::EchoArgs),
     /// Publish one sample (e.g. an e-stop on `external/control`).
     Pub(graph::PubArgs),
+    /// Replace one running node (new params, operator or command), make-before-break.
+    Swap(swap::SwapArgs),
     /// Rewrite a recording with JSON messages and schemas, for Foxglove.
     Export(record::ExportArgs),
     /// Summarise a recording: channels, counts, schemas, duration, metadata, truncation.
@@ -64,6 +67,8 @@ enum BenchTarget {
     Hop(bench_runtime::HopArgs),
     /// Replay `--max` speed of a recorded simulated session, as a multiple of real time.
     Replay(bench_runtime::ReplayBenchArgs),
+    /// Hot-swaps of the inferencer: swap duration and the gate's longest output gap.
+    Swap(swap::BenchSwapArgs),
 }
 
 pub fn main() -> ExitCode {
@@ -75,6 +80,7 @@ pub fn main() -> ExitCode {
         Command::Ps(a) => graph::ps(a),
         Command::Echo(a) => graph::echo(a),
         Command::Pub(a) => graph::publish(a),
+        Command::Swap(a) => swap::swap(a),
         Command::Export(a) => record::export(a),
         Command::Info(a) => record::info(a),
         Command::Replay(a) => replay::replay(a),
@@ -87,6 +93,7 @@ pub fn main() -> ExitCode {
             BenchTarget::Mrd(a) => mrd::bench(a),
             BenchTarget::Hop(a) => bench_runtime::hop(a),
             BenchTarget::Replay(a) => bench_runtime::replay(a),
+            BenchTarget::Swap(a) => swap::bench(a),
         },
     };
     match result {

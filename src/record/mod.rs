@@ -17,7 +17,8 @@ pub use reader::{
 };
 pub use schema::sample_json_schema;
 pub use writer::{
-    available_path, GraphMeta, MessageEncoding, RecordingWriter, WriterOptions, WriterStats,
+    available_path, with_suffix, GraphMeta, MessageEncoding, RecordingWriter, WriterOptions,
+    WriterStats,
 };
 
 use std::path::PathBuf;
@@ -33,6 +34,10 @@ pub const SCHEMA_ENCODING: &str = "jsonschema";
 pub const METADATA_NAME: &str = "dressflow";
 /// Name of metadata records added while recording (hot-swaps, operator notes).
 pub const NOTE_METADATA_NAME: &str = "dressflow.note";
+/// Name of the metadata record linking the files of one recording session across recorder
+/// hot-swaps: keys `session` (the launch's id), `part` (1, 2, ... in recording order) and, from
+/// part 2 on, `swapped_from_generation` (the recorder generation whose file came before).
+pub const SESSION_METADATA_NAME: &str = "dressflow.session";
 
 /// Why a recording could not be written or read.
 #[derive(Debug, thiserror::Error)]

@@ -330,6 +330,14 @@ pub fn available_path(base: &Path) -> PathBuf {
     if !base.exists() {
         return base.to_path_buf();
     }
+    (1u32..)
+        .map(|i| with_suffix(base, &format!("-{i}")))
+        .find(|p| !p.exists())
+        .expect("some suffix is free")
+}
+
+/// `stem<suffix>.ext` beside `base`.
+pub fn with_suffix(base: &Path, suffix: &str) -> PathBuf {
     let stem = base
         .file_stem()
         .map(|s| s.to_string_lossy().into_owned())
@@ -338,8 +346,5 @@ pub fn available_path(base: &Path) -> PathBuf {
         .extension()
         .map(|e| format!(".{}", e.to_string_lossy()))
         .unwrap_or_default();
-    (1u32..)
-        .map(|i| base.with_file_name(format!("{stem}-{i}{ext}")))
-        .find(|p| !p.exists())
-        .expect("some suffix is free")
+    base.with_file_name(format!("{stem}{suffix}{ext}"))
 }

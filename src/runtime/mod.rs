@@ -3,10 +3,12 @@
 //!
 //! Operators never read the wall clock: time arrives in the [`Context`], so the same operator
 //! code runs live, in simulation and in deterministic replay.
+mod generations;
 mod node;
 pub mod session;
 pub mod status;
 
+pub use generations::first_seq;
 pub use node::{run_node, NodeArgs, NodeInit};
 
 use crate::msg::{Body, MsgType, Sample};

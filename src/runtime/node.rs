@@ -5,12 +5,13 @@
 //! thread hand-off on its way through. A slow operator holds the callback, which with
 //! `CongestionControl::Block` publishers pushes back to the producer instead of dropping.
 use super::session::{self, keys, Role};
+use super::generations::{first_seq, Generations};
 use super::status::NodeStatus;
 use super::{Context, Event, Operator, StepError};
 use crate::catalog::{ParamError, Params};
 use crate::graph::{ClockSource, Graph, LoadedGraph, NodeSpec, EXTERNAL};
 use crate::msg::{Barrier, Body, DecodeError, Header, MsgType, Sample};
-use std::collections::{BTreeMap, HashMap, HashSet, VecDeque};
+use std::collections::{BTreeMap, HashSet, VecDeque};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::mpsc::{self, RecvTimeoutError};
@@ -48,6 +49,10 @@ pub struct NodeArgs {
     /// Machine name reported in status.
     #[arg(long)]
     pub machine: Option<String>,
+    /// Id of the launch this instance belongs to, the same for every generation of a node
+    /// (a recorder names it in each file of a session it records across swaps).
+    #[arg(long)]
+    pub session: Option<String>,
 }
 
 /// What an operator constructor gets.
@@ -55,6 +60,10 @@ pub struct NodeInit<'a> {
     pub graph: &'a Graph,
     pub node: &'a NodeSpec,
     pub base_dir: PathBuf,
+    /// Hot-swap generation of this instance (0 unless it replaced another).
+    pub generation: u32,
+    /// The launch's id (`--session`), if the launcher gave one.
+    pub session: Option<String>,
 }
 
 impl NodeInit<'_> {
@@ -155,6 +164,8 @@ where
         graph,
         node: spec,
         base_dir,
+        generation: args.generation,
+        session: args.session.clone(),
     };
     let op = make(&init).map_err(|e| format!("node `{}` failed to start: {e}", spec.id))?;
     // Lockstep replays must produce identical bytes run after run, headers included.
@@ -233,7 +244,7 @@ where
             instance,
             generation: args.generation,
         },
-        seqs: vec![0; outputs.len()],
+        seqs: vec![first_seq(args.generation); outputs.len()],
         publishers,
         ack: ack_pub,
         status: status.clone(),
@@ -242,7 +253,7 @@ where
         ports,
         node: spec.id.clone(),
         lockstep: args.lockstep,
-        generations: HashMap::new(),
+        generations: Generations::default(),
         live: BTreeMap::new(),
         follows_clock,
         clock_ns: 0,
@@ -444,8 +455,8 @@ struct Core<O: Operator> {
     stopped: bool,
     /// How long the operator took per input sample (status only; never seen by operators).
     step_times: StepTimes,
-    /// Highest generation seen per producing node.
-    generations: HashMap<String, u32>,
+    /// Which generation of each producer is listened to.
+    generations: Generations,
     live: BTreeMap<String, HashSet<u64>>,
     follows_clock: bool,
     clock_ns: u64,
@@ -542,6 +553,9 @@ impl<O: Operator> Core<O> {
                     set.remove(&instance);
                 }
                 let is = !set.is_empty();
+                if !alive {
+                    self.generations.gone(node, instance);
+                }
                 if was != is {
                     if !self.follows_clock {
                         self.ctx.set_now_ns(wall_ns());
@@ -590,12 +604,8 @@ impl<O: Operator> Core<O> {
 
     /// Drops samples from an older generation of a node once a newer one has spoken.
     fn fresh_generation(&mut self, s: &Sample) -> bool {
-        let g = self.generations.entry(s.header.source.clone()).or_insert(0);
-        if s.header.generation < *g {
-            return false;
-        }
-        *g = s.header.generation;
-        true
+        let h = &s.header;
+        self.generations.fresh(&h.source, h.generation, h.instance)
     }
 
     fn step(&mut self, event: Event<'_>) {

@@ -4,13 +4,19 @@
 //! has `records_all`); they are stored unchanged, stamped with their graph time. Chunks are
 //! written out by size and by age (graph time), so a SIGKILL loses at most the last
 //! `flush_ms`; a SIGTERM or SIGINT finishes the file with its index.
+//!
+//! A hot-swapped recorder (generation g > 0) writes part g + 1 of the session into a new file
+//! (`...-part<N>.mcap`) beside the old one, which finishes its file when it is stopped. Both
+//! record during the swap's overlap, so the parts together hold every sample; samples in
+//! both are the same (source, seq) pair, with the same bytes.
 use dressflow::catalog::RecorderParams;
 use dressflow::msg::Sample;
 use dressflow::record::{
-    available_path, GraphMeta, MessageEncoding, RecordError, RecordingWriter, WriterOptions,
+    available_path, with_suffix, GraphMeta, MessageEncoding, RecordError, RecordingWriter,
+    WriterOptions, SESSION_METADATA_NAME,
 };
 use dressflow::runtime::{Context, Event, NodeInit, Operator, StepError};
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 use tracing::{error, info, warn};
 
@@ -22,9 +28,44 @@ enum Target {
     Dir(PathBuf),
 }
 
+/// Which file of a recording session this recorder writes.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct SessionPart {
+    /// The launch's id, shared by every part.
+    pub session: String,
+    /// The recorder's hot-swap generation: it writes part `generation + 1`.
+    pub generation: u32,
+}
+
+impl SessionPart {
+    fn part(&self) -> u32 {
+        self.generation + 1
+    }
+
+    /// `base` for the first part, `<stem>-part<N>.<ext>` for later ones.
+    fn file_name(&self, base: &Path) -> PathBuf {
+        if self.generation == 0 {
+            return base.to_path_buf();
+        }
+        with_suffix(base, &format!("-part{}", self.part()))
+    }
+
+    fn metadata(&self) -> BTreeMap<String, String> {
+        let mut m = BTreeMap::from([
+            ("session".to_string(), self.session.clone()),
+            ("part".to_string(), self.part().to_string()),
+        ]);
+        if let Some(before) = self.generation.checked_sub(1) {
+            m.insert("swapped_from_generation".into(), before.to_string());
+        }
+        m
+    }
+}
+
 pub struct Recorder {
     target: Target,
     graph: GraphMeta,
+    part: SessionPart,
     options: WriterOptions,
     writer: Option<RecordingWriter>,
     /// Samples that could not be stored (after a write failure).
@@ -50,12 +91,23 @@ impl Recorder {
             file: params.file.as_deref().map(|f| init.resolve(f)),
             ..params
         };
-        Ok(Recorder::with_params(&params, graph)?)
+        let part = SessionPart {
+            // Run on its own, a recorder's session is just itself.
+            session: init.session.clone().unwrap_or_else(|| {
+                format!("{:016x}", std::process::id() as u64 ^ now_ns() << 20)
+            }),
+            generation: init.generation,
+        };
+        Ok(Recorder::with_params(&params, graph, part)?)
     }
 
     /// Checks that the recording can be written (creating the folder), and opens it now when
     /// `params.file` names it. Paths must already be absolute or relative to the cwd.
-    pub fn with_params(params: &RecorderParams, graph: GraphMeta) -> Result<Recorder, String> {
+    pub fn with_params(
+        params: &RecorderParams,
+        graph: GraphMeta,
+        part: SessionPart,
+    ) -> Result<Recorder, String> {
         let options = WriterOptions {
             encoding: MessageEncoding::Wire,
             chunk_bytes: params.chunk_bytes,
@@ -64,6 +116,7 @@ impl Recorder {
         let mut recorder = Recorder {
             target: Target::File,
             graph,
+            part,
             options,
             writer: None,
             dropped: 0,
@@ -76,7 +129,7 @@ impl Recorder {
                 if let Some(dir) = dir {
                     create_dir(dir)?;
                 }
-                let path = available_path(file);
+                let path = available_path(&recorder.part.file_name(file));
                 recorder.writer = Some(recorder.open(&path).map_err(start_error)?);
             }
             None => {
@@ -89,8 +142,9 @@ impl Recorder {
     }
 
     fn open(&self, path: &Path) -> Result<RecordingWriter, RecordError> {
-        let w = RecordingWriter::create(path, &self.graph, self.options)?;
-        info!(file = %path.display(), "recording");
+        let mut w = RecordingWriter::create(path, &self.graph, self.options)?;
+        w.add_metadata(SESSION_METADATA_NAME, self.part.metadata())?;
+        info!(file = %path.display(), part = self.part.part(), "recording");
         Ok(w)
     }
 
@@ -99,7 +153,7 @@ impl Recorder {
         if self.writer.is_none() {
             if let Target::Dir(dir) = &self.target {
                 let name = format!("{}-{}.mcap", self.graph.name, utc_stamp(stamp_ns));
-                let path = available_path(&dir.join(name));
+                let path = available_path(&self.part.file_name(&dir.join(name)));
                 self.writer = Some(self.open(&path)?);
             }
         }
@@ -236,6 +290,13 @@ fn probe_writable(dir: &Path) -> Result<(), String> {
         })
 }
 
+fn now_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0)
+}
+
 /// `YYYYmmdd-HHMMSS` (UTC) of a nanosecond Unix time, for file names.
 fn utc_stamp(ns: u64) -> String {
     let secs = ns / 1_000_000_000;
@@ -263,6 +324,30 @@ mod tests {
     use super::*;
 
     #[test]
+    fn later_parts_get_their_own_file_and_name_the_part_before() {
+        let first = SessionPart {
+            session: "abc".into(),
+            generation: 0,
+        };
+        let third = SessionPart {
+            generation: 2,
+            ..first.clone()
+        };
+        let base = Path::new("/r/g-20240229-134507.mcap");
+        assert_eq!(first.file_name(base), base);
+        assert_eq!(
+            third.file_name(base),
+            Path::new("/r/g-20240229-134507-part3.mcap")
+        );
+        assert_eq!(first.metadata().get("part").map(String::as_str), Some("1"));
+        assert!(!first.metadata().contains_key("swapped_from_generation"));
+        let m = third.metadata();
+        assert_eq!(m["session"], "abc");
+        assert_eq!(m["part"], "3");
+        assert_eq!(m["swapped_from_generation"], "1");
+    }
+
+    #[test]
     fn stamps_name_files_in_utc() {
         assert_eq!(utc_stamp(0), "19700101-000000");
         // 2024-02-29 13:45:07 UTC
@@ -279,7 +364,11 @@ mod tests {
             dir: PathBuf::from("/proc/no-such-dir/recordings"),
             ..Default::default()
         };
-        let err = Recorder::with_params(&params, graph)
+        let part = SessionPart {
+            session: "s".into(),
+            generation: 0,
+        };
+        let err = Recorder::with_params(&params, graph, part)
             .err()
             .expect("refused");
         assert!(err.contains("/proc/no-such-dir/recordings"), "{err}");
