@@ -136,12 +136,12 @@ pub fn apply(graph: &Graph, req: &SwapRequest) -> Result<LoadedGraph, SwapError>
         spec.exec = Some(exec.clone());
     }
     if let Some(params) = &req.params {
-        spec.params =
-            serde_yaml::to_value(params).map_err(|e| bad(format!("params: {e}")))?;
+        spec.params = serde_yaml::to_value(params).map_err(|e| bad(format!("params: {e}")))?;
     }
     let text = serde_yaml::to_string(&g).map_err(|e| bad(e.to_string()))?;
     LoadedGraph::from_text(Path::new("<swapped graph>"), text).map_err(|e| {
-        bad(e.problems
+        bad(e
+            .problems
             .into_iter()
             .map(|p| p.message)
             .collect::<Vec<_>>()
@@ -256,6 +256,14 @@ impl Launched {
     }
 }
 
+/// The new instance's last lines of output, for the reply.
+fn output_of(new: &NodeProcess) -> String {
+    match new.tail() {
+        t if t.trim().is_empty() => "(it printed nothing)".into(),
+        t => t,
+    }
+}
+
 fn ms(d: Duration) -> f64 {
     d.as_secs_f64() * 1e3
 }
@@ -286,7 +294,7 @@ impl Readiness<'_> {
                     node: node.clone(),
                     generation: self.generation,
                     status: status.to_string(),
-                    tail: new.tail(),
+                    tail: output_of(new),
                 });
             }
             let waiting = match self.check(new.child.id()).await {
@@ -299,7 +307,7 @@ impl Readiness<'_> {
                     generation: self.generation,
                     secs: timeout.as_secs_f64(),
                     waiting,
-                    tail: new.tail(),
+                    tail: output_of(new),
                 });
             }
             tokio::time::sleep(Duration::from_millis(20)).await;
@@ -513,7 +521,10 @@ mod tests {
         assert_eq!(spec.params["method"], serde_yaml::Value::from("nn"));
         req.params = Some(serde_json::json!({"method": "fastest"}));
         let err = apply(&g.graph, &req).unwrap_err().to_string();
-        assert!(err.contains("`method`") && err.contains("mrd-inferencer"), "{err}");
+        assert!(
+            err.contains("`method`") && err.contains("mrd-inferencer"),
+            "{err}"
+        );
     }
 
     #[test]
@@ -526,7 +537,12 @@ mod tests {
 
     #[test]
     fn an_unknown_node_is_named_with_the_graphs_nodes() {
-        let err = apply(&graph().graph, &request("gate")).unwrap_err().to_string();
-        assert!(err.contains("`gate`") && err.contains("safety-gate"), "{err}");
+        let err = apply(&graph().graph, &request("gate"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("`gate`") && err.contains("safety-gate"),
+            "{err}"
+        );
     }
 }

@@ -38,7 +38,10 @@ pub struct SwapArgs {
 pub fn swap(a: SwapArgs) -> anyhow::Result<()> {
     let g = LoadedGraph::load_default(a.graph.as_deref())?;
     if !(a.timeout.is_finite() && a.timeout > 0.0) {
-        bail!("--timeout must be a positive number of seconds, got {}", a.timeout);
+        bail!(
+            "--timeout must be a positive number of seconds, got {}",
+            a.timeout
+        );
     }
     let params = match &a.params {
         Some(file) => Some(read_params(file)?),
@@ -80,8 +83,8 @@ pub fn swap(a: SwapArgs) -> anyhow::Result<()> {
 fn read_params(file: &Path) -> anyhow::Result<serde_json::Value> {
     let text = std::fs::read_to_string(file)
         .with_context(|| format!("cannot read the params file {}", file.display()))?;
-    let yaml: serde_yaml::Value = serde_yaml::from_str(&text)
-        .with_context(|| format!("{} is not YAML", file.display()))?;
+    let yaml: serde_yaml::Value =
+        serde_yaml::from_str(&text).with_context(|| format!("{} is not YAML", file.display()))?;
     if !(yaml.is_mapping() || yaml.is_null()) {
         bail!(
             "{} must hold a mapping of params (e.g. `method: nn`)",
@@ -162,11 +165,12 @@ pub fn bench(a: BenchSwapArgs) -> anyhow::Result<()> {
             source.path.display()
         );
     };
-    let (inferencer, gate_key) = (
-        inferencer.clone(),
-        g.key(&gate.id, "wheelchair_command"),
-    );
-    let period_ms = 1e3 / gate.params::<SafetyGateParams>().map_err(|e| anyhow::anyhow!("bad param `{}` of `{}`: {}", e.path, gate.id, e.message))?.rate_hz;
+    let (inferencer, gate_key) = (inferencer.clone(), g.key(&gate.id, "wheelchair_command"));
+    let period_ms = 1e3
+        / gate
+            .params::<SafetyGateParams>()
+            .map_err(|e| anyhow::anyhow!("bad param `{}` of `{}`: {}", e.path, gate.id, e.message))?
+            .rate_hz;
     let text = serde_yaml::to_string(&g)?;
     let g = LoadedGraph::from_text(Path::new("<bench swap graph>"), text)?;
     let rt = tokio::runtime::Runtime::new()?;

@@ -4,8 +4,8 @@
 //! operator sees a single ordered stream, never needs locks of its own, and a sample costs no
 //! thread hand-off on its way through. A slow operator holds the callback, which with
 //! `CongestionControl::Block` publishers pushes back to the producer instead of dropping.
-use super::session::{self, keys, Role};
 use super::generations::{first_seq, Generations};
+use super::session::{self, keys, Role};
 use super::status::NodeStatus;
 use super::{Context, Event, Operator, StepError};
 use crate::catalog::{ParamError, Params};
@@ -504,6 +504,11 @@ impl<O: Operator> Core<O> {
                 }
                 if !self.follows_clock {
                     self.fire_ticks_until(wall_ns());
+                } else if self.clock_ns == 0 && !self.lockstep {
+                    // Before the first clock sample (a node started into a running graph, as
+                    // a hot-swap does), graph time is at least the input's stamp: outputs
+                    // are never stamped 0.
+                    self.fire_ticks_until(sample.header.stamp_ns);
                 }
                 let name = self.input_names[port].clone();
                 self.step(Event::Input {

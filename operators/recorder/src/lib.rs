@@ -93,9 +93,10 @@ impl Recorder {
         };
         let part = SessionPart {
             // Run on its own, a recorder's session is just itself.
-            session: init.session.clone().unwrap_or_else(|| {
-                format!("{:016x}", std::process::id() as u64 ^ now_ns() << 20)
-            }),
+            session: init
+                .session
+                .clone()
+                .unwrap_or_else(|| format!("{:016x}", std::process::id() as u64 ^ now_ns() << 20)),
             generation: init.generation,
         };
         Ok(Recorder::with_params(&params, graph, part)?)
