@@ -17,7 +17,7 @@ use crate::launch::{query_node_status, LaunchError, Launched, NodeProcess, TempG
 use crate::runtime::session::keys;
 use crate::runtime::status::NodeStatus;
 use serde::{Deserialize, Serialize};
-use std::collections::BTreeSet;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
 use std::time::{Duration, Instant};
 use tracing::{info, warn};
@@ -271,8 +271,9 @@ fn ms(d: Duration) -> f64 {
 const STATUS_TIMEOUT: Duration = Duration::from_millis(500);
 
 /// When a new instance counts as ready: live, linked to at least as many peers as the old
-/// instance (so the subscriptions of a node like the recorder reach every producer), and
-/// holding at least one sample on every input port whose producer is live.
+/// instance, holding at least one sample on every input port whose producer is live, and (a
+/// node that sees every key, the recorder) having observed every source the old instance
+/// still observes, so nothing reaches only the instance about to stop.
 struct Readiness<'a> {
     session: &'a zenoh::Session,
     graph: &'a Graph,
@@ -286,6 +287,8 @@ impl Readiness<'_> {
     async fn wait(&self, new: &mut NodeProcess, timeout: Duration) -> Result<u64, SwapError> {
         let node = &self.spec.id;
         let deadline = Instant::now() + timeout;
+        // What the old instance had observed when the new one started.
+        let mut observed_before = None;
         loop {
             if let Ok(Some(status)) = new.child.try_wait() {
                 // Give the output readers a moment to collect the reason.
@@ -297,7 +300,7 @@ impl Readiness<'_> {
                     tail: output_of(new),
                 });
             }
-            let waiting = match self.check(new.child.id()).await {
+            let waiting = match self.check(new.child.id(), &mut observed_before).await {
                 Ok(instance) => return Ok(instance),
                 Err(waiting) => waiting,
             };
@@ -315,11 +318,19 @@ impl Readiness<'_> {
     }
 
     /// The new instance's id if it is ready, else what it still waits for.
-    async fn check(&self, pid: Option<u32>) -> Result<u64, String> {
+    async fn check(
+        &self,
+        pid: Option<u32>,
+        observed_before: &mut Option<BTreeMap<String, u64>>,
+    ) -> Result<u64, String> {
         let g = self.graph;
         let node = &self.spec.id;
         let statuses = query_node_status(self.session, &g.graph, node, STATUS_TIMEOUT).await;
         let mine = |pid: Option<u32>| move |s: &&NodeStatus| Some(s.pid) == pid;
+        let old = statuses.iter().find(mine(self.old_pid));
+        if observed_before.is_none() {
+            *observed_before = old.map(|o| o.observed.clone());
+        }
         let Some(new) = statuses.iter().find(mine(pid)) else {
             return Err("it does not answer status queries yet".into());
         };
@@ -327,12 +338,23 @@ impl Readiness<'_> {
         if !live.contains(&(node.clone(), new.instance)) {
             return Err("its liveliness token is not visible yet".into());
         }
-        if let Some(old) = statuses.iter().find(mine(self.old_pid)) {
+        if let Some(old) = old {
             if new.peers < old.peers {
                 return Err(format!(
                     "linked to {} peers, the old instance to {}",
                     new.peers, old.peers
                 ));
+            }
+            let before = observed_before.as_ref();
+            let still_observed = old.observed.iter().filter(|(source, &n)| {
+                before
+                    .and_then(|b| b.get(*source))
+                    .is_none_or(|&was| n > was)
+            });
+            for (source, _) in still_observed {
+                if !new.observed.contains_key(source) {
+                    return Err(format!("no sample observed yet from `{source}`"));
+                }
             }
         }
         for (port, source) in &self.spec.inputs {

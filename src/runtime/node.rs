@@ -518,6 +518,15 @@ impl<O: Operator> Core<O> {
             }
             Msg::Observed { key, bytes } => match Sample::decode(bytes) {
                 Ok(sample) if !matches!(sample.body, Body::Barrier(_)) => {
+                    let source = &sample.header.source;
+                    let mut status = self.status();
+                    match status.observed.get_mut(source) {
+                        Some(n) => *n += 1,
+                        None => {
+                            status.observed.insert(source.clone(), 1);
+                        }
+                    }
+                    drop(status);
                     if !self.follows_clock {
                         self.ctx.set_now_ns(wall_ns());
                     }

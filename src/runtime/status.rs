@@ -37,6 +37,9 @@ pub struct NodeStatus {
     /// zenoh peers this instance is linked to (the launcher waits for a full mesh).
     pub peers: usize,
     pub inputs: BTreeMap<String, InputCounts>,
+    /// Nodes that see every key (the recorder): samples observed per source node.
+    #[serde(default)]
+    pub observed: BTreeMap<String, u64>,
     pub outputs: BTreeMap<String, OutputCounts>,
     /// Time the operator took per input sample (µs), over the last samples.
     pub step_us_p50: f64,
