@@ -5,7 +5,7 @@ mod common;
 use common::*;
 use dressflow::graph::LoadedGraph;
 use dressflow::msg::{Body, SafetyReason, Sample};
-use dressflow::record::{RecordingReader, SESSION_METADATA_NAME};
+use dressflow::record::{RecordingReader, NOTE_METADATA_NAME, SESSION_METADATA_NAME};
 use dressflow::runtime::status::NodeStatus;
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
@@ -291,26 +291,42 @@ fn a_swap_to_a_binary_that_fails_leaves_the_old_instance_running() {
     launcher.terminate();
 }
 
-/// (source, seq) of every sample of a recording, and its session metadata.
-fn read_part(file: &Path) -> (Vec<(String, u64)>, BTreeMap<String, String>) {
+/// A recording part: (source, seq) of every sample, its session metadata, its notes' texts.
+struct Part {
+    /// (source, generation, seq)
+    ids: Vec<(String, u32, u64)>,
+    session: BTreeMap<String, String>,
+    notes: Vec<String>,
+}
+
+fn read_part(file: &Path) -> Part {
     let reader = RecordingReader::open(file).unwrap();
     assert!(reader.info().complete, "{} not finished", file.display());
-    let meta = reader
-        .info()
-        .metadata
+    let metadata = &reader.info().metadata;
+    let session = metadata
         .iter()
         .find(|m| m.name == SESSION_METADATA_NAME)
         .map(|m| m.entries.clone())
         .unwrap_or_else(|| panic!("{} has no session metadata", file.display()));
+    let notes = metadata
+        .iter()
+        .filter(|m| m.name == NOTE_METADATA_NAME)
+        .filter(|m| m.entries["stamp_ns"] != "0")
+        .map(|m| m.entries["text"].clone())
+        .collect();
     let ids = reader
         .messages()
         .unwrap()
         .map(|m| {
             let h = m.sample().unwrap().header;
-            (h.source, h.seq)
+            (h.source, h.generation, h.seq)
         })
         .collect();
-    (ids, meta)
+    Part {
+        ids,
+        session,
+        notes,
+    }
 }
 
 #[test]
@@ -344,6 +360,10 @@ fn swapping_the_recorder_continues_the_session_in_a_new_file_losing_nothing() {
         "the new part recording",
         recorded(100),
     );
+    // The new recorder notes a swap of another node.
+    let out = swap(&path, "preprocessor", &[]);
+    assert_swapped(&out, "swapping the preprocessor");
+    std::thread::sleep(Duration::from_millis(300));
     assert_eq!(launcher.terminate().code(), Some(0));
 
     let mut files: Vec<PathBuf> = std::fs::read_dir(dir.path().join("rec"))
@@ -356,20 +376,36 @@ fn swapping_the_recorder_continues_the_session_in_a_new_file_losing_nothing() {
         files[1].to_string_lossy().ends_with("-part2.mcap"),
         "{files:?}"
     );
-    let (first, m1) = read_part(&files[0]);
-    let (second, m2) = read_part(&files[1]);
+    let (first, second) = (read_part(&files[0]), read_part(&files[1]));
+    let (m1, m2) = (&first.session, &second.session);
+    assert!(
+        second
+            .notes
+            .iter()
+            .any(|n| n.starts_with("preprocessor hot-swapped: generation 0 -> 1")),
+        "{:?}",
+        second.notes
+    );
     assert_eq!(m1["part"], "1");
     assert_eq!(m2["part"], "2");
     assert_eq!(m2["swapped_from_generation"], "0");
     assert_eq!(m1["session"], m2["session"], "the parts name one session");
 
-    // Per source: neither part repeats a sample, and together they hold an unbroken run of
-    // seqs (the overlap is recorded twice, identifiable by (source, seq)).
-    for source in ["baxter-bridge", "preprocessor"] {
-        let seqs = |part: &[(String, u64)]| -> Vec<u64> {
-            part.iter()
-                .filter(|(s, _)| s == source)
-                .map(|(_, q)| *q)
+    // Per source and generation: neither part repeats a sample, and together they hold an
+    // unbroken run of seqs (the overlap is recorded twice, identifiable by (source, seq)).
+    let runs: BTreeSet<(&str, u32)> = first
+        .ids
+        .iter()
+        .chain(&second.ids)
+        .map(|(s, g, _)| (s.as_str(), *g))
+        .collect();
+    assert!(runs.contains(&("preprocessor", 1)), "{runs:?}");
+    for (source, generation) in runs {
+        let seqs = |part: &Part| -> Vec<u64> {
+            part.ids
+                .iter()
+                .filter(|(s, g, _)| s == source && *g == generation)
+                .map(|(.., q)| *q)
                 .collect()
         };
         let (a, b) = (seqs(&first), seqs(&second));
@@ -386,12 +422,14 @@ fn swapping_the_recorder_continues_the_session_in_a_new_file_losing_nothing() {
         assert_eq!(
             all.len() as u64,
             hi - lo + 1,
-            "{source}: samples lost across the swap"
+            "{source} generation {generation}: samples lost across the swap"
         );
-        assert!(
-            b.iter().any(|q| a.contains(q)),
-            "{source}: the parts do not overlap"
-        );
+        if generation == 0 {
+            assert!(
+                b.iter().any(|q| a.contains(q)),
+                "{source}: the parts do not overlap"
+            );
+        }
     }
 }
 
