@@ -137,6 +137,18 @@ pub struct Launched {
 
 /// A graph file written out for node processes; removed when the launch (or instance) ends.
 pub(crate) struct TempGraph(pub(crate) PathBuf);
+impl TempGraph {
+    /// Writes `text` to `<temp dir>/dressflow-<name>-<pid>.yaml`.
+    pub(crate) fn write(name: &str, text: &str) -> Result<TempGraph, LaunchError> {
+        let path =
+            std::env::temp_dir().join(format!("dressflow-{name}-{}.yaml", std::process::id()));
+        std::fs::write(&path, text).map_err(|source| LaunchError::GraphFile {
+            path: path.clone(),
+            source,
+        })?;
+        Ok(TempGraph(path))
+    }
+}
 impl Drop for TempGraph {
     fn drop(&mut self) {
         let _ = std::fs::remove_file(&self.0);
@@ -197,16 +209,8 @@ impl Launched {
                 None,
             )
         } else {
-            let p = std::env::temp_dir().join(format!(
-                "dressflow-{}-{}.yaml",
-                g.graph,
-                std::process::id()
-            ));
-            std::fs::write(&p, &graph.text).map_err(|source| LaunchError::GraphFile {
-                path: p.clone(),
-                source,
-            })?;
-            (p.clone(), Some(TempGraph(p)))
+            let temp = TempGraph::write(&g.graph, &graph.text)?;
+            (temp.0.clone(), Some(temp))
         };
         let base_dir = match graph_path.parent() {
             Some(d) if temp.is_none() => d.to_path_buf(),

@@ -76,11 +76,6 @@ pub enum SwapError {
     },
     #[error("cannot swap `{node}`: {problems}")]
     BadSpec { node: String, problems: String },
-    #[error("cannot write the graph for the new instance to {}: {source}", path.display())]
-    GraphFile {
-        path: std::path::PathBuf,
-        source: std::io::Error,
-    },
     #[error(transparent)]
     Launch(#[from] LaunchError),
     #[error("the new instance of `{node}` (generation {generation}) exited at start ({status}); the old one keeps running. Its last output:\n{tail}")]
@@ -206,17 +201,9 @@ impl Launched {
         let (file, temp) = if g.node(&req.node) == Some(&spec) {
             (self.spawner.graph_path.clone(), None)
         } else {
-            let path = std::env::temp_dir().join(format!(
-                "dressflow-{}-{}-g{generation}-{}.yaml",
-                g.graph,
-                req.node,
-                std::process::id()
-            ));
-            std::fs::write(&path, &swapped.text).map_err(|source| SwapError::GraphFile {
-                path: path.clone(),
-                source,
-            })?;
-            (path.clone(), Some(TempGraph(path)))
+            let name = format!("{}-{}-g{generation}", g.graph, req.node);
+            let temp = TempGraph::write(&name, &swapped.text)?;
+            (temp.0.clone(), Some(temp))
         };
         info!(node = %req.node, generation, "starting the new instance");
         let mut new = self.spawner.spawn(&spec, &file, generation)?;

@@ -96,7 +96,7 @@ fn swapping_the_inferencer_and_the_preprocessor_keeps_the_gate_commanding_safely
     let mut launcher = launch(&path, &[]);
     let session = peer(&g);
     let ids: Vec<&str> = g.graph.nodes.iter().map(|n| n.id.as_str()).collect();
-    wait_ready(&session, &g, &ids, Duration::from_secs(60));
+    wait_up(&session, &g, &ids);
     let (commands, _c) = subscribe(&session, g.graph.key("safety-gate", "wheelchair_command"));
     let (verdicts, _v) = subscribe(&session, g.graph.key("safety-gate", "status"));
     let (predictions, _p) = subscribe(&session, g.graph.key("mrd-inferencer", "prediction"));
@@ -217,6 +217,13 @@ fn swapping_the_inferencer_and_the_preprocessor_keeps_the_gate_commanding_safely
     launcher.terminate();
 }
 
+/// Waits (generously: the machine may be loaded) until `nodes` answer and are linked to us.
+fn wait_up(session: &zenoh::Session, g: &LoadedGraph, nodes: &[&str]) {
+    wait_ready(session, g, nodes, Duration::from_secs(60));
+}
+
+const CHAIN_NODES: [&str; 2] = ["baxter-bridge", "preprocessor"];
+
 /// A two-node chain: a simulated Baxter feeding a preprocessor.
 const CHAIN: &str = "clock: sim
 nodes:
@@ -235,12 +242,7 @@ fn a_swap_to_a_binary_that_fails_leaves_the_old_instance_running() {
     let (path, g) = write_graph(dir.path(), "swap-crash", CHAIN, free_port());
     let mut launcher = launch(&path, &[]);
     let session = peer(&g);
-    wait_ready(
-        &session,
-        &g,
-        &["baxter-bridge", "preprocessor"],
-        Duration::from_secs(60),
-    );
+    wait_up(&session, &g, &CHAIN_NODES);
     let before = status_of(&session, &g, "preprocessor");
 
     let script = |name: &str, text: &str| {
@@ -337,12 +339,7 @@ fn swapping_the_recorder_continues_the_session_in_a_new_file_losing_nothing() {
     let (path, g) = write_graph(dir.path(), "swap-rec", &body, free_port());
     let mut launcher = launch(&path, &[]);
     let session = peer(&g);
-    wait_ready(
-        &session,
-        &g,
-        &["baxter-bridge", "preprocessor", "recorder"],
-        Duration::from_secs(60),
-    );
+    wait_up(&session, &g, &[&CHAIN_NODES[..], &["recorder"]].concat());
     let (s, gr) = (&session, &g);
     let recorded = |min: u64| {
         move || {
@@ -465,12 +462,7 @@ nodes:
     let mut a = launch(&file_a, &["--machine", "a"]);
     let mut b = launch(&file_b, &["--machine", "b"]);
     let session = peer(&g);
-    wait_ready(
-        &session,
-        &g,
-        &["baxter-bridge", "preprocessor"],
-        Duration::from_secs(60),
-    );
+    wait_up(&session, &g, &CHAIN_NODES);
 
     let out = swap(&file_a, "preprocessor", &["--json"]);
     let said = assert_swapped(&out, "swapping the node on b");
