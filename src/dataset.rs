@@ -12,8 +12,8 @@ use crate::msg::{
 use crate::record::{
     GraphMeta, MessageEncoding, RecordError, RecordingReader, RecordingWriter, WriterOptions,
 };
-use crate::whill::chair::Motion;
 use crate::signal::{cubic_resample, median_filter};
+use crate::whill::chair::Motion;
 use mrd::data::Demonstration;
 use mrd::matrix::Matrix;
 use serde::{Deserialize, Serialize};

@@ -16,5 +16,6 @@ pub mod replay;
 pub mod runtime;
 pub mod session;
 pub mod signal;
+pub mod swap;
 pub mod synth;
 pub mod whill;

@@ -56,7 +56,10 @@ pub struct ImportArgs {
 /// A demonstration from CSV files as a recording of the bridges, to replay through a graph.
 pub fn import(a: ImportArgs) -> anyhow::Result<()> {
     if !(a.duration.is_finite() && a.duration > 0.0) {
-        anyhow::bail!("--duration must be a positive number of seconds, got {}", a.duration);
+        anyhow::bail!(
+            "--duration must be a positive number of seconds, got {}",
+            a.duration
+        );
     }
     let graph = crate::graph::LoadedGraph::load_default(None)?;
     let rows = crate::dataset::import_csv_demonstration(

@@ -4,6 +4,7 @@ use crate::launch::{self, LaunchOptions, Launched};
 use crate::msg::{Body, Header, Sample};
 use crate::runtime::session::{self, keys, Role};
 use crate::session::SessionMonitor;
+use crate::swap::SwapService;
 use anyhow::{bail, Context as _};
 use clap::Args;
 use std::io::Write;
@@ -68,10 +69,11 @@ pub fn launch(a: LaunchArgs) -> anyhow::Result<()> {
         let name = g.graph.graph.clone();
         let graph = g.graph.clone();
         let mut launched = Launched::start(g, &opts).await?;
-        let monitor = SessionMonitor::start(&launched.session, &graph, &launched.base_dir)?;
+        let monitor = SessionMonitor::start(&launched.session, &graph, launched.base_dir())?;
         if sim {
             launched.start_sim_clock(a.speed);
         }
+        let mut swaps = SwapService::declare(&launched, a.machine.as_deref()).await?;
         tracing::info!(graph = %name, nodes = ?launched.node_ids(), "graph running; Ctrl-C stops it");
         let start = launched.graph_now_ns();
         let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
@@ -80,6 +82,7 @@ pub fn launch(a: LaunchArgs) -> anyhow::Result<()> {
             tokio::select! {
                 _ = tokio::signal::ctrl_c() => break,
                 _ = term.recv() => break,
+                q = swaps.next() => swaps.serve(&mut launched, q).await,
                 _ = tokio::time::sleep(Duration::from_millis(20)) => {}
             }
             for (node, status) in launched.exited() {
