@@ -389,6 +389,8 @@ pub struct SafetyGateParams {
     pub clearance_m: f64,
     /// Braking the gate assumes when it predicts where a stop would end (m/s²).
     pub braking_mps2: f64,
+    /// The chair's acceleration limit: how much faster it may be by the next decision (m/s²).
+    pub accel_mps2: f64,
     /// Control period of the command output.
     pub rate_hz: f64,
     /// Move the chair only while the latent sampler reports the trajectory playing (input
@@ -404,9 +406,19 @@ impl Default for SafetyGateParams {
             max_variance: 25.0,
             clearance_m: 0.35,
             braking_mps2: 0.5,
+            accel_mps2: 0.5,
             rate_hz: 20.0,
             require_trajectory: true,
         }
+    }
+}
+impl SafetyGateParams {
+    /// How far a chair moving at `v` may still roll if the decision to stop it takes effect
+    /// only `h` seconds from when `v` was measured: accelerating at the limit until then (the
+    /// last command may have asked for more), then braking.
+    pub fn worst_case_travel(&self, v: f64, h: f64) -> f64 {
+        let v_then = v + self.accel_mps2 * h;
+        v * h + 0.5 * self.accel_mps2 * h * h + v_then * v_then / (2.0 * self.braking_mps2)
     }
 }
 impl Params for SafetyGateParams {
@@ -418,6 +430,7 @@ impl Params for SafetyGateParams {
         positive("max_variance", self.max_variance)?;
         positive("rate_hz", self.rate_hz)?;
         positive("braking_mps2", self.braking_mps2)?;
+        positive("accel_mps2", self.accel_mps2)?;
         if !(self.clearance_m >= 0.0 && self.clearance_m.is_finite()) {
             return Err(("clearance_m".into(), "must be ≥ 0".into()));
         }

@@ -124,16 +124,14 @@ impl SafetyGate {
         match self.wheelchair {
             None => r.push(NoInput),
             Some((t, ..)) if self.stale(now, t) => r.push(NoInput),
-            Some((_, d, v)) => {
+            Some((t, d, v)) => {
                 let v = if v.is_finite() {
                     v.max(0.0)
                 } else {
                     f64::INFINITY
                 };
-                // Where the chair would come to rest if we stopped after this control period.
-                let rest = d.map(|d| {
-                    d - v * self.period_ns as f64 * 1e-9 - v * v / (2.0 * self.p.braking_mps2)
-                });
+                let h = (now.saturating_sub(t) + self.period_ns) as f64 * 1e-9;
+                let rest = d.map(|d| d - self.p.worst_case_travel(v, h));
                 if !rest.is_some_and(|x| x.is_finite() && x > self.p.clearance_m) {
                     r.push(Clearance);
                 }

@@ -200,7 +200,10 @@ proptest! {
                             let d = d.expect("moved without a distance estimate");
                             prop_assert!(d.is_finite() && speed.is_finite(), "moved on a broken wheelchair state");
                             let v = speed.max(0.0);
-                            let rest = d - v * period as f64 * 1e-9 - v * v / (2.0 * p.braking_mps2);
+                            // Accelerating at the limit until the next decision, then braking.
+                            let h = (now.saturating_sub(tw) + period) as f64 * 1e-9;
+                            let v_then = v + p.accel_mps2 * h;
+                            let rest = d - v * h - 0.5 * p.accel_mps2 * h * h - v_then * v_then / (2.0 * p.braking_mps2);
                             prop_assert!(rest > p.clearance_m, "moved although it would stop inside the clearance");
                             // The level rises by at most slew x time; its floor by one more.
                             let dt = last_decision.map_or(0.0, |t| now.saturating_sub(t) as f64 * 1e-9);
