@@ -12,6 +12,9 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use zenoh::Wait;
 
+/// A gate status as the test received it: (arrival, forward, reasons).
+type GateDecision = (Instant, i8, Vec<SafetyReason>);
+
 /// The gate's control period in the default graph (20 Hz).
 const CONTROL_PERIOD: Duration = Duration::from_millis(50);
 
@@ -101,7 +104,7 @@ fn killing_the_inferencer_stops_the_chair_within_two_control_periods() {
     let g = dressflow::graph::LoadedGraph::load(&graph).unwrap();
     let mut session = launch(&graph, &[]);
     let peer = peer(&g);
-    let seen: Arc<Mutex<Vec<(Instant, i8, Vec<SafetyReason>)>>> = Arc::default();
+    let seen: Arc<Mutex<Vec<GateDecision>>> = Arc::default();
     let sink = seen.clone();
     let _sub = peer
         .declare_subscriber(g.graph.key("safety-gate", "status"))

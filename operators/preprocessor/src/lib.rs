@@ -146,7 +146,7 @@ mod tests {
             )
             .unwrap();
             assert!(ctx.take_emitted().is_empty(), "no output between ticks");
-            if now % (50 * ms) == 0 {
+            if now.is_multiple_of(50 * ms) {
                 pre.step(&mut ctx, Event::Tick).unwrap();
                 for (_, b) in ctx.take_emitted() {
                     let Body::JointState(js) = b else { panic!() };

@@ -261,7 +261,7 @@ proptest! {
         let forward_after_tick = |gate: &mut SafetyGate, ctx: &mut Context, now: u64| -> i8 {
             ctx.set_now_ns(now + 100 * MS);
             gate.step(ctx, Event::Tick).unwrap();
-            ctx.take_emitted().into_iter().filter_map(|(_, b)| match b { Body::WheelchairCommand(c) => Some(c.forward), _ => None }).last().unwrap()
+            ctx.take_emitted().into_iter().filter_map(|(_, b)| match b { Body::WheelchairCommand(c) => Some(c.forward), _ => None }).next_back().unwrap()
         };
         fresh(&mut gate, &mut ctx, now);
         prop_assert!(forward_after_tick(&mut gate, &mut ctx, now) > 0, "fresh, certain inputs far from the robot move the chair");
