@@ -30,8 +30,10 @@ nodes:
     params: {dir: rec}
 ";
 
+/// `dressflow replay` from the repository root (where recorded graphs' relative paths point).
 fn replay(rec: &Path, out: &Path, pace: &[&str]) -> serde_json::Value {
     let o = Command::new(dressflow())
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
         .arg("replay")
         .arg(rec)
         .args(pace)
@@ -175,20 +177,8 @@ fn the_shipped_recording_replayed_through_the_graph_reproduces_its_outputs_exact
     let shipped = root.join("recordings/demo.mcap");
     let dir = TempDir::new("shipped-replay");
     let out = dir.path().join("replayed.mcap");
-    // The graph stored in the recording, its model path relative to the repository root.
-    let o = Command::new(dressflow())
-        .current_dir(root)
-        .arg("replay")
-        .arg(&shipped)
-        .args(["--max", "--out"])
-        .arg(&out)
-        .output()
-        .unwrap();
-    assert!(
-        o.status.success(),
-        "replay failed: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
+    // The graph stored in the recording; its model path is relative to the repository root.
+    replay(&shipped, &out, &["--max"]);
     let computed = [
         "preprocessor",
         "mrd-inferencer",
