@@ -206,6 +206,9 @@ pub struct WhillBridgeParams {
     pub rate_hz: f64,
     /// Simulated distance from the chair's front to the robot base at start (m).
     pub start_distance_m: f64,
+    /// Simulated distance at which the chair (its occupant's knees) hits the robot base and
+    /// stops dead (m): what the gate's clearance exists to prevent.
+    pub collision_distance_m: f64,
     /// Simulated speed at full forward tilt (100), m/s (the WHILL's slowest speed mode; the
     /// demonstrations' tilts of 0..~10 then roll the chair a few centimetres per second).
     pub max_speed_mps: f64,
@@ -228,6 +231,7 @@ impl Default for WhillBridgeParams {
             backend: Backend::Sim,
             rate_hz: 50.0,
             start_distance_m: 1.0,
+            collision_distance_m: 0.15,
             max_speed_mps: 0.5,
             max_accel_mps2: 0.5,
             port: None,

@@ -75,6 +75,8 @@ pub struct SimWhill {
     command: WheelchairCommand,
     last_command_ns: Option<u64>,
     last_step_ns: Option<u64>,
+    /// Times the chair ran into the robot base.
+    collisions: u64,
 }
 
 impl SimWhill {
@@ -86,6 +88,7 @@ impl SimWhill {
             command: WheelchairCommand::default(),
             last_command_ns: None,
             last_step_ns: None,
+            collisions: 0,
         }
     }
 
@@ -97,7 +100,20 @@ impl SimWhill {
             self.command = WheelchairCommand::default();
         }
         let dt = seconds_since(&mut self.last_step_ns, now);
+        let reach = self.params.start_distance_m - self.params.collision_distance_m;
+        let touching = self.motion.travelled_m >= reach;
         self.motion.advance(self.command.forward, dt);
+        if self.motion.travelled_m > reach {
+            if !touching {
+                self.collisions += 1;
+                tracing::error!(
+                    speed_mps = self.motion.speed_mps,
+                    "collision: the simulated chair hit the robot base"
+                );
+            }
+            self.motion.travelled_m = reach;
+            self.motion.speed_mps = 0.0;
+        }
     }
 
     pub fn state(&self) -> WheelchairState {
@@ -142,5 +158,54 @@ impl Operator for SimWhill {
         self.command = WheelchairCommand::default();
         self.last_command_ns = None;
         let _ = ctx.emit("state", Body::WheelchairState(self.state()));
+    }
+
+    fn status(&self) -> serde_json::Value {
+        serde_json::json!({ "collisions": self.collisions })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use dressflow::msg::{Header, Sample};
+
+    /// Full tilt from 0.3 m: the chair stops dead at the collision distance, once.
+    #[test]
+    fn the_simulated_chair_stops_dead_at_the_robot_base() {
+        let p = WhillBridgeParams {
+            start_distance_m: 0.3,
+            ..Default::default()
+        };
+        let mut chair = SimWhill::new(&p);
+        let mut ctx = Context::new(dressflow::catalog::kind("whill-bridge").unwrap().outputs);
+        let full = Sample {
+            header: Header {
+                source: "safety-gate".into(),
+                ..Default::default()
+            },
+            body: Body::WheelchairCommand(WheelchairCommand {
+                forward: 100,
+                sideways: 0,
+            }),
+        };
+        for i in 0..300u64 {
+            ctx.set_now_ns(i * 20_000_000);
+            chair
+                .step(
+                    &mut ctx,
+                    Event::Input {
+                        port: "command",
+                        sample: &full,
+                    },
+                )
+                .unwrap();
+            chair.step(&mut ctx, Event::Tick).unwrap();
+        }
+        let state = chair.state();
+        assert!((state.distance_to_robot_m.unwrap() - p.collision_distance_m).abs() < 1e-12);
+        assert_eq!(state.speed_mps, 0.0);
+        assert_eq!(chair.collisions, 1, "one collision, however long it pushes");
+        assert_eq!(chair.status()["collisions"], chair.collisions);
     }
 }
