@@ -37,7 +37,7 @@ enum Command {
     Export(record::ExportArgs),
     /// Summarise a recording: channels, counts, schemas, duration, metadata, truncation.
     Info(record::InfoArgs),
-    /// The bare zenoh echo that `bench hop` measures against.
+    /// The bare zenoh echo that `bench hop` and `bench e2e` measure against.
     #[command(hide = true)]
     BenchEcho(bench_runtime::EchoArgs),
     /// Write a synthetic kinesthetic demonstration as a recording.
@@ -72,6 +72,9 @@ enum BenchTarget {
     Mrd(mrd::BenchMrdArgs),
     /// Per-hop latency through the runtime, against a bare zenoh pub/sub pair.
     Hop(bench_runtime::HopArgs),
+    /// Joint state to wheelchair command through preprocessor, inferencer and gate at 100 Hz,
+    /// against a bare zenoh chain of as many hops.
+    E2e(bench_runtime::E2eArgs),
     /// Replay `--max` speed of a recorded simulated session, as a multiple of real time.
     Replay(bench_runtime::ReplayBenchArgs),
 }
@@ -99,6 +102,7 @@ pub fn main() -> ExitCode {
         Command::Bench { target } => match target {
             BenchTarget::Mrd(a) => mrd::bench(a),
             BenchTarget::Hop(a) => bench_runtime::hop(a),
+            BenchTarget::E2e(a) => bench_runtime::e2e(a),
             BenchTarget::Replay(a) => bench_runtime::replay(a),
         },
     };
