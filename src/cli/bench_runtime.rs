@@ -130,12 +130,14 @@ fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|e| e.into_inner())
 }
 
+/// The index of the sample behind a reply, given each sent sample's (send time, stamp).
+type Cause = fn(&Sample, &[(Instant, u64)]) -> Option<usize>;
+
 /// What a round sends, and how a reply is traced back to the sample that caused it.
 struct Load {
     /// Encodes sample `i` of a round, stamped `stamp_ns` (the wall clock at send).
     sample: fn(usize, u64) -> Vec<u8>,
-    /// The index of the sample behind a reply, given each sent sample's (send time, stamp).
-    cause: fn(&Sample, &[(Instant, u64)]) -> Option<usize>,
+    cause: Cause,
 }
 
 /// `bench hop`: joint states tagged by index in every position (a median of 1 passes it on).
@@ -210,7 +212,7 @@ fn traced_cause(reply: &Sample, sent: &[(Instant, u64)]) -> Option<usize> {
 struct Probe {
     sent: Mutex<Vec<(Instant, u64)>>,
     first_reply: Mutex<Vec<Option<(f64, Sample)>>>,
-    cause: fn(&Sample, &[(Instant, u64)]) -> Option<usize>,
+    cause: Cause,
 }
 
 impl Probe {
