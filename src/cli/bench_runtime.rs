@@ -379,9 +379,9 @@ pub fn hop(a: HopArgs) -> anyhow::Result<()> {
                 b.extend(every_one(round(&session, bare, n, period, &TAGGED).await?)?);
                 o.extend(every_one(round(&session, (ours.0.as_str(), ours.1.as_str()), n, period, &TAGGED).await?)?);
             }
-            // Half the round trip.
-            let hop = |v: Vec<f64>| -> Vec<f64> { v.into_iter().map(|r| r / 2.0).collect() };
-            let (mut b, mut o) = (hop(b), hop(o));
+            // A hop is half the round trip.
+            let half = |v: Vec<f64>| -> Vec<f64> { v.into_iter().map(|r| r / 2.0).collect() };
+            let (mut b, mut o) = (half(b), half(o));
             let (b50, b99, o50, o99) = (percentile(&mut b, 0.5), percentile(&mut b, 0.99), percentile(&mut o, 0.5), percentile(&mut o, 0.99));
             println!("{label:<22} {b50:>10.1} {b99:>10.1} {o50:>10.1} {o99:>10.1} {:>8.2} {:>8.2}", o50 / b50, o99 / b99);
         }
