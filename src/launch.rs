@@ -4,11 +4,12 @@ use crate::graph::{ClockSource, LoadedGraph, NodeSpec};
 use crate::msg::{Body, Clock, Header, Sample};
 use crate::runtime::session::{self, keys, Role, SessionError};
 use crate::runtime::status::NodeStatus;
+use crate::runtime::wall_ns;
 use std::collections::{BTreeSet, HashMap, VecDeque};
 use std::path::{Path, PathBuf};
 use std::process::Stdio;
 use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant};
 use tokio::io::{AsyncBufReadExt, BufReader};
 use tokio::process::{Child, Command};
 use tracing::{info, warn};
@@ -192,13 +193,6 @@ pub fn resolve_program(node: &NodeSpec) -> Result<(PathBuf, Vec<String>), Launch
         binary,
         searched: searched.join(", "),
     })
-}
-
-fn wall_ns() -> u64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map(|d| d.as_nanos() as u64)
-        .unwrap_or(0)
 }
 
 impl Launched {

@@ -7,6 +7,7 @@ use crate::msg::{
     Body, Header, JointState, SafetyReason, SafetyState, Sample, WheelchairCommand, WheelchairState,
 };
 use crate::runtime::status::NodeStatus;
+use crate::runtime::wall_ns;
 use crate::synth::{self, Subject};
 use anyhow::{bail, Context as _};
 use clap::Args;
@@ -14,7 +15,7 @@ use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::process::Stdio;
 use std::sync::{Arc, Mutex, MutexGuard};
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant};
 use zenoh::pubsub::{Publisher, Subscriber};
 use zenoh::qos::CongestionControl;
 use zenoh::Wait;
@@ -116,14 +117,6 @@ fn free_port() -> std::io::Result<u16> {
     Ok(std::net::TcpListener::bind("127.0.0.1:0")?
         .local_addr()?
         .port())
-}
-
-/// The graph's clock (`clock: wall`), which stamps what the nodes emit.
-fn wall_ns() -> u64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .unwrap_or_default()
-        .as_nanos() as u64
 }
 
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {

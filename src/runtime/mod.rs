@@ -125,3 +125,11 @@ impl Context {
             .collect()
     }
 }
+
+/// The wall clock in ns since the Unix epoch: the graph clock of `clock: wall` graphs.
+pub fn wall_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0)
+}

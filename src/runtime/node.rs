@@ -7,6 +7,7 @@
 use super::generations::{first_seq, Generations};
 use super::session::{self, keys, Role};
 use super::status::NodeStatus;
+use super::wall_ns;
 use super::{Context, Event, Operator, StepError};
 use crate::catalog::{ParamError, Params};
 use crate::graph::{ClockSource, Graph, LoadedGraph, NodeSpec, EXTERNAL};
@@ -16,7 +17,7 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::mpsc::{self, RecvTimeoutError};
 use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant};
 use tracing::{error, info, info_span, warn};
 use zenoh::qos::CongestionControl;
 use zenoh::Wait;
@@ -794,13 +795,6 @@ struct Pending {
     epoch: u64,
     port: usize,
     sample: Sample,
-}
-
-fn wall_ns() -> u64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map(|d| d.as_nanos() as u64)
-        .unwrap_or(0)
 }
 
 /// A stable 64-bit hash (FNV-1a), for ids that must not change between runs.
