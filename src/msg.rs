@@ -189,8 +189,8 @@ pub struct SafetyStatus {
     pub reasons: Vec<SafetyReason>,
     /// The forward command sent with this status.
     pub forward: i8,
-    /// Stamp of the joint state behind the prediction this decision used (None: none yet),
-    /// so latency from a joint sample to the command it caused can be measured anywhere.
+    /// Stamp of the (preprocessed) joint state behind the prediction this decision used (None:
+    /// none yet), so the latency from a joint sample to the command it caused can be traced.
     pub input_stamp_ns: Option<u64>,
 }
 
