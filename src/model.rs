@@ -13,6 +13,9 @@ pub enum ModelError {
     Unusable { path: String, problem: String },
 }
 
+/// The paper's threshold on max-normalised ARD weights: a latent dim matters to a view above it.
+pub const ARD_THRESHOLD: f64 = 0.05;
+
 /// A model ready for inference.
 pub struct LoadedModel {
     pub header: Header,
@@ -66,6 +69,19 @@ impl LoadedModel {
             q[j] = v;
         }
         q
+    }
+
+    /// The latent dims the joints depend on (shared with the WHILL or private to the joints),
+    /// by [`ARD_THRESHOLD`].
+    pub fn joint_dims(&mut self) -> Result<Vec<usize>, mrd::Error> {
+        let (shared, joints, _) = mrd::inference::factorize_space(
+            &self.mrd.input_sensitivity(0)?,
+            &self.mrd.input_sensitivity(1)?,
+            ARD_THRESHOLD,
+        );
+        let mut dims = [shared, joints].concat();
+        dims.sort_unstable();
+        Ok(dims)
     }
 
     /// The demonstration's joystick tilt per training row (the WHILL view's copies averaged),

@@ -2,8 +2,8 @@
 //! commands.
 //!
 //! The trajectory is the training latent means in time order, smoothed, resampled to the
-//! command rate over `duration_s`; the chosen dims move (default: all), the others stay at
-//! their training mean. It first holds the trajectory's first pose for `home_s` (the arms
+//! command rate over `duration_s`; the chosen dims move (default: those the joints depend
+//! on), the others stay at their training mean. It first holds the trajectory's first pose for `home_s` (the arms
 //! travel there under the gate's velocity limits), then plays; `pause`, `resume` and `abort`
 //! arrive on the control input.
 use dressflow::catalog::LatentSamplerParams;
@@ -74,10 +74,10 @@ impl Sampler {
                 }
                 d.clone()
             }
-            // All dims: view 0 ignores the ones its ARD switched off, and dims with small
-            // ARD weights still shape the joints (playing only the shared dims of a model
-            // that shares none would not move the arms at all).
-            None => (0..q).collect(),
+            // The dims the joints depend on: in the authors' model these are its shared dims,
+            // which they play; where some are private to the joints (the shipped model's dim
+            // 1), playing only the shared ones would leave part of the arm motion out.
+            None => model.joint_dims()?,
         };
         let rows: Vec<Vec<f64>> = (0..mu.rows()).map(|r| mu.row(r).to_vec()).collect();
         let mean: Vec<f64> = (0..q)

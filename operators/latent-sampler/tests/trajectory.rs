@@ -10,10 +10,7 @@ fn the_played_trajectory_follows_the_synthetic_demonstration() {
         env!("CARGO_MANIFEST_DIR"),
         "/../../models/demo.mrd"
     ));
-    let mut p = LatentSamplerParams::default();
-    if let Ok(d) = std::env::var("DIMS") {
-        p.dims = Some(d.split(',').map(|x| x.parse().unwrap()).collect());
-    }
+    let p = LatentSamplerParams::default();
     let sampler = Sampler::new(model, &p).expect("models/demo.mrd loads");
     let poses = sampler.poses();
     assert_eq!(poses.len(), (p.duration_s * p.rate_hz) as usize);

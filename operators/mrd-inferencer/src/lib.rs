@@ -5,15 +5,12 @@
 //! shared dims; `nn` uses the latent mean of the nearest training row in joint space. The
 //! tilt is the mean over the model's WHILL columns.
 use dressflow::catalog::{Method, MrdInferencerParams};
-use dressflow::model::LoadedModel;
+use dressflow::model::{LoadedModel, ARD_THRESHOLD};
 use dressflow::msg::{Body, PredictionMethod, WheelchairPrediction};
 use dressflow::runtime::{Context, Event, Operator, StepError};
 use mrd::inference::{CrossView, InferredX, Posterior};
 use mrd::matrix::Matrix;
 use std::path::Path;
-
-/// The paper's threshold on max-normalised ARD weights for the shared/private split.
-const ARD_THRESHOLD: f64 = 0.05;
 
 pub struct Inferencer {
     model: LoadedModel,
