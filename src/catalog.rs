@@ -391,6 +391,9 @@ pub struct SafetyGateParams {
     pub max_variance: f64,
     /// The chair is stopped before it comes closer than this to the robot base (m).
     pub clearance_m: f64,
+    /// Once stopped there, it may move again only when its stop would end this much further
+    /// out (m): the chair does not creep up on the clearance.
+    pub clearance_release_m: f64,
     /// Braking the gate assumes when it predicts where a stop would end (m/s²).
     pub braking_mps2: f64,
     /// The chair's acceleration limit: how much faster it may be by the next decision (m/s²).
@@ -409,6 +412,7 @@ impl Default for SafetyGateParams {
             stale_ms: 200,
             max_variance: 25.0,
             clearance_m: 0.35,
+            clearance_release_m: 0.05,
             braking_mps2: 0.5,
             accel_mps2: 0.5,
             rate_hz: 20.0,
@@ -435,8 +439,13 @@ impl Params for SafetyGateParams {
         positive("rate_hz", self.rate_hz)?;
         positive("braking_mps2", self.braking_mps2)?;
         positive("accel_mps2", self.accel_mps2)?;
-        if !(self.clearance_m >= 0.0 && self.clearance_m.is_finite()) {
-            return Err(("clearance_m".into(), "must be ≥ 0".into()));
+        for (name, v) in [
+            ("clearance_m", self.clearance_m),
+            ("clearance_release_m", self.clearance_release_m),
+        ] {
+            if !(v >= 0.0 && v.is_finite()) {
+                return Err((name.into(), "must be ≥ 0".into()));
+            }
         }
         if self.stale_ms == 0 {
             return Err(("stale_ms".into(), "must be > 0".into()));

@@ -72,9 +72,11 @@ fn the_session_at_speed_10_completes_and_never_comes_closer_than_the_clearance()
     );
     assert_eq!(limit, 0.35);
     assert!(min >= limit, "came within {min} m of the robot base: {s}");
-    assert!(
-        s["interventions"]["clearance"].as_u64().unwrap_or(0) >= 1,
-        "the clearance rule never held the chair, so this run does not test it: {s}"
+    assert_eq!(
+        s["interventions"]["clearance"].as_u64(),
+        Some(1),
+        "the clearance rule must stop the chair once and hold it (0: this run does not test \
+         it; more: the chair crept up on the limit): {s}"
     );
     let distance = s["distance_m"].as_f64().unwrap();
     assert!(distance > 0.2, "the chair barely moved ({distance} m): {s}");

@@ -25,6 +25,8 @@ pub struct SafetyGate {
     /// (stamp, playing) of the newest trajectory sample.
     trajectory: Option<(u64, bool)>,
     estop: bool,
+    /// The clearance rule stopped the chair and holds it until it is back out.
+    clearance_held: bool,
     lost: BTreeSet<String>,
     forward: i8,
     /// The slew-limited forward level (fractional: decisions may come faster than one step).
@@ -44,6 +46,7 @@ impl SafetyGate {
             wheelchair: None,
             trajectory: None,
             estop: false,
+            clearance_held: false,
             lost: BTreeSet::new(),
             forward: 0,
             level: 0.0,
@@ -132,7 +135,16 @@ impl SafetyGate {
                 };
                 let h = (now.saturating_sub(t) + self.period_ns) as f64 * 1e-9;
                 let rest = d.map(|d| d - self.p.worst_case_travel(v, h));
-                if !rest.is_some_and(|x| x.is_finite() && x > self.p.clearance_m) {
+                // Once stopped by the clearance, the chair stays stopped until it is clearly
+                // back out (moved away): no creeping up on the limit a decision at a time,
+                // where one late decision would be enough to cross it.
+                let limit = self.p.clearance_m
+                    + if self.clearance_held {
+                        self.p.clearance_release_m
+                    } else {
+                        0.0
+                    };
+                if !rest.is_some_and(|x| x.is_finite() && x > limit) {
                     r.push(Clearance);
                 }
             }
@@ -145,6 +157,9 @@ impl SafetyGate {
     fn control(&mut self, ctx: &mut Context) -> Result<(), StepError> {
         let now = ctx.now_ns();
         let mut reasons = self.stop_reasons(now);
+        // Without a fresh chair state the clearance cannot be judged: keep holding.
+        self.clearance_held = reasons.contains(&SafetyReason::Clearance)
+            || (self.clearance_held && reasons.contains(&SafetyReason::NoInput));
         let state = if self.estop {
             SafetyState::EStop
         } else if reasons.is_empty() {

@@ -281,3 +281,95 @@ proptest! {
         prop_assert!(forward_after_tick(&mut gate, &mut ctx, now) > 0, "reset releases the e-stop");
     }
 }
+
+/// Stopped by the clearance, the chair stays stopped even where one more creep would still end
+/// outside it, until it is back out by `clearance_release_m`.
+#[test]
+fn a_clearance_stop_holds_until_the_chair_is_back_out() {
+    let p = SafetyGateParams::default();
+    let mut gate = SafetyGate::new(&p);
+    let mut ctx = Context::new(dressflow::catalog::kind("safety-gate").unwrap().outputs);
+    let mut now = 10_000 * MS;
+    let mut decide = |gate: &mut SafetyGate, now: u64, distance: f64| -> i8 {
+        ctx.set_now_ns(now);
+        for (port, body) in [
+            (
+                "trajectory",
+                Body::LatentPoint(LatentPoint {
+                    mean: vec![],
+                    variance: vec![],
+                    progress: 0.5,
+                    phase: TrajectoryPhase::Playing,
+                }),
+            ),
+            (
+                "joints",
+                Body::JointState(JointState {
+                    positions: [0.1; 14],
+                    velocities: None,
+                }),
+            ),
+            (
+                "wheelchair_state",
+                Body::WheelchairState(WheelchairState {
+                    speed_mps: 0.0,
+                    travelled_m: 0.0,
+                    distance_to_robot_m: Some(distance),
+                    applied: WheelchairCommand::default(),
+                    powered: true,
+                    host_control: true,
+                }),
+            ),
+            (
+                "prediction",
+                Body::WheelchairPrediction(WheelchairPrediction {
+                    tilt_mean: 8.0,
+                    tilt_variance: 0.1,
+                    method: PredictionMethod::Paper,
+                    input_stamp_ns: now,
+                }),
+            ),
+        ] {
+            gate.step(
+                &mut ctx,
+                Event::Input {
+                    port,
+                    sample: &sample(now, body),
+                },
+            )
+            .unwrap();
+        }
+        ctx.take_emitted()
+            .into_iter()
+            .filter_map(|(_, b)| match b {
+                Body::WheelchairCommand(c) => Some(c.forward),
+                _ => None,
+            })
+            .next_back()
+            .unwrap()
+    };
+    let mut step = |gate: &mut SafetyGate, d: f64| {
+        now += 100 * MS;
+        decide(gate, now, d)
+    };
+    assert!(
+        step(&mut gate, 1.0) > 0 || step(&mut gate, 1.0) > 0,
+        "far out it moves"
+    );
+    assert_eq!(
+        step(&mut gate, p.clearance_m),
+        0,
+        "at the clearance it stops"
+    );
+    let just_out = p.clearance_m + p.clearance_release_m / 2.0;
+    assert_eq!(
+        step(&mut gate, just_out),
+        0,
+        "held: no creeping back up to the limit"
+    );
+    let back_out = p.clearance_m + 2.0 * p.clearance_release_m;
+    assert!(
+        step(&mut gate, back_out) > 0 || step(&mut gate, back_out) > 0,
+        "released once back out"
+    );
+}
