@@ -28,8 +28,8 @@ pub struct SafetyGate {
     /// The clearance rule stopped the chair and holds it until it is back out.
     clearance_held: bool,
     lost: BTreeSet<String>,
-    forward: i8,
-    /// The slew-limited forward level (fractional: decisions may come faster than one step).
+    /// The slew-limited forward level (fractional: decisions may come faster than one step);
+    /// the command sent is its floor.
     level: f64,
     last_decision_ns: Option<u64>,
     last_arm: Option<(u64, BTreeMap<String, f64>)>,
@@ -48,7 +48,6 @@ impl SafetyGate {
             estop: false,
             clearance_held: false,
             lost: BTreeSet::new(),
-            forward: 0,
             level: 0.0,
             last_decision_ns: None,
             last_arm: None,
@@ -186,7 +185,6 @@ impl SafetyGate {
             self.level = 0.0;
             0
         };
-        self.forward = forward;
         for r in &reasons {
             *self.interventions.entry(*r).or_default() += 1;
         }
@@ -309,6 +307,6 @@ impl Operator for SafetyGate {
     }
 
     fn status(&self) -> serde_json::Value {
-        serde_json::json!({ "interventions": self.interventions, "forward": self.forward })
+        serde_json::json!({ "interventions": self.interventions, "forward": self.level.floor() as i8 })
     }
 }
