@@ -7,6 +7,7 @@ use crate::catalog::{LatentSamplerParams, SafetyGateParams};
 use crate::graph::Graph;
 use crate::model::LoadedModel;
 use crate::msg::{Body, SafetyReason, Sample, TrajectoryPhase};
+use crate::signal::linear;
 use serde::Serialize;
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
@@ -106,7 +107,7 @@ struct Tally {
 }
 
 impl Tally {
-    fn take(&mut self, s: &Sample, reference: &[f64]) {
+    fn take(&mut self, s: &Sample, reference: &DemonstratedTilt) {
         match &s.body {
             Body::WheelchairState(ws) => {
                 let first = self.travelled.map_or(ws.travelled_m, |t| t.0);
@@ -132,9 +133,9 @@ impl Tally {
             }
             Body::WheelchairPrediction(p) => {
                 if let (Some((TrajectoryPhase::Playing, progress)), false) =
-                    (self.trajectory, reference.is_empty())
+                    (self.trajectory, reference.tilt.is_empty())
                 {
-                    let want = interpolate(reference, progress);
+                    let want = reference.at(progress);
                     if p.tilt_mean.is_finite() {
                         self.tilt_error.0 += (p.tilt_mean - want).abs();
                         self.tilt_error.1 += 1;
@@ -146,13 +147,23 @@ impl Tally {
     }
 }
 
-/// `values` as a function on [0, 1], linearly interpolated.
-fn interpolate(values: &[f64], at: f64) -> f64 {
-    let x = at.clamp(0.0, 1.0) * (values.len() - 1) as f64;
-    let i = (x.floor() as usize).min(values.len().saturating_sub(2));
-    match values.get(i + 1) {
-        Some(next) => values[i] + (x - i as f64) * (next - values[i]),
-        None => values[i],
+/// The demonstration's tilt per training row, as a function of trajectory progress (0..1).
+struct DemonstratedTilt {
+    progress: Vec<f64>,
+    tilt: Vec<f64>,
+}
+
+impl DemonstratedTilt {
+    fn new(tilt: Vec<f64>) -> DemonstratedTilt {
+        let last = (tilt.len().max(2) - 1) as f64;
+        DemonstratedTilt {
+            progress: (0..tilt.len()).map(|i| i as f64 / last).collect(),
+            tilt,
+        }
+    }
+
+    fn at(&self, progress: f64) -> f64 {
+        linear(&self.progress, &self.tilt, progress.clamp(0.0, 1.0))
     }
 }
 
@@ -182,7 +193,7 @@ impl SessionMonitor {
             .find_map(|n| n.params::<SafetyGateParams>().ok())
             .unwrap_or_default()
             .clearance_m;
-        let reference: Arc<Vec<f64>> = Arc::new(
+        let reference = Arc::new(DemonstratedTilt::new(
             of("latent-sampler")
                 .find_map(|n| n.params::<LatentSamplerParams>().ok())
                 .and_then(|p| {
@@ -195,7 +206,7 @@ impl SessionMonitor {
                 })
                 .map(|m| m.demonstrated_tilt())
                 .unwrap_or_default(),
-        );
+        ));
         let tally = Arc::new(Mutex::new(Tally::default()));
         let keys: Vec<String> = [
             ("whill-bridge", "state"),
@@ -309,7 +320,7 @@ mod tests {
             vec![Clearance, StalePrediction],
             vec![StalePrediction],
         ] {
-            t.take(&status(r), &[]);
+            t.take(&status(r), &DemonstratedTilt::new(vec![]));
         }
         assert_eq!(t.interventions[&Clearance], 2);
         assert_eq!(t.interventions[&StalePrediction], 1);
@@ -318,7 +329,7 @@ mod tests {
     #[test]
     fn predictions_are_compared_with_the_demonstration_only_while_playing() {
         let mut t = Tally::default();
-        let reference = [0.0, 10.0];
+        let reference = DemonstratedTilt::new(vec![0.0, 10.0]);
         let phase = |phase, progress| {
             sample(
                 0,
@@ -346,6 +357,6 @@ mod tests {
         t.take(&phase(TrajectoryPhase::Playing, 0.25), &reference);
         t.take(&predict(3.5), &reference);
         assert_eq!(t.tilt_error, (1.0, 1));
-        assert!((interpolate(&[0.0, 2.0, 4.0], 0.75) - 3.0).abs() < 1e-12);
+        assert!((DemonstratedTilt::new(vec![0.0, 2.0, 4.0]).at(0.75) - 3.0).abs() < 1e-12);
     }
 }

@@ -158,7 +158,8 @@ impl CausalResampler {
     }
 }
 
-fn linear(t: &[f64], y: &[f64], x: f64) -> f64 {
+/// Piecewise-linear (t, y) at `x`; `t` strictly increasing.
+pub fn linear(t: &[f64], y: &[f64], x: f64) -> f64 {
     match t.len() {
         0 => f64::NAN,
         1 => y[0],
