@@ -7,7 +7,7 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use mrd::inference::CrossView;
+use mrd::inference::{CrossView, PaperStream};
 use mrd::kern::Rbf;
 use mrd::optimize::Objective;
 use mrd::{Matrix, Mrd, MrdParams, ViewParams};
@@ -103,13 +103,12 @@ fn main() {
 
     let mut warm_times = Vec::new();
     let mut evals = Vec::new();
-    let mut prev = None;
+    let mut stream = PaperStream::default();
     for r in &rows {
         let s = Instant::now();
-        let p = cv.paper(r, prev.as_ref()).unwrap();
+        let p = cv.paper_streaming(r, &mut stream).unwrap();
         warm_times.push(s.elapsed().as_secs_f64() * 1e6);
         evals.push(p.inferred.evaluations as f64);
-        prev = Some(p.inferred);
     }
     warm_times.sort_by(f64::total_cmp);
     evals.sort_by(f64::total_cmp);

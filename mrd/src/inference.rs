@@ -15,7 +15,7 @@ use crate::error::{Error, Result};
 use crate::kern::Rbf;
 use crate::matrix::Matrix;
 use crate::model::{logexp, Mrd};
-use crate::optimize::{minimize, LbfgsbOptions, Objective};
+use crate::optimize::{minimize_with, Curvature, LbfgsbOptions, Objective};
 use crate::psi::{
     pairs, psi1_row, psi1_row_grads, psi2_grads, psi2_packed, PointGrad, Psi2GradScratch,
     Psi2Scratch, Psi2Weights, PsiPrep,
@@ -332,6 +332,18 @@ impl NewPointInference {
         s0: &[f64],
         opts: &LbfgsbOptions,
     ) -> Result<InferredX> {
+        self.infer_with(y, (mu0, s0), opts, &mut Curvature::new(opts.memory))
+    }
+
+    /// [`Self::infer`] starting from, and leaving in, `curvature` the optimiser's correction
+    /// pairs (see [`minimize_with`]).
+    pub fn infer_with(
+        &self,
+        y: &[f64],
+        (mu0, s0): (&[f64], &[f64]),
+        opts: &LbfgsbOptions,
+        curvature: &mut Curvature,
+    ) -> Result<InferredX> {
         let q = self.prep.input_dim();
         check_len("initial latent mean", mu0.len(), q)?;
         check_len("initial latent variance", s0.len(), q)?;
@@ -341,7 +353,7 @@ impl NewPointInference {
             .copied()
             .chain(s0.iter().map(|&v| logexp::inverse(v)))
             .collect();
-        let min = minimize(&mut point, &x0, opts)?;
+        let min = minimize_with(&mut point, &x0, opts, curvature, &mut |_| {})?;
         let mean = min.x[..q].to_vec();
         let variance: Vec<f64> = min.x[q..].iter().map(|&v| logexp::forward(v)).collect();
         Ok(InferredX {
@@ -443,6 +455,35 @@ impl Objective for PointObjective<'_> {
         } else {
             Err(Error::NonFiniteBound)
         }
+    }
+}
+
+/// The warm start of a stream of [`CrossView::paper_streaming`] calls: the previous
+/// sample's q(x*) and a dense BFGS inverse Hessian carried from sample to sample. The
+/// objective's scales differ by orders of magnitude between latent dims (lengthscales from
+/// ~3 to ~1e15, and a noise precision in the thousands), which L-BFGS's ten pairs relearn
+/// on every sample (median 15 evaluations on HSI2020 demo 1); the carried 16 x 16 estimate
+/// keeps them (median 5).
+#[derive(Clone, Debug)]
+pub struct PaperStream {
+    previous: Option<InferredX>,
+    curvature: Curvature,
+}
+
+impl Default for PaperStream {
+    fn default() -> Self {
+        Self {
+            previous: None,
+            curvature: Curvature::dense(),
+        }
+    }
+}
+
+impl PaperStream {
+    /// The next sample starts cold, as [`CrossView::paper`] does.
+    pub fn reset(&mut self) {
+        self.previous = None;
+        self.curvature.clear();
     }
 }
 
@@ -571,19 +612,43 @@ impl CrossView {
         Ok(NnPrediction { train_row, mean })
     }
 
-    /// infer_newX on the source view (from the nearest training row, or from `warm`, e.g. the
-    /// previous sample's result when streaming), then the target's private dims from the
-    /// training latent nearest in the shared dims, then the target prediction.
-    pub fn paper(&self, y: &[f64], warm: Option<&InferredX>) -> Result<PaperPrediction> {
+    /// infer_newX on the source view from the nearest training row (GPy's start), then the
+    /// target's private dims from the training latent nearest in the shared dims, then the
+    /// target prediction.
+    pub fn paper(&self, y: &[f64]) -> Result<PaperPrediction> {
+        self.paper_from(y, None, &mut Curvature::new(self.options.memory))
+    }
+
+    /// [`Self::paper`] for one sample of a stream: infer_newX starts from the previous
+    /// sample's q(x*) with the optimiser's curvature from there (the first sample, or the
+    /// first after [`PaperStream::reset`], starts as [`Self::paper`] does). On success the
+    /// stream moves on to this sample's solution; on an error it is reset.
+    pub fn paper_streaming(&self, y: &[f64], stream: &mut PaperStream) -> Result<PaperPrediction> {
+        let result = self.paper_from(y, stream.previous.as_ref(), &mut stream.curvature);
+        match &result {
+            Ok(p) => stream.previous = Some(p.inferred.clone()),
+            Err(_) => stream.reset(),
+        }
+        result
+    }
+
+    fn paper_from(
+        &self,
+        y: &[f64],
+        start: Option<&InferredX>,
+        curvature: &mut Curvature,
+    ) -> Result<PaperPrediction> {
         self.check_source(y)?;
-        let inferred = match warm {
-            Some(w) => self.infer.infer(y, &w.mean, &w.variance, &self.options)?,
+        let (mu0, s0) = match start {
+            Some(w) => (&w.mean[..], &w.variance[..]),
             None => {
                 let row = nearest_row(&self.y_source, y, None);
-                self.infer
-                    .infer(y, self.mu.row(row), self.s.row(row), &self.options)?
+                (self.mu.row(row), self.s.row(row))
             }
         };
+        let inferred = self
+            .infer
+            .infer_with(y, (mu0, s0), &self.options, curvature)?;
         let nn_train_row_shared = nearest_row(&self.mu, &inferred.mean, Some(&self.shared));
         let mut latent = inferred.mean.clone();
         for &d in &self.private_target {

@@ -3,7 +3,7 @@
 //! Q = 8), and the `nn` / `paper` cross-view predictions on demonstration 1.
 mod support;
 
-use mrd::inference::{CrossView, Posterior};
+use mrd::inference::{CrossView, PaperStream, Posterior};
 use mrd::kern::Rbf;
 use mrd::Mrd;
 use support::*;
@@ -203,7 +203,7 @@ fn check_demo1_rows(g: &serde_json::Value, cv: &CrossView, tol_nn: f64, tol_pape
         assert!(e <= tol_nn, "row {i}: nn off by {e:e}");
         worst_nn = worst_nn.max(e);
 
-        let p = cv.paper(joints.row(i), None).unwrap();
+        let p = cv.paper(joints.row(i)).unwrap();
         let want = &r["paper"];
         assert_eq!(
             p.nn_train_row_shared as u64,
@@ -259,9 +259,41 @@ fn demo1_predictions_with_our_posteriors_and_mae() {
     let (mut mae_nn, mut mae_paper) = (0.0, 0.0);
     for (i, &truth) in tilt.iter().enumerate() {
         mae_nn += (mean(&cv.nn(joints.row(i)).unwrap().mean) - truth).abs();
-        mae_paper += (mean(&cv.paper(joints.row(i), None).unwrap().mean) - truth).abs();
+        mae_paper += (mean(&cv.paper(joints.row(i)).unwrap().mean) - truth).abs();
     }
     let (mae_nn, mae_paper) = (mae_nn / n as f64, mae_paper / n as f64);
     println!("demo 1, all {n} rows: MAE of predicted vs recorded tilt: paper {mae_paper:.4} (GPy 1.095), nn {mae_nn:.4} (GPy 1.376)");
     assert!((mae_nn - 1.376).abs() < 0.01 && (mae_paper - 1.095).abs() < 0.05);
+}
+
+/// The streamed `paper` predictor on demo 1's rows in order, against cold starts on each row:
+/// the carried start and curvature must cut the optimiser's work (evaluations are counted,
+/// not timed) without losing accuracy against the recorded tilt.
+#[test]
+fn demo1_paper_stream_needs_fewer_evaluations_and_keeps_the_accuracy() {
+    let (g, mut model) = trained();
+    let cv = CrossView::new(&mut model, 0, 1, num(&g["demo1_predictions"]["threshold"])).unwrap();
+    let (joints, tilt) = demo1();
+    let n = joints.rows();
+    let mut stream = PaperStream::default();
+    let (mut cold_evals, mut stream_evals) = (Vec::new(), Vec::new());
+    let (mut mae_cold, mut mae_stream) = (0.0, 0.0);
+    for (i, &truth) in tilt.iter().enumerate() {
+        let cold = cv.paper(joints.row(i)).unwrap();
+        let streamed = cv.paper_streaming(joints.row(i), &mut stream).unwrap();
+        cold_evals.push(cold.inferred.evaluations);
+        stream_evals.push(streamed.inferred.evaluations);
+        mae_cold += (mean(&cold.mean) - truth).abs() / n as f64;
+        mae_stream += (mean(&streamed.mean) - truth).abs() / n as f64;
+    }
+    cold_evals.sort_unstable();
+    stream_evals.sort_unstable();
+    let (cold_median, stream_median) = (cold_evals[n / 2], stream_evals[n / 2]);
+    let (cold_total, stream_total): (usize, usize) =
+        (cold_evals.iter().sum(), stream_evals.iter().sum());
+    println!(
+        "demo 1 streamed: {stream_total} evaluations (median {stream_median}), cold: {cold_total} (median {cold_median}); MAE streamed {mae_stream:.4}, cold {mae_cold:.4}"
+    );
+    assert!(2 * stream_total < cold_total && stream_median < cold_median);
+    assert!(mae_stream < 1.095 + 0.05, "streamed MAE {mae_stream}");
 }

@@ -200,7 +200,7 @@ fn bad_inputs_are_refused_with_typed_errors() {
     let cv = mrd::inference::CrossView::new(&mut model, 0, 1, 0.05).unwrap();
     assert!(matches!(cv.nn(&[0.0; 2]), Err(Error::Shape { .. })));
     assert!(matches!(
-        cv.paper(&[f64::NAN, 0.0, 0.0], None),
+        cv.paper(&[f64::NAN, 0.0, 0.0]),
         Err(Error::NonFinite { .. })
     ));
 }

@@ -1,5 +1,7 @@
 //! The L-BFGS-B port on standard problems, and scipy's stopping rules.
-use mrd::optimize::{minimize, minimize_observed, LbfgsbOptions, Objective, StopReason};
+use mrd::optimize::{
+    minimize, minimize_observed, minimize_with, Curvature, LbfgsbOptions, Objective, StopReason,
+};
 
 /// Counts evaluations independently of the optimiser's own count.
 struct Counted<F> {
@@ -273,4 +275,75 @@ fn rosenbrock_follows_scipys_path() {
         let close = (m.f - f).abs() <= 1e-3 * f.abs() + 1e-15;
         assert!(close, "n = {n}: f = {} vs scipy {f}", m.f);
     }
+}
+
+/// An ill-conditioned quadratic `0.5 sum_i a_i (x_i - c_i)^2` (a from 1 to 1e6) whose centre
+/// moves a little from one problem to the next, as a streamed latent point's optimum does.
+fn drifting_quadratic(n: usize, shift: f64) -> impl FnMut(&[f64], &mut [f64]) -> f64 {
+    let a: Vec<f64> = (0..n)
+        .map(|i| 10f64.powf(6.0 * i as f64 / (n - 1) as f64))
+        .collect();
+    let c: Vec<f64> = (0..n).map(|i| (i as f64).sin() + shift).collect();
+    move |x: &[f64], g: &mut [f64]| {
+        let mut f = 0.0;
+        for i in 0..n {
+            let r = x[i] - c[i];
+            f += 0.5 * a[i] * r * r;
+            g[i] = a[i] * r;
+        }
+        f
+    }
+}
+
+#[test]
+fn a_carried_dense_estimate_solves_a_stream_of_nearby_problems_in_fewer_evaluations() {
+    let (n, opts) = (16, LbfgsbOptions::default());
+    let (mut fresh, mut carried) = (0, 0);
+    let mut curvature = Curvature::dense();
+    let (mut x_fresh, mut x_carried) = (vec![0.0; n], vec![0.0; n]);
+    for k in 0..30 {
+        let shift = 1e-3 * k as f64;
+        let mut obj = counted(n, drifting_quadratic(n, shift));
+        let m = minimize(&mut obj, &x_fresh, &opts).unwrap();
+        assert!(m.converged, "problem {k}, fresh: {:?}", m.stop);
+        (fresh, x_fresh) = (fresh + m.evaluations, m.x);
+        let mut obj = counted(n, drifting_quadratic(n, shift));
+        let m = minimize_with(&mut obj, &x_carried, &opts, &mut curvature, &mut |_| {}).unwrap();
+        assert!(m.converged, "problem {k}, carried: {:?}", m.stop);
+        assert_eq!(m.evaluations, obj.calls);
+        // Both stop on the same relative-reduction rule, so both are at the optimum to
+        // within what that rule allows.
+        let mut g = vec![0.0; n];
+        let f_opt = drifting_quadratic(n, shift)(&x_fresh, &mut g).max(m.f);
+        assert!(
+            m.f <= f_opt + 1e-6,
+            "problem {k}: f {} vs fresh {f_opt}",
+            m.f
+        );
+        (carried, x_carried) = (carried + m.evaluations, m.x);
+    }
+    assert!(
+        2 * carried < fresh,
+        "carried estimate: {carried} evaluations, fresh starts: {fresh}"
+    );
+}
+
+#[test]
+fn a_limited_estimate_carried_over_is_used_and_an_empty_one_is_scipys_run() {
+    let opts = tight();
+    let x0 = [-1.2, 1.0];
+    let mut obj = counted(2, rosenbrock);
+    let plain = minimize(&mut obj, &x0, &opts).unwrap();
+    let mut curvature = Curvature::new(opts.memory);
+    let mut obj = counted(2, rosenbrock);
+    let first = minimize_with(&mut obj, &x0, &opts, &mut curvature, &mut |_| {}).unwrap();
+    assert_eq!(
+        (first.x.clone(), first.evaluations),
+        (plain.x, plain.evaluations)
+    );
+    assert!(!curvature.is_empty());
+    // Restarting at the optimum with its curvature: nothing left to do.
+    let mut obj = counted(2, rosenbrock);
+    let again = minimize_with(&mut obj, &first.x, &opts, &mut curvature, &mut |_| {}).unwrap();
+    assert!(again.converged && again.evaluations <= 3, "{again:?}");
 }

@@ -12,7 +12,7 @@ use anyhow::{bail, ensure, Context, Result};
 use clap::{Args, Subcommand, ValueEnum};
 use mrd::data::{load_demonstration, load_joints};
 use mrd::file::{self, Header};
-use mrd::inference::{factorize_space, CrossView};
+use mrd::inference::{factorize_space, CrossView, PaperStream};
 use mrd::init::{initialise, Initialisation};
 use mrd::matrix::Matrix;
 use mrd::model::Mrd;
@@ -285,7 +285,7 @@ pub fn infer(args: InferArgs) -> Result<()> {
         let y = joints.row(i);
         let (mean, variance) = match args.method {
             Method::Paper => {
-                let p = predictor.paper(y, None)?;
+                let p = predictor.paper(y)?;
                 (average(&p.mean), p.variance)
             }
             Method::Nn => {
@@ -430,19 +430,18 @@ fn bench_ours(golden: &serde_json::Value, demo1: &Path) -> Result<BenchFigures> 
     let predictor = CrossView::new(model, 0, 1, DEFAULT_THRESHOLD)?;
     let (joints, _) = load_joints(demo1)?;
     let (mut nn, mut paper, mut paper_warm) = (Vec::new(), Vec::new(), Vec::new());
-    let mut warm = None;
+    let mut stream = PaperStream::default();
     for i in 0..joints.rows() {
         let y = joints.row(i);
         let t = Instant::now();
         predictor.nn(y)?;
         nn.push(t.elapsed().as_secs_f64());
         let t = Instant::now();
-        predictor.paper(y, None)?;
+        predictor.paper(y)?;
         paper.push(t.elapsed().as_secs_f64());
         let t = Instant::now();
-        let p = predictor.paper(y, warm.as_ref())?;
+        predictor.paper_streaming(y, &mut stream)?;
         paper_warm.push(t.elapsed().as_secs_f64());
-        warm = Some(p.inferred);
     }
     Ok(BenchFigures {
         train_seconds,

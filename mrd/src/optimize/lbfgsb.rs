@@ -17,6 +17,21 @@ pub fn minimize_observed(
     opts: &LbfgsbOptions,
     observer: &mut dyn FnMut(&Iteration),
 ) -> Result<Minimum, crate::Error> {
+    minimize_with(obj, x0, opts, &mut Curvature::new(opts.memory), observer)
+}
+
+/// Like [`minimize_observed`], starting from (and leaving in) `curvature` the correction
+/// pairs of an earlier run. For a stream of nearby problems (one new point per sample) the
+/// previous problem's curvature is a good inverse Hessian, so the first step is a
+/// quasi-Newton step of length 1 instead of steepest descent scaled to `1 / ||g||`. With an
+/// empty `curvature` this is exactly scipy's run.
+pub fn minimize_with(
+    obj: &mut dyn Objective,
+    x0: &[f64],
+    opts: &LbfgsbOptions,
+    curvature: &mut Curvature,
+    observer: &mut dyn FnMut(&Iteration),
+) -> Result<Minimum, crate::Error> {
     let n = obj.dim();
     if x0.len() != n {
         return Err(OptimizeError::DimensionMismatch {
@@ -36,7 +51,13 @@ pub fn minimize_observed(
     }
     let mut evaluations = 1;
     let mut iterations = 0;
-    let mut memory = Memory::new(opts.memory);
+    if !curvature.fits(n, opts.memory) {
+        curvature.clear();
+    }
+    // A carried dense estimate that a failed search clears is put back afterwards, so one
+    // sample whose start is already as good as rounding allows does not cost the next ones it.
+    let carried = matches!(curvature.0, Estimate::Dense { .. }).then(|| curvature.clone());
+    let memory = &mut *curvature;
     let tol = opts.factr * f64::EPSILON;
 
     let stop = loop {
@@ -46,7 +67,13 @@ pub fn minimize_observed(
         }
         let d = memory.direction(&g);
         let gd = dot(&g, &d);
-        let stp0 = if iterations == 0 {
+        // A dense estimate's Newton step would decrease f by about -g'd / 2: when that is
+        // below the relative-reduction tolerance, no step can pass the test (and the line
+        // search would only fight rounding), so this is the optimum that test looks for.
+        if memory.is_dense() && gd < 0.0 && -0.5 * gd <= tol * f.abs().max(1.0) {
+            break StopReason::RelativeReduction;
+        }
+        let stp0 = if iterations == 0 && memory.is_empty() {
             (1.0 / norm(&d)).min(STPMAX)
         } else {
             1.0
@@ -96,6 +123,9 @@ pub fn minimize_observed(
             memory.push(s, y);
         }
     };
+    if let (StopReason::AbnormalLineSearch, Some(carried)) = (stop, carried) {
+        *curvature = carried;
+    }
     tracing::debug!(?stop, iterations, evaluations, f, "L-BFGS-B finished");
     Ok(Minimum {
         x,
@@ -155,56 +185,128 @@ fn line_search(
     Ok(None)
 }
 
-/// The last `m` correction pairs `(s, y, 1 / s'y)`.
-struct Memory {
-    capacity: usize,
-    pairs: VecDeque<(Vec<f64>, Vec<f64>, f64)>,
+/// The optimiser's inverse-Hessian estimate, which a run may start from and leaves behind.
+#[derive(Clone, Debug)]
+pub struct Curvature(Estimate);
+
+#[derive(Clone, Debug)]
+enum Estimate {
+    /// L-BFGS: the last `capacity` correction pairs `(s, y, 1 / s'y)`, scipy's form.
+    Limited {
+        capacity: usize,
+        pairs: VecDeque<(Vec<f64>, Vec<f64>, f64)>,
+    },
+    /// BFGS: the whole n x n inverse Hessian (row-major; empty until the first pair).
+    /// For small problems solved again and again (one latent point per sample) it keeps
+    /// every direction's scale, which ten pairs cannot when the scales differ by orders.
+    Dense { h: Vec<f64> },
 }
 
-impl Memory {
-    fn new(capacity: usize) -> Self {
-        Self {
+impl Curvature {
+    /// No pairs yet, room for `capacity` (scipy's `m`).
+    pub fn new(capacity: usize) -> Self {
+        Self(Estimate::Limited {
             capacity,
             pairs: VecDeque::with_capacity(capacity),
+        })
+    }
+
+    /// A dense BFGS estimate, empty.
+    pub fn dense() -> Self {
+        Self(Estimate::Dense { h: Vec::new() })
+    }
+
+    /// A dense estimate that has seen a pair: a real Hessian model, not steepest descent.
+    fn is_dense(&self) -> bool {
+        matches!(&self.0, Estimate::Dense { h } if !h.is_empty())
+    }
+
+    pub fn is_empty(&self) -> bool {
+        match &self.0 {
+            Estimate::Limited { pairs, .. } => pairs.is_empty(),
+            Estimate::Dense { h } => h.is_empty(),
         }
     }
 
-    fn is_empty(&self) -> bool {
-        self.pairs.is_empty()
+    /// Forgets everything (the next run starts as scipy's does).
+    pub fn clear(&mut self) {
+        match &mut self.0 {
+            Estimate::Limited { pairs, .. } => pairs.clear(),
+            Estimate::Dense { h } => h.clear(),
+        }
     }
 
-    fn clear(&mut self) {
-        self.pairs.clear();
+    /// Whether the estimate can serve a run of `n` variables with scipy memory `memory`.
+    fn fits(&self, n: usize, memory: usize) -> bool {
+        match &self.0 {
+            Estimate::Limited { capacity, pairs } => {
+                *capacity == memory && pairs.iter().all(|(s, _, _)| s.len() == n)
+            }
+            Estimate::Dense { h } => h.is_empty() || h.len() == n * n,
+        }
     }
 
     fn push(&mut self, s: Vec<f64>, y: Vec<f64>) {
-        if self.pairs.len() == self.capacity {
-            self.pairs.pop_front();
-        }
         let rho = 1.0 / dot(&s, &y);
-        self.pairs.push_back((s, y, rho));
+        match &mut self.0 {
+            Estimate::Limited { capacity, pairs } => {
+                if pairs.len() == *capacity {
+                    pairs.pop_front();
+                }
+                pairs.push_back((s, y, rho));
+            }
+            Estimate::Dense { h } => {
+                let n = s.len();
+                if h.is_empty() {
+                    // Nocedal & Wright (6.20): scale H0 by s'y / y'y before the first update.
+                    let gamma = 1.0 / (rho * dot(&y, &y));
+                    *h = vec![0.0; n * n];
+                    (0..n).for_each(|i| h[i * n + i] = gamma);
+                }
+                // H+ = (I - rho s y') H (I - rho y s') + rho s s', with hy = H y:
+                // H+ = H - rho (s hy' + hy s') + (rho^2 y'Hy + rho) s s'.
+                let hy: Vec<f64> = h.chunks_exact(n).map(|row| dot(row, &y)).collect();
+                let yhy = dot(&y, &hy);
+                let c = rho * rho * yhy + rho;
+                for i in 0..n {
+                    for j in 0..n {
+                        h[i * n + j] += c * s[i] * s[j] - rho * (s[i] * hy[j] + hy[i] * s[j]);
+                    }
+                }
+            }
+        }
     }
 
-    /// `-H g` by the two-loop recursion with `H0 = (s'y / y'y) I` of the newest pair
-    /// (L-BFGS-B's `1 / theta`); `-g` with no pairs.
+    /// `-H g`: for L-BFGS by the two-loop recursion with `H0 = (s'y / y'y) I` of the newest
+    /// pair (L-BFGS-B's `1 / theta`); `-g` with nothing stored.
     fn direction(&self, g: &[f64]) -> Vec<f64> {
-        let mut q: Vec<f64> = g.iter().map(|v| -v).collect();
-        let mut alpha = Vec::with_capacity(self.pairs.len());
-        for (s, y, rho) in self.pairs.iter().rev() {
-            let a = rho * dot(s, &q);
-            axpy(-a, y, &mut q);
-            alpha.push(a);
+        match &self.0 {
+            Estimate::Limited { pairs, .. } => two_loop(pairs, g),
+            Estimate::Dense { h } if !h.is_empty() => {
+                h.chunks_exact(g.len()).map(|row| -dot(row, g)).collect()
+            }
+            Estimate::Dense { .. } => g.iter().map(|v| -v).collect(),
         }
-        if let Some((_, y, rho)) = self.pairs.back() {
-            let gamma = 1.0 / (rho * dot(y, y));
-            q.iter_mut().for_each(|v| *v *= gamma);
-        }
-        for ((s, y, rho), a) in self.pairs.iter().zip(alpha.iter().rev()) {
-            let b = rho * dot(y, &q);
-            axpy(a - b, s, &mut q);
-        }
-        q
     }
+}
+
+fn two_loop(pairs: &VecDeque<(Vec<f64>, Vec<f64>, f64)>, g: &[f64]) -> Vec<f64> {
+    let mut q: Vec<f64> = g.iter().map(|v| -v).collect();
+    let mut alpha = Vec::with_capacity(pairs.len());
+    for (s, y, rho) in pairs.iter().rev() {
+        let a = rho * dot(s, &q);
+        axpy(-a, y, &mut q);
+        alpha.push(a);
+    }
+    if let Some((_, y, rho)) = pairs.back() {
+        let gamma = 1.0 / (rho * dot(y, y));
+        q.iter_mut().for_each(|v| *v *= gamma);
+    }
+    for ((s, y, rho), a) in pairs.iter().zip(alpha.iter().rev()) {
+        let b = rho * dot(y, &q);
+        axpy(a - b, s, &mut q);
+    }
+    q
 }
 
 fn finite(f: f64, g: &[f64]) -> bool {

@@ -22,7 +22,7 @@
 mod lbfgsb;
 mod linesearch;
 
-pub use lbfgsb::minimize_observed;
+pub use lbfgsb::{minimize_observed, minimize_with, Curvature};
 
 use thiserror::Error;
 

@@ -1,14 +1,15 @@
 //! MRD inferencer: each preprocessed joint state becomes a wheelchair-tilt prediction.
 //!
 //! `paper` (default) infers q(x*) from the joints, warm-started from the previous sample's
-//! solution (or, with `warm_start: false`, from the nearest training row), and takes the WHILL-private latent dims from the training point nearest in the
+//! solution and optimiser curvature (or, with `warm_start: false`, from the nearest training
+//! row, as GPy does), and takes the WHILL-private latent dims from the training point nearest in the
 //! shared dims; `nn` uses the latent mean of the nearest training row in joint space. The
 //! tilt is the mean over the model's WHILL columns.
 use dressflow::catalog::{Method, MrdInferencerParams};
 use dressflow::model::{LoadedModel, ARD_THRESHOLD};
 use dressflow::msg::{Body, PredictionMethod, WheelchairPrediction};
 use dressflow::runtime::{Context, Event, Operator, StepError};
-use mrd::inference::{CrossView, InferredX, Posterior};
+use mrd::inference::{CrossView, PaperStream, Posterior};
 use mrd::matrix::Matrix;
 use std::path::Path;
 
@@ -17,8 +18,8 @@ pub struct Inferencer {
     cross: CrossView,
     whill: Posterior,
     method: Method,
-    warm_start: bool,
-    warm: Option<InferredX>,
+    /// The warm start carried between samples; `None` with `warm_start: false`.
+    stream: Option<PaperStream>,
     y: Vec<f64>,
 }
 
@@ -33,8 +34,7 @@ impl Inferencer {
             cross,
             whill,
             method: p.method,
-            warm_start: p.warm_start,
-            warm: None,
+            stream: p.warm_start.then(PaperStream::default),
         })
     }
 
@@ -43,8 +43,10 @@ impl Inferencer {
         self.model.view0_from_joints(positions, &mut self.y);
         let (mean, variance) = match self.method {
             Method::Paper => {
-                let p = self.cross.paper(&self.y, self.warm.as_ref())?;
-                self.warm = self.warm_start.then_some(p.inferred);
+                let p = match &mut self.stream {
+                    Some(stream) => self.cross.paper_streaming(&self.y, stream)?,
+                    None => self.cross.paper(&self.y)?,
+                };
                 (p.mean, p.variance)
             }
             Method::Nn => {
@@ -70,14 +72,8 @@ impl Operator for Inferencer {
         let Body::JointState(js) = &sample.body else {
             return Ok(());
         };
-        let (tilt_mean, tilt_variance) = match self.predict(&js.positions) {
-            Ok(p) => p,
-            Err(e) => {
-                // A bad sample must not poison the next warm start.
-                self.warm = None;
-                return Err(e);
-            }
-        };
+        // A failed sample resets the warm start (paper_streaming), so it cannot poison the next.
+        let (tilt_mean, tilt_variance) = self.predict(&js.positions)?;
         ctx.emit(
             "prediction",
             Body::WheelchairPrediction(WheelchairPrediction {
