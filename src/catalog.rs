@@ -363,8 +363,8 @@ pub enum Method {
 pub struct MrdInferencerParams {
     pub model: PathBuf,
     pub method: Method,
-    /// `paper`: start each infer_newX from the previous sample's solution (false: from the
-    /// nearest training row, as GPy's offline evaluation does).
+    /// `paper`: start each infer_newX from the previous sample's solution and optimiser
+    /// curvature (false: from the nearest training row, as GPy's offline evaluation does).
     pub warm_start: bool,
 }
 impl Default for MrdInferencerParams {

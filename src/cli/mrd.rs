@@ -392,7 +392,7 @@ struct BenchFigures {
     /// `paper` from the nearest training row, as GPy's infer_newX starts.
     paper_p50: f64,
     paper_p99: f64,
-    /// `paper` started from the previous sample's q(x*), as a streaming predictor runs it
+    /// `paper` streamed: from the previous sample's q(x*) and curvature, as the inferencer runs it
     /// (measured here only).
     #[serde(default)]
     paper_warm: Option<(f64, f64)>,
