@@ -1057,7 +1057,54 @@ pub fn psi_gradients(
 
 #[cfg(test)]
 mod tests {
-    use super::exp_in_place;
+    use super::*;
+
+    /// psi2n[a, b] straight from GPy's formula, in log space.
+    fn psi2_direct(kern: &Rbf, z: &Matrix, mu: &[f64], s: &[f64], a: usize, b: usize) -> f64 {
+        let mut e = 2.0 * kern.variance.ln();
+        for (d, l) in kern.lengthscale.iter().enumerate() {
+            let (l2, za, zb) = (l * l, z.get(a, d), z.get(b, d));
+            let zbar = 0.5 * (za + zb);
+            e -= 0.5 * (1.0 + 2.0 * s[d] / l2).ln()
+                + (za - zb) * (za - zb) / (4.0 * l2)
+                + (mu[d] - zbar) * (mu[d] - zbar) / (2.0 * s[d] + l2);
+        }
+        e.exp()
+    }
+
+    #[test]
+    fn packed_psi2_matches_the_formula() {
+        let (m, q) = (13, 3);
+        let z = Matrix::new(
+            m,
+            q,
+            (0..m * q).map(|i| (i as f64 * 0.77).sin() * 2.0).collect(),
+        )
+        .unwrap();
+        let kern = Rbf::new(1.7, vec![0.8, 2.5, 40.0]).unwrap();
+        let prep = PsiPrep::new(&kern, &z);
+        // Five points (a tile of four and a single one), small variances and large ones.
+        let mu: Vec<f64> = (0..5 * q).map(|i| (i as f64 * 1.3).cos()).collect();
+        let s: Vec<f64> = (0..5 * q)
+            .map(|i| if i < 3 * q { 1e-3 } else { 0.9 })
+            .collect();
+        let mut scratch = Psi2Scratch::new(5, q);
+        let p_len = prep.num_pairs();
+        let mut out = vec![0.0; 5 * p_len];
+        let mut sum = vec![0.0; p_len];
+        psi2_packed(&prep, &mu, &s, &mut scratch, &mut out, Some(&mut sum));
+        let mut worst: f64 = 0.0;
+        for (p, (a, b)) in pairs(m).enumerate() {
+            let mut total = 0.0;
+            for n in 0..5 {
+                let want = psi2_direct(&kern, &z, &mu[n * q..][..q], &s[n * q..][..q], a, b);
+                worst = worst.max(((out[n * p_len + p] - want) / want).abs());
+                total += want;
+            }
+            worst = worst.max(((sum[p] - total) / total).abs());
+        }
+        assert!(worst < 1e-13, "worst relative error {worst}");
+    }
 
     #[test]
     fn fast_exp_matches_libm() {
