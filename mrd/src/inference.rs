@@ -463,7 +463,7 @@ impl Objective for PointObjective<'_> {
 /// objective's scales differ by orders of magnitude between latent dims (lengthscales from
 /// ~3 to ~1e15, and a noise precision in the thousands), which L-BFGS's ten pairs relearn
 /// on every sample (median 15 evaluations on HSI2020 demo 1); the carried 16 x 16 estimate
-/// keeps them (median 5).
+/// keeps them (median 4).
 #[derive(Clone, Debug)]
 pub struct PaperStream {
     previous: Option<InferredX>,

@@ -54,10 +54,7 @@ pub fn minimize_with(
     if !curvature.fits(n, opts.memory) {
         curvature.clear();
     }
-    // A carried dense estimate that a failed search clears is put back afterwards, so one
-    // sample whose start is already as good as rounding allows does not cost the next ones it.
-    let carried = matches!(curvature.0, Estimate::Dense { .. }).then(|| curvature.clone());
-    let memory = &mut *curvature;
+    let memory = curvature;
     let tol = opts.factr * f64::EPSILON;
 
     let stop = loop {
@@ -123,9 +120,6 @@ pub fn minimize_with(
             memory.push(s, y);
         }
     };
-    if let (StopReason::AbnormalLineSearch, Some(carried)) = (stop, carried) {
-        *curvature = carried;
-    }
     tracing::debug!(?stop, iterations, evaluations, f, "L-BFGS-B finished");
     Ok(Minimum {
         x,
