@@ -346,4 +346,11 @@ fn a_limited_estimate_carried_over_is_used_and_an_empty_one_is_scipys_run() {
     let mut obj = counted(2, rosenbrock);
     let again = minimize_with(&mut obj, &first.x, &opts, &mut curvature, &mut |_| {}).unwrap();
     assert!(again.converged && again.evaluations <= 3, "{again:?}");
+    // An estimate from a run with other settings is not used: the run is scipy's again.
+    let mut obj = counted(2, rosenbrock);
+    let other = LbfgsbOptions { memory: 3, ..opts };
+    let mut plain_obj = counted(2, rosenbrock);
+    let plain = minimize(&mut plain_obj, &x0, &other).unwrap();
+    let fresh = minimize_with(&mut obj, &x0, &other, &mut curvature, &mut |_| {}).unwrap();
+    assert_eq!((fresh.x, fresh.evaluations), (plain.x, plain.evaluations));
 }

@@ -52,7 +52,7 @@ pub fn minimize_with(
     let mut evaluations = 1;
     let mut iterations = 0;
     if !curvature.fits(n, opts.memory) {
-        curvature.clear();
+        curvature.restart(opts.memory);
     }
     let memory = curvature;
     let tol = opts.factr * f64::EPSILON;
@@ -226,6 +226,14 @@ impl Curvature {
     pub fn clear(&mut self) {
         match &mut self.0 {
             Estimate::Limited { pairs, .. } => pairs.clear(),
+            Estimate::Dense { h } => h.clear(),
+        }
+    }
+
+    /// Empty again, of the same kind, a limited one with room for `memory` pairs.
+    fn restart(&mut self, memory: usize) {
+        match &mut self.0 {
+            Estimate::Limited { .. } => *self = Self::new(memory),
             Estimate::Dense { h } => h.clear(),
         }
     }
