@@ -53,6 +53,26 @@ pub trait Operator: Send + 'static {
     }
 }
 
+/// A boxed operator is an operator, so a node can pick its implementation when it starts
+/// (a bridge's backend, from its params).
+impl<O: Operator + ?Sized> Operator for Box<O> {
+    fn step(&mut self, ctx: &mut Context, event: Event<'_>) -> Result<(), StepError> {
+        (**self).step(ctx, event)
+    }
+
+    fn tick_period_ns(&self) -> Option<u64> {
+        (**self).tick_period_ns()
+    }
+
+    fn stop(&mut self, ctx: &mut Context) {
+        (**self).stop(ctx)
+    }
+
+    fn status(&self) -> serde_json::Value {
+        (**self).status()
+    }
+}
+
 /// Why an emit was refused (a programming error in the operator, reported not panicked).
 #[derive(Debug, thiserror::Error)]
 pub enum EmitError {

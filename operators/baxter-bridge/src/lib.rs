@@ -125,32 +125,10 @@ impl Operator for SimBaxter {
 }
 
 /// The bridge with the backend its params name.
-pub struct Baxter(Box<dyn Operator>);
-
-impl Baxter {
-    pub fn new(p: &BaxterBridgeParams, node_id: &str) -> Result<Baxter, StepError> {
-        Ok(Baxter(match p.backend {
-            Backend::Sim => Box::new(SimBaxter::new(p)),
-            Backend::Ros1 => Box::new(ros::RosBaxter::new(p, node_id)?),
-            Backend::Serial => return Err("Baxter has no serial backend: use sim or ros1".into()),
-        }))
-    }
-}
-
-impl Operator for Baxter {
-    fn tick_period_ns(&self) -> Option<u64> {
-        self.0.tick_period_ns()
-    }
-
-    fn step(&mut self, ctx: &mut Context, event: Event<'_>) -> Result<(), StepError> {
-        self.0.step(ctx, event)
-    }
-
-    fn stop(&mut self, ctx: &mut Context) {
-        self.0.stop(ctx)
-    }
-
-    fn status(&self) -> serde_json::Value {
-        self.0.status()
-    }
+pub fn with_backend(p: &BaxterBridgeParams, node_id: &str) -> Result<Box<dyn Operator>, StepError> {
+    Ok(match p.backend {
+        Backend::Sim => Box::new(SimBaxter::new(p)),
+        Backend::Ros1 => Box::new(ros::RosBaxter::new(p, node_id)?),
+        Backend::Serial => return Err("Baxter has no serial backend: use sim or ros1".into()),
+    })
 }

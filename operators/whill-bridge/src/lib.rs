@@ -19,52 +19,13 @@ fn seconds_since(last: &mut Option<u64>, now: u64) -> f64 {
 }
 
 /// The bridge for the backend its params name.
-pub enum WhillBridge {
-    Sim(SimWhill),
-    Serial(serial::SerialWhill),
-}
-
-impl WhillBridge {
-    pub fn new(p: &WhillBridgeParams) -> Result<WhillBridge, StepError> {
-        match p.backend {
-            Backend::Sim => Ok(WhillBridge::Sim(SimWhill::new(p))),
-            Backend::Serial => Ok(WhillBridge::Serial(serial::SerialWhill::new(p)?)),
-            Backend::Ros1 => {
-                Err("the WHILL has no ros1 backend: use `backend: sim` or `backend: serial`".into())
-            }
+pub fn with_backend(p: &WhillBridgeParams) -> Result<Box<dyn Operator>, StepError> {
+    match p.backend {
+        Backend::Sim => Ok(Box::new(SimWhill::new(p))),
+        Backend::Serial => Ok(Box::new(serial::SerialWhill::new(p)?)),
+        Backend::Ros1 => {
+            Err("the WHILL has no ros1 backend: use `backend: sim` or `backend: serial`".into())
         }
-    }
-
-    fn operator(&self) -> &dyn Operator {
-        match self {
-            WhillBridge::Sim(o) => o,
-            WhillBridge::Serial(o) => o,
-        }
-    }
-
-    fn operator_mut(&mut self) -> &mut dyn Operator {
-        match self {
-            WhillBridge::Sim(o) => o,
-            WhillBridge::Serial(o) => o,
-        }
-    }
-}
-
-impl Operator for WhillBridge {
-    fn tick_period_ns(&self) -> Option<u64> {
-        self.operator().tick_period_ns()
-    }
-
-    fn step(&mut self, ctx: &mut Context, event: Event<'_>) -> Result<(), StepError> {
-        self.operator_mut().step(ctx, event)
-    }
-
-    fn stop(&mut self, ctx: &mut Context) {
-        self.operator_mut().stop(ctx)
-    }
-
-    fn status(&self) -> serde_json::Value {
-        self.operator().status()
     }
 }
 
