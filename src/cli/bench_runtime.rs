@@ -7,14 +7,14 @@ use crate::msg::{
     Body, Header, JointState, SafetyReason, SafetyState, Sample, WheelchairCommand, WheelchairState,
 };
 use crate::runtime::status::NodeStatus;
-use crate::runtime::wall_ns;
+use crate::runtime::{lock, wall_ns};
 use crate::synth::{self, Subject};
 use anyhow::{bail, Context as _};
 use clap::Args;
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::process::Stdio;
-use std::sync::{Arc, Mutex, MutexGuard};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use zenoh::pubsub::{Publisher, Subscriber};
 use zenoh::qos::CongestionControl;
@@ -117,10 +117,6 @@ fn free_port() -> std::io::Result<u16> {
     Ok(std::net::TcpListener::bind("127.0.0.1:0")?
         .local_addr()?
         .port())
-}
-
-fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
-    m.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 /// The index of the sample behind a reply, given each sent sample's (send time, stamp).

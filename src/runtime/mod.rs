@@ -53,6 +53,13 @@ pub trait Operator: Send + 'static {
     }
 }
 
+/// Locks `m` even if a thread panicked while holding it: what these mutexes guard (a node's
+/// core, a bridge's link state) stays consistent between statements, and one panicked thread
+/// must not take the node down with it.
+pub fn lock<T>(m: &std::sync::Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 /// A boxed operator is an operator, so a node can pick its implementation when it starts
 /// (a bridge's backend, from its params).
 impl<O: Operator + ?Sized> Operator for Box<O> {

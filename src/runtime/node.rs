@@ -8,7 +8,7 @@ use super::generations::{first_seq, Generations};
 use super::session::{self, keys, Role};
 use super::status::NodeStatus;
 use super::wall_ns;
-use super::{Context, Event, Operator, StepError};
+use super::{lock, Context, Event, Operator, StepError};
 use crate::catalog::{ParamError, Params};
 use crate::graph::{ClockSource, Graph, LoadedGraph, NodeSpec, EXTERNAL};
 use crate::msg::{Barrier, Body, DecodeError, Header, MsgType, Sample};
@@ -465,10 +465,6 @@ struct Core<O: Operator> {
     last_snapshot: Instant,
     /// Lockstep: epochs announced on the clock key, waiting for all ports to align.
     clock_barriers: VecDeque<Barrier>,
-}
-
-fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
-    m.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 impl<O: Operator> Core<O> {

@@ -21,14 +21,14 @@
 use crate::COMMAND_WATCHDOG_NS;
 use dressflow::catalog::WhillBridgeParams;
 use dressflow::msg::{Body, WheelchairCommand, WheelchairState};
-use dressflow::runtime::{Context, Event, Operator, StepError};
+use dressflow::runtime::{lock, Context, Event, Operator, StepError};
 use dressflow::whill::chair::{Motion, SimChair};
 use dressflow::whill::serial::{LineSettings, SerialPort};
 use dressflow::whill::{Command, JOYSTICK_RANGE};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender, SyncSender};
-use std::sync::{Arc, Mutex, MutexGuard};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use tracing::{debug, error, info, warn};
 
@@ -56,10 +56,6 @@ struct Link {
     frames_sent: u64,
     connects: u64,
     last_error: Option<String>,
-}
-
-fn lock(link: &Mutex<Link>) -> MutexGuard<'_, Link> {
-    link.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 enum Request {

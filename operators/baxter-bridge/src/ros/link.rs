@@ -6,6 +6,7 @@
 //! (a new master on the same URI), the node handle is rebuilt from scratch.
 use super::msgs;
 use dressflow::msg::{JointState, JOINT_NAMES};
+use dressflow::runtime::lock;
 use roslibrust::ros1::{MasterClient, NodeHandle, Publisher, Subscriber};
 use serde::Serialize;
 use std::sync::{Arc, Mutex};
@@ -57,10 +58,6 @@ pub struct Shared {
     /// Newest joint state not yet emitted.
     pub latest: Mutex<Option<JointState>>,
     pub status: Mutex<LinkStatus>,
-}
-
-pub fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
-    m.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 /// The last command and when it arrived.

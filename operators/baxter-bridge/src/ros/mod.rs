@@ -12,8 +12,8 @@ pub use link::pick_arm_joints;
 
 use dressflow::catalog::{check_master_uri, BaxterBridgeParams};
 use dressflow::msg::{ArmCommand, Body, CommandMode, JointCommand};
-use dressflow::runtime::{Context, Event, Operator, StepError};
-use link::{lock, LimbCommands, LinkConfig, LinkStatus, Shared};
+use dressflow::runtime::{lock, Context, Event, Operator, StepError};
+use link::{LimbCommands, LinkConfig, LinkStatus, Shared};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use tokio::sync::watch;
