@@ -329,10 +329,7 @@ pub fn publish(a: PubArgs) -> anyhow::Result<()> {
     let sample = Sample {
         header: Header {
             source: "cli".into(),
-            stamp_ns: std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)
-                .map(|d| d.as_nanos() as u64)
-                .unwrap_or(0),
+            stamp_ns: crate::runtime::wall_ns(),
             ..Default::default()
         },
         body,

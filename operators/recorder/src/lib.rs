@@ -15,7 +15,7 @@ use dressflow::record::{
     available_path, with_suffix, GraphMeta, MessageEncoding, RecordError, RecordingWriter,
     WriterOptions, SESSION_METADATA_NAME,
 };
-use dressflow::runtime::{Context, Event, NodeInit, Operator, StepError};
+use dressflow::runtime::{wall_ns, Context, Event, NodeInit, Operator, StepError};
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 use tracing::{error, info, warn};
@@ -96,7 +96,7 @@ impl Recorder {
             session: init
                 .session
                 .clone()
-                .unwrap_or_else(|| format!("{:016x}", std::process::id() as u64 ^ now_ns() << 20)),
+                .unwrap_or_else(|| format!("{:016x}", std::process::id() as u64 ^ wall_ns() << 20)),
             generation: init.generation,
         };
         Ok(Recorder::with_params(&params, graph, part)?)
@@ -289,13 +289,6 @@ fn probe_writable(dir: &Path) -> Result<(), String> {
                 dir.display()
             )
         })
-}
-
-fn now_ns() -> u64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_nanos() as u64)
-        .unwrap_or(0)
 }
 
 /// `YYYYmmdd-HHMMSS` (UTC) of a nanosecond Unix time, for file names.
