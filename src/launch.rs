@@ -4,7 +4,7 @@ use crate::graph::{ClockSource, LoadedGraph, NodeSpec};
 use crate::msg::{Body, Clock, Header, Sample};
 use crate::runtime::session::{self, keys, Role, SessionError};
 use crate::runtime::status::NodeStatus;
-use crate::runtime::wall_ns;
+use crate::runtime::{lock, wall_ns};
 use std::collections::{BTreeSet, HashMap, VecDeque};
 use std::path::{Path, PathBuf};
 use std::process::Stdio;
@@ -123,7 +123,7 @@ impl NodeProcess {
     }
 
     pub(crate) fn tail(&self) -> String {
-        let t = self.tail.lock().unwrap_or_else(|e| e.into_inner());
+        let t = lock(&self.tail);
         t.iter().cloned().collect::<Vec<_>>().join("\n")
     }
 }
@@ -225,7 +225,7 @@ impl Launched {
                 .history(true)
                 .callback(move |s| {
                     if let Some((node, inst)) = keys::parse_live(s.key_expr().as_str()) {
-                        let mut l = live.lock().unwrap_or_else(|e| e.into_inner());
+                        let mut l = lock(&live);
                         let set = l.entry(node).or_default();
                         if s.kind() == zenoh::sample::SampleKind::Put {
                             set.insert(inst);
@@ -291,7 +291,7 @@ impl Launched {
                 }
             }
             let waiting: Vec<&NodeProcess> = {
-                let l = live.lock().unwrap_or_else(|e| e.into_inner());
+                let l = lock(live);
                 self.nodes
                     .iter()
                     .filter(|n| l.get(&n.id).is_none_or(|s| s.is_empty()))
@@ -345,7 +345,7 @@ impl Launched {
         let key = keys::clock(&self.graph.graph);
         let session = self.session.clone();
         let sim_now = self.sim_now.clone();
-        let t0 = *sim_now.lock().unwrap_or_else(|e| e.into_inner());
+        let t0 = *lock(&sim_now);
         let period = Duration::from_secs_f64((0.005 / speed).max(0.001));
         self.clock = Some(tokio::spawn(async move {
             let Ok(publisher) = session
@@ -363,7 +363,7 @@ impl Launched {
             for seq in 0u64.. {
                 ticker.tick().await;
                 let now = t0 + (started.elapsed().as_secs_f64() * speed * 1e9) as u64;
-                *sim_now.lock().unwrap_or_else(|e| e.into_inner()) = now;
+                *lock(&sim_now) = now;
                 let sample = Sample {
                     header: Header {
                         seq,
@@ -384,7 +384,7 @@ impl Launched {
     /// Graph time: the simulated clock when it runs, else the wall clock.
     pub fn graph_now_ns(&self) -> u64 {
         if self.clock.is_some() {
-            *self.sim_now.lock().unwrap_or_else(|e| e.into_inner())
+            *lock(&self.sim_now)
         } else {
             wall_ns()
         }
@@ -510,7 +510,7 @@ fn spawn(
                 if echo {
                     eprintln!("[{id}] {line}");
                 }
-                let mut t = tail.lock().unwrap_or_else(|e| e.into_inner());
+                let mut t = lock(&tail);
                 if t.len() == TAIL_LINES {
                     t.pop_front();
                 }

@@ -7,6 +7,7 @@ use crate::catalog::{LatentSamplerParams, SafetyGateParams};
 use crate::graph::Graph;
 use crate::model::LoadedModel;
 use crate::msg::{Body, SafetyReason, Sample, TrajectoryPhase};
+use crate::runtime::lock;
 use crate::signal::linear;
 use serde::Serialize;
 use std::collections::{BTreeMap, BTreeSet};
@@ -225,10 +226,7 @@ impl SessionMonitor {
                     .declare_subscriber(key)
                     .callback(move |z| {
                         if let Ok(s) = Sample::decode(&z.payload().to_bytes()) {
-                            tally
-                                .lock()
-                                .unwrap_or_else(|e| e.into_inner())
-                                .take(&s, &reference);
+                            lock(&tally).take(&s, &reference);
                         }
                     })
                     .wait()
@@ -242,13 +240,9 @@ impl SessionMonitor {
         })
     }
 
-    fn tally(&self) -> std::sync::MutexGuard<'_, Tally> {
-        self.tally.lock().unwrap_or_else(|e| e.into_inner())
-    }
-
     /// The trajectory is done and the chair has come to rest (or had time enough to).
     pub fn is_over(&self, now_ns: u64) -> bool {
-        let t = self.tally();
+        let t = lock(&self.tally);
         t.done_at_ns.is_some_and(|done| {
             let since = now_ns.saturating_sub(done);
             (since >= SETTLE_NS && t.speed.abs() < STOPPED_MPS) || since >= SETTLE_MAX_NS
@@ -256,7 +250,7 @@ impl SessionMonitor {
     }
 
     pub fn summary(&self, duration_ns: u64, recording: Option<PathBuf>) -> Summary {
-        let t = self.tally();
+        let t = lock(&self.tally);
         Summary {
             duration_s: duration_ns as f64 * 1e-9,
             distance_m: t.travelled.map_or(0.0, |(a, b)| b - a),

@@ -3,6 +3,7 @@ use crate::catalog::SafetyGateParams;
 use crate::graph::LoadedGraph;
 use crate::launch::{self, LaunchOptions, Launched};
 use crate::msg::Sample;
+use crate::runtime::lock;
 use crate::runtime::session::{self, Role};
 use crate::swap::{self, SwapOutcome, SwapRequest, SwapService};
 use anyhow::{bail, Context as _};
@@ -201,13 +202,13 @@ pub fn bench(a: BenchSwapArgs) -> anyhow::Result<()> {
             .callback(move |s| {
                 if let Ok(sample) = Sample::decode(&s.payload().to_bytes()) {
                     let h = sample.header;
-                    let mut v = sink.lock().unwrap_or_else(|e| e.into_inner());
+                    let mut v = lock(&sink);
                     v.push((Instant::now(), h.stamp_ns, h.seq));
                 }
             })
             .await
             .map_err(|e| anyhow::anyhow!("cannot subscribe to {gate_key}: {e}"))?;
-        let got = || arrivals.lock().unwrap_or_else(|e| e.into_inner()).len();
+        let got = || lock(&arrivals).len();
         let deadline = Instant::now() + Duration::from_secs(10);
         while got() < 10 {
             if Instant::now() > deadline {
@@ -238,7 +239,7 @@ pub fn bench(a: BenchSwapArgs) -> anyhow::Result<()> {
         let launched = launcher.await?;
         launched.shutdown().await;
 
-        let all = arrivals.lock().unwrap_or_else(|e| e.into_inner()).clone();
+        let all = lock(&arrivals).clone();
         let (base_wall, base_stamp, base_repeats) = gaps(&all, base_from, base_to);
         let (wall, stamp, repeats) = gaps(&all, base_to, swaps_to);
         let mut total: Vec<f64> = outcomes.iter().map(|(d, _)| d.as_secs_f64() * 1e3).collect();

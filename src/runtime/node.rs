@@ -356,7 +356,7 @@ where
             .callback(move |q| {
                 let peers = peers_of.info().peers_zid().wait().count();
                 let doc = {
-                    let mut s = status.lock().unwrap_or_else(|e| e.into_inner());
+                    let mut s = lock(&status);
                     s.peers = peers;
                     s.uptime_s = started.elapsed().as_secs_f64();
                     let up = s.uptime_s.max(1e-9);
