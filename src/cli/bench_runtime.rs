@@ -1,6 +1,7 @@
 //! `dressflow bench hop`, `bench e2e` and `bench replay`: the runtime's overhead per hop and
 //! end to end against bare zenoh, and replay speed, each against a baseline measured in the
 //! same run.
+use super::percentile;
 use crate::graph::LoadedGraph;
 use crate::launch::{self, LaunchOptions, Launched};
 use crate::msg::{
@@ -335,11 +336,6 @@ fn every_one(replies: Vec<Option<(f64, Sample)>>) -> anyhow::Result<Vec<f64>> {
         bail!("{} of {n} samples came back", back.len());
     }
     Ok(back)
-}
-
-fn percentile(v: &mut [f64], p: f64) -> f64 {
-    v.sort_by(|a, b| a.total_cmp(b));
-    v[((v.len() as f64 - 1.0) * p).round() as usize]
 }
 
 pub fn hop(a: HopArgs) -> anyhow::Result<()> {

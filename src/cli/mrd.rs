@@ -3,6 +3,7 @@
 //! Data and recipes come from the `mrd` crate; this file only parses arguments, reports
 //! progress and formats output. stdout carries the command's result (CSV, JSON, tables);
 //! progress and logs go to stderr.
+use super::percentile;
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -425,7 +426,7 @@ fn bench_ours(golden: &serde_json::Value, demo1: &Path) -> Result<BenchFigures> 
         model.evaluate(&x, &mut grad)?;
         times.push(t.elapsed().as_secs_f64());
     }
-    let eval_seconds = percentile(&mut times, 50.0);
+    let eval_seconds = percentile(&mut times, 0.5);
 
     let predictor = CrossView::new(model, 0, 1, DEFAULT_THRESHOLD)?;
     let (joints, _) = load_joints(demo1)?;
@@ -448,22 +449,15 @@ fn bench_ours(golden: &serde_json::Value, demo1: &Path) -> Result<BenchFigures> 
         evaluations,
         bound: trained.bound,
         eval_seconds,
-        nn_p50: percentile(&mut nn, 50.0),
-        nn_p99: percentile(&mut nn, 99.0),
-        paper_p50: percentile(&mut paper, 50.0),
-        paper_p99: percentile(&mut paper, 99.0),
+        nn_p50: percentile(&mut nn, 0.5),
+        nn_p99: percentile(&mut nn, 0.99),
+        paper_p50: percentile(&mut paper, 0.5),
+        paper_p99: percentile(&mut paper, 0.99),
         paper_warm: Some((
-            percentile(&mut paper_warm, 50.0),
-            percentile(&mut paper_warm, 99.0),
+            percentile(&mut paper_warm, 0.5),
+            percentile(&mut paper_warm, 0.99),
         )),
     })
-}
-
-/// Nearest-rank percentile.
-fn percentile(v: &mut [f64], p: f64) -> f64 {
-    v.sort_by(f64::total_cmp);
-    let rank = ((p / 100.0) * v.len() as f64).ceil() as usize;
-    v[rank.clamp(1, v.len()) - 1]
 }
 
 /// Runs the GPy script in a venv with GPy 1.13.2 (creating the venv when it is missing).

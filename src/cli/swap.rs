@@ -1,4 +1,5 @@
 //! `swap` and `bench swap`: replacing one running node, and what that costs the safety gate.
+use super::percentile;
 use crate::catalog::SafetyGateParams;
 use crate::graph::LoadedGraph;
 use crate::launch::{self, LaunchOptions, Launched};
@@ -244,10 +245,6 @@ pub fn bench(a: BenchSwapArgs) -> anyhow::Result<()> {
         let (wall, stamp, repeats) = gaps(&all, base_to, swaps_to);
         let mut total: Vec<f64> = outcomes.iter().map(|(d, _)| d.as_secs_f64() * 1e3).collect();
         let mut ready: Vec<f64> = outcomes.iter().map(|(_, o)| o.ready_ms).collect();
-        let pct = |v: &mut Vec<f64>, p: f64| {
-            v.sort_by(f64::total_cmp);
-            v[((v.len() - 1) as f64 * p).round() as usize]
-        };
         println!(
             "{} swaps of `{}` (nn <-> paper) while the simulated session runs",
             outcomes.len(),
@@ -255,9 +252,9 @@ pub fn bench(a: BenchSwapArgs) -> anyhow::Result<()> {
         );
         println!(
             "swap duration (command to old instance gone): p50 {:.0} ms, max {:.0} ms; new instance ready: p50 {:.0} ms",
-            pct(&mut total, 0.5),
-            pct(&mut total, 1.0),
-            pct(&mut ready, 0.5)
+            percentile(&mut total, 0.5),
+            percentile(&mut total, 1.0),
+            percentile(&mut ready, 0.5)
         );
         println!(
             "{:<34} {:>12} {:>12} {:>8}",
