@@ -202,12 +202,22 @@ const DEMONSTRATION_EPOCH_NS: u64 = 1_700_000_000_000_000_000;
 /// WHILL's state as the simulator's chair model rolls under the demonstrated tilt.
 pub struct DemonstrationWriter {
     writer: RecordingWriter,
-    keys: (String, String),
+    /// The two bridges' channels: joint states, then WHILL states.
+    channels: [Channel; 2],
     chair: Motion,
     start_distance_m: f64,
     last_ns: Option<u64>,
-    seq: (u64, u64),
 }
+
+/// One producer's output: its key, its node id, and the next sequence number.
+struct Channel {
+    key: String,
+    source: &'static str,
+    seq: u64,
+}
+
+const JOINTS: usize = 0;
+const WHILL: usize = 1;
 
 impl DemonstrationWriter {
     /// A new recording of `graph` with `note` (say where the demonstration comes from).
@@ -230,14 +240,16 @@ impl DemonstrationWriter {
         let chair = WhillBridgeParams::default();
         Ok(DemonstrationWriter {
             writer,
-            keys: (
-                format!("dressflow/{}/baxter-bridge/joint_state", graph.name),
-                format!("dressflow/{}/whill-bridge/state", graph.name),
+            channels: [("baxter-bridge", "joint_state"), ("whill-bridge", "state")].map(
+                |(source, output)| Channel {
+                    key: format!("dressflow/{}/{source}/{output}", graph.name),
+                    source,
+                    seq: 0,
+                },
             ),
             chair: Motion::new(chair.max_speed_mps, chair.max_accel_mps2),
             start_distance_m,
             last_ns: None,
-            seq: (0, 0),
         })
     }
 
@@ -261,8 +273,7 @@ impl DemonstrationWriter {
             positions: *joints,
             velocities: None,
         });
-        let key = self.keys.0.clone();
-        self.put(&key, "baxter-bridge", stamp, joint_state, false)?;
+        self.put(JOINTS, stamp, joint_state)?;
         if with_whill {
             let state = Body::WheelchairState(WheelchairState {
                 speed_mps: self.chair.speed_mps,
@@ -275,37 +286,26 @@ impl DemonstrationWriter {
                 powered: true,
                 host_control: false,
             });
-            let key = self.keys.1.clone();
-            self.put(&key, "whill-bridge", stamp, state, true)?;
+            self.put(WHILL, stamp, state)?;
         }
         Ok(())
     }
 
-    fn put(
-        &mut self,
-        key: &str,
-        source: &str,
-        stamp_ns: u64,
-        body: Body,
-        whill: bool,
-    ) -> Result<(), RecordError> {
-        let seq = if whill {
-            &mut self.seq.1
-        } else {
-            &mut self.seq.0
-        };
+    fn put(&mut self, channel: usize, stamp_ns: u64, body: Body) -> Result<(), RecordError> {
+        let ch = &mut self.channels[channel];
         let sample = Sample {
             header: Header {
-                seq: *seq,
+                seq: ch.seq,
                 stamp_ns,
-                source: source.into(),
+                source: ch.source.into(),
                 instance: 0,
                 generation: 0,
             },
             body,
         };
-        *seq += 1;
-        self.writer.write(key, &sample, &sample.encode(), stamp_ns)
+        ch.seq += 1;
+        self.writer
+            .write(&ch.key, &sample, &sample.encode(), stamp_ns)
     }
 
     pub fn finish(self) -> Result<(), RecordError> {
