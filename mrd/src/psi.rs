@@ -26,6 +26,9 @@ use rayon::prelude::*;
 use crate::kern::{Rbf, RbfGradient};
 use crate::matrix::Matrix;
 
+#[cfg(target_arch = "x86_64")]
+mod avx512;
+
 /// Points per chunk of the psi2 passes: a chunk's blocks (16 x P) stay in L2 between the
 /// chain rule's sweeps over them. Fixed, so the chunking (and every sum's order) depends on
 /// N only.
@@ -243,36 +246,40 @@ macro_rules! simd_dispatch {
 /// call neither vectorises nor pipelines). Relative error about 2 ulp on [-708, 709];
 /// outside, the argument is clamped (below: ~3e-308 instead of 0, harmless in a sum of
 /// exponentials; NaN stays NaN).
+/// 1.5 * 2^52: adding it rounds to an integer.
+const EXP_SHIFT: f64 = 6_755_399_441_055_744.0;
+/// ln 2 split as fdlibm does; the high part has zero low bits, so `k * EXP_LN2_HI` is exact.
+const EXP_LN2_HI: f64 = f64::from_bits(0x3fe6_2e42_fee0_0000);
+const EXP_LN2_LO: f64 = f64::from_bits(0x3dea_39ef_3579_3c76);
+/// The Taylor coefficients after the leading [`EXP_LAST`] = 1 / 12!, highest first.
+const EXP_COEFFS: [f64; 12] = [
+    1.0 / 39_916_800.0,
+    1.0 / 3_628_800.0,
+    1.0 / 362_880.0,
+    1.0 / 40_320.0,
+    1.0 / 5_040.0,
+    1.0 / 720.0,
+    1.0 / 120.0,
+    1.0 / 24.0,
+    1.0 / 6.0,
+    0.5,
+    1.0,
+    1.0,
+];
+const EXP_LAST: f64 = 1.0 / 479_001_600.0;
+
 #[inline(always)]
 fn exp_lanes<const W: usize>(x: &mut [f64; W]) {
-    const SHIFT: f64 = 6_755_399_441_055_744.0; // 1.5 * 2^52: adding it rounds to an integer
-                                                // ln 2 split as fdlibm does; LN2_HI has zero low bits, so k * LN2_HI is exact.
-    const LN2_HI: f64 = f64::from_bits(0x3fe6_2e42_fee0_0000);
-    const LN2_LO: f64 = f64::from_bits(0x3dea_39ef_3579_3c76);
-    const COEFFS: [f64; 12] = [
-        1.0 / 39_916_800.0,
-        1.0 / 3_628_800.0,
-        1.0 / 362_880.0,
-        1.0 / 40_320.0,
-        1.0 / 5_040.0,
-        1.0 / 720.0,
-        1.0 / 120.0,
-        1.0 / 24.0,
-        1.0 / 6.0,
-        0.5,
-        1.0,
-        1.0,
-    ];
     let mut t = [0.0; W];
     let mut r = [0.0; W];
     for l in 0..W {
         let xc = x[l].clamp(-708.0, 709.0);
-        t[l] = xc.mul_add(std::f64::consts::LOG2_E, SHIFT);
-        let k = t[l] - SHIFT;
-        r[l] = (-k).mul_add(LN2_LO, (-k).mul_add(LN2_HI, xc));
+        t[l] = xc.mul_add(std::f64::consts::LOG2_E, EXP_SHIFT);
+        let k = t[l] - EXP_SHIFT;
+        r[l] = (-k).mul_add(EXP_LN2_LO, (-k).mul_add(EXP_LN2_HI, xc));
     }
-    let mut p = [1.0f64 / 479_001_600.0; W];
-    for c in COEFFS {
+    let mut p = [EXP_LAST; W];
+    for c in EXP_COEFFS {
         for l in 0..W {
             p[l] = p[l].mul_add(r[l], c);
         }
@@ -449,22 +456,36 @@ pub fn psi2_packed(
 }
 
 simd_dispatch! {
-    /// The exponents and `exp` of [`psi2_packed`], tile by tile of pairs, four points at a time.
-    pub fn psi2_tiles => psi2_tiles_impl(
-        prep: &PsiPrep, scratch: &Psi2Scratch, out: &mut [f64], sum: Option<&mut [f64]>,
+    /// The exponents and `exp` of [`psi2_packed`] for the pairs from `first`, tile by tile of
+    /// pairs, four points at a time.
+    pub fn psi2_tiles_from => psi2_tiles_impl(
+        prep: &PsiPrep, scratch: &Psi2Scratch, first: usize, out: &mut [f64], sum: Option<&mut [f64]>,
     )
+}
+
+/// The exponents and `exp` of [`psi2_packed`]: on AVX-512 eight points at a time for the
+/// whole tiles of pairs ([`avx512::pair_tiles`]), the rest by [`psi2_tiles_from`].
+fn psi2_tiles(prep: &PsiPrep, scratch: &Psi2Scratch, out: &mut [f64], mut sum: Option<&mut [f64]>) {
+    let mut first = 0;
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f") {
+        // SAFETY: the CPU supports AVX-512F.
+        first = unsafe { avx512::pair_tiles(prep, scratch, out, sum.as_deref_mut()) };
+    }
+    psi2_tiles_from(prep, scratch, first, out, sum)
 }
 
 #[inline(always)]
 fn psi2_tiles_impl(
     prep: &PsiPrep,
     scratch: &Psi2Scratch,
+    first: usize,
     out: &mut [f64],
     mut sum: Option<&mut [f64]>,
 ) {
     let p_len = prep.num_pairs();
-    let full = p_len / 8 * 8;
-    for p0 in (0..full).step_by(8) {
+    let full = first.max(p_len / 8 * 8);
+    for p0 in (first..full).step_by(8) {
         psi2_tile::<8, 32>(prep, scratch, p0, out, sum.as_deref_mut());
     }
     for p0 in full..p_len {
@@ -1083,20 +1104,19 @@ mod tests {
         .unwrap();
         let kern = Rbf::new(1.7, vec![0.8, 2.5, 40.0]).unwrap();
         let prep = PsiPrep::new(&kern, &z);
-        // Five points (a tile of four and a single one), small variances and large ones.
-        let mu: Vec<f64> = (0..5 * q).map(|i| (i as f64 * 1.3).cos()).collect();
-        let s: Vec<f64> = (0..5 * q)
-            .map(|i| if i < 3 * q { 1e-3 } else { 0.9 })
-            .collect();
-        let mut scratch = Psi2Scratch::new(5, q);
+        // Thirteen points (whole tiles of eight and of four, and single points), small
+        // variances and large ones; 91 pairs (whole tiles of eight and single pairs).
+        let k = 13;
+        let (mu, s) = tile_points(k, q);
+        let mut scratch = Psi2Scratch::new(k, q);
         let p_len = prep.num_pairs();
-        let mut out = vec![0.0; 5 * p_len];
+        let mut out = vec![0.0; k * p_len];
         let mut sum = vec![0.0; p_len];
         psi2_packed(&prep, &mu, &s, &mut scratch, &mut out, Some(&mut sum));
         let mut worst: f64 = 0.0;
         for (p, (a, b)) in pairs(m).enumerate() {
             let mut total = 0.0;
-            for n in 0..5 {
+            for n in 0..k {
                 let want = psi2_direct(&kern, &z, &mu[n * q..][..q], &s[n * q..][..q], a, b);
                 worst = worst.max(((out[n * p_len + p] - want) / want).abs());
                 total += want;
@@ -1104,6 +1124,45 @@ mod tests {
             worst = worst.max(((sum[p] - total) / total).abs());
         }
         assert!(worst < 1e-13, "worst relative error {worst}");
+    }
+
+    /// `k` points' means and variances (k x q), small variances and large ones.
+    fn tile_points(k: usize, q: usize) -> (Vec<f64>, Vec<f64>) {
+        let mu = (0..k * q).map(|i| (i as f64 * 1.3).cos()).collect();
+        let s = (0..k * q)
+            .map(|i| if i % (2 * q) < q { 1e-3 } else { 0.9 })
+            .collect();
+        (mu, s)
+    }
+
+    /// The CPU's tier (AVX-512 tiles of eight points where the CPU has them) against the
+    /// portable tiles of four, bit for bit, over entries from ~1 down to the clamped underflow.
+    #[test]
+    fn every_tier_gives_the_same_blocks() {
+        let (m, q, k) = (21, 8, 19);
+        let z = Matrix::new(
+            m,
+            q,
+            (0..m * q).map(|i| (i as f64 * 0.37).sin() * 30.0).collect(),
+        )
+        .unwrap();
+        let kern = Rbf::new(0.6, vec![0.5, 1.0, 2.0, 4.0, 8.0, 16.0, 1e3, 1e15]).unwrap();
+        let prep = PsiPrep::new(&kern, &z);
+        let (mu, s) = tile_points(k, q);
+        let mut scratch = Psi2Scratch::new(k, q);
+        let p_len = prep.num_pairs();
+        let (mut fast, mut portable) = (vec![0.0; k * p_len], vec![0.0; k * p_len]);
+        let (mut fast_sum, mut portable_sum) = (vec![0.0; p_len], vec![0.0; p_len]);
+        psi2_packed(&prep, &mu, &s, &mut scratch, &mut fast, Some(&mut fast_sum));
+        psi2_tiles_impl(&prep, &scratch, 0, &mut portable, Some(&mut portable_sum));
+        let smallest = portable.iter().copied().fold(f64::INFINITY, f64::min);
+        assert!(
+            smallest < 1e-300,
+            "the case should reach the clamp, smallest {smallest}"
+        );
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&fast), bits(&portable));
+        assert_eq!(bits(&fast_sum), bits(&portable_sum));
     }
 
     #[test]

@@ -1,0 +1,138 @@
+//! The psi2 forward tile in AVX-512 intrinsics: eight points by eight pairs, i.e. eight
+//! independent registers through the exponent sum and `exp`, where the portable lane-array
+//! tile ([`super::psi2_points`]) holds four (with eight its arrays spill to the stack). The
+//! index arithmetic is unchecked (bounds asserted once per tile), and `exp` ends in one
+//! `vscalefpd` instead of building 2^k from its bits. Every lane performs the operations of
+//! [`super::exp_lanes`] and [`super::psi2_points`] in the same order, and `scalef` is exact
+//! where the portable product with 2^k is, so every tier gives the same bits
+//! (`every_tier_gives_the_same_blocks`).
+use std::arch::x86_64::*;
+
+use super::{Psi2Scratch, PsiPrep, EXP_COEFFS, EXP_LAST, EXP_LN2_HI, EXP_LN2_LO, EXP_SHIFT};
+
+/// Points per full tile.
+const POINTS: usize = 8;
+/// Pairs per tile: one register.
+const PAIRS: usize = 8;
+
+/// `exp` of `NP` registers, stage by stage across them.
+#[inline]
+#[target_feature(enable = "avx512f")]
+unsafe fn exp_regs<const NP: usize>(x: &mut [__m512d; NP]) {
+    let (lo, hi) = (_mm512_set1_pd(-708.0), _mm512_set1_pd(709.0));
+    let (log2e, shift) = (
+        _mm512_set1_pd(std::f64::consts::LOG2_E),
+        _mm512_set1_pd(EXP_SHIFT),
+    );
+    let (ln2_hi, ln2_lo) = (_mm512_set1_pd(EXP_LN2_HI), _mm512_set1_pd(EXP_LN2_LO));
+    let mut k = [_mm512_setzero_pd(); NP];
+    let mut r = [_mm512_setzero_pd(); NP];
+    for j in 0..NP {
+        // max(lo, x) returns x when x is NaN, as f64::clamp keeps NaN.
+        let xc = _mm512_min_pd(hi, _mm512_max_pd(lo, x[j]));
+        k[j] = _mm512_sub_pd(_mm512_fmadd_pd(xc, log2e, shift), shift);
+        r[j] = _mm512_fnmadd_pd(k[j], ln2_lo, _mm512_fnmadd_pd(k[j], ln2_hi, xc));
+    }
+    let mut p = [_mm512_set1_pd(EXP_LAST); NP];
+    for c in EXP_COEFFS {
+        let c = _mm512_set1_pd(c);
+        for j in 0..NP {
+            p[j] = _mm512_fmadd_pd(p[j], r[j], c);
+        }
+    }
+    for j in 0..NP {
+        // p 2^k in one instruction: exact, as the portable form's product with 2^k built
+        // from the exponent bits.
+        x[j] = _mm512_scalef_pd(p[j], k[j]);
+    }
+}
+
+/// The blocks of the points `start..start + NP` for the pairs `p0..p0 + 8` into `out`, each
+/// added to `acc` in point order.
+///
+/// # Safety
+/// The CPU must support AVX-512F; `p0 + 8 <= P`, `start + NP <=` the points in `out`, and
+/// the scratch must hold them (as [`pair_tiles`] asserts).
+#[inline]
+#[target_feature(enable = "avx512f")]
+unsafe fn tile<const NP: usize>(
+    prep: &PsiPrep,
+    scratch: &Psi2Scratch,
+    p0: usize,
+    start: usize,
+    out: &mut [f64],
+    acc: &mut __m512d,
+) {
+    let (q, p_len) = (prep.q, prep.num_pairs());
+    debug_assert!(p0 + PAIRS <= p_len && (start + NP) * p_len <= out.len());
+    debug_assert!((start + NP) * q <= scratch.alpha.len().min(scratch.beta.len()));
+    debug_assert!(prep.zs.len() == q * p_len && start + NP <= scratch.shift.len());
+    // Unchecked from here on (the bounds above).
+    let kz = _mm512_loadu_pd(prep.kz.as_ptr().add(p0));
+    let mut e = [_mm512_setzero_pd(); NP];
+    for (j, ej) in e.iter_mut().enumerate() {
+        *ej = _mm512_add_pd(kz, _mm512_set1_pd(*scratch.shift.get_unchecked(start + j)));
+    }
+    let alpha = scratch.alpha.as_ptr().add(start * q);
+    let beta = scratch.beta.as_ptr().add(start * q);
+    let mut zs_row = prep.zs.as_ptr().add(p0);
+    for d in 0..q {
+        let zs = _mm512_loadu_pd(zs_row);
+        zs_row = zs_row.add(p_len);
+        for (j, ej) in e.iter_mut().enumerate() {
+            let u = _mm512_fmadd_pd(
+                zs,
+                _mm512_set1_pd(*alpha.add(j * q + d)),
+                _mm512_set1_pd(*beta.add(j * q + d)),
+            );
+            *ej = _mm512_fmadd_pd(u, zs, *ej);
+        }
+    }
+    exp_regs(&mut e);
+    let mut row = out.as_mut_ptr().add(start * p_len + p0);
+    for ej in &e {
+        _mm512_storeu_pd(row, *ej);
+        row = row.add(p_len);
+        *acc = _mm512_add_pd(*acc, *ej);
+    }
+}
+
+/// [`super::psi2_tiles`] for the pairs `0..P / 8 * 8` (tiles of eight points, then single
+/// points); returns where the remaining pairs start.
+///
+/// # Safety
+/// The CPU must support AVX-512F.
+#[target_feature(enable = "avx512f")]
+pub(super) unsafe fn pair_tiles(
+    prep: &PsiPrep,
+    scratch: &Psi2Scratch,
+    out: &mut [f64],
+    mut sum: Option<&mut [f64]>,
+) -> usize {
+    let (q, p_len) = (prep.q, prep.num_pairs());
+    let k = out.len() / p_len;
+    // What the unchecked tiles rely on.
+    assert!(out.len() == k * p_len && prep.kz.len() == p_len && prep.zs.len() == q * p_len);
+    assert!(scratch.alpha.len().min(scratch.beta.len()) >= k * q && scratch.shift.len() >= k);
+    let full = p_len / PAIRS * PAIRS;
+    for p0 in (0..full).step_by(PAIRS) {
+        let mut acc = _mm512_setzero_pd();
+        let mut start = 0;
+        while start + POINTS <= k {
+            tile::<POINTS>(prep, scratch, p0, start, out, &mut acc);
+            start += POINTS;
+        }
+        while start < k {
+            tile::<1>(prep, scratch, p0, start, out, &mut acc);
+            start += 1;
+        }
+        if let Some(sum) = sum.as_deref_mut() {
+            let s = &mut sum[p0..p0 + PAIRS];
+            _mm512_storeu_pd(
+                s.as_mut_ptr(),
+                _mm512_add_pd(_mm512_loadu_pd(s.as_ptr()), acc),
+            );
+        }
+    }
+    full
+}
