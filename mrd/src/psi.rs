@@ -7,8 +7,8 @@
 //! the exponent splits into an n-independent part `kz[p] = -sum_q (z_aq - z_bq)^2 / (4 l_q^2)`
 //! (kept exact), a per-point scalar and `-sum_q d_q (mu_q - zbar_q)^2`, `zbar = (z_a + z_b) / 2`,
 //! which expands into two FMAs per latent dim against the n-independent sums
-//! `zs_q[p] = z_aq + z_bq`; pairs are tiled flat (no per-row terms), four points at a time,
-//! and each entry then costs one `exp`.
+//! `zs_q[p] = z_aq + z_bq`; pairs are tiled flat (no per-row terms), four points at a time
+//! (eight on AVX-512, in [`avx512`]), and each entry then costs one `exp`.
 //!
 //! The chain rule needs, per point, the block `T = dL_dpsi2 .* psi2n` only through its row
 //! sums `r` and `zw_q = z_q' T z_q` (a contraction with `zz_q[p] = z_aq z_bq` weighted by
