@@ -241,11 +241,6 @@ macro_rules! simd_dispatch {
     };
 }
 
-/// `exp` of W lanes by Cody–Waite reduction and a degree-12 Taylor polynomial, branch-free
-/// and staged coefficient by coefficient so the lanes form independent FMA chains (the libm
-/// call neither vectorises nor pipelines). Relative error about 2 ulp on [-708, 709];
-/// outside, the argument is clamped (below: ~3e-308 instead of 0, harmless in a sum of
-/// exponentials; NaN stays NaN).
 /// 1.5 * 2^52: adding it rounds to an integer.
 const EXP_SHIFT: f64 = 6_755_399_441_055_744.0;
 /// ln 2 split as fdlibm does; the high part has zero low bits, so `k * EXP_LN2_HI` is exact.
@@ -268,6 +263,11 @@ const EXP_COEFFS: [f64; 12] = [
 ];
 const EXP_LAST: f64 = 1.0 / 479_001_600.0;
 
+/// `exp` of W lanes by Cody–Waite reduction and a degree-12 Taylor polynomial, branch-free
+/// and staged coefficient by coefficient so the lanes form independent FMA chains (the libm
+/// call neither vectorises nor pipelines). Relative error about 2 ulp on [-708, 709];
+/// outside, the argument is clamped (below: ~3e-308 instead of 0, harmless in a sum of
+/// exponentials; NaN stays NaN).
 #[inline(always)]
 fn exp_lanes<const W: usize>(x: &mut [f64; W]) {
     let mut t = [0.0; W];

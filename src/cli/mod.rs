@@ -122,7 +122,6 @@ pub fn main() -> ExitCode {
     }
 }
 
-/// Logs go to stderr so that stdout stays machine-readable (CSV, JSON lines).
 /// The `fraction` (0..=1) quantile of `v` (sorted in place): the sample at the rounded rank,
 /// so 1.0 is the maximum. Every bench reports its percentiles with this one definition.
 pub(crate) fn percentile(v: &mut [f64], fraction: f64) -> f64 {
@@ -130,6 +129,7 @@ pub(crate) fn percentile(v: &mut [f64], fraction: f64) -> f64 {
     v[((v.len() - 1) as f64 * fraction).round() as usize]
 }
 
+/// Logs go to stderr so that stdout stays machine-readable (CSV, JSON lines).
 pub fn init_tracing() {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
         tracing_subscriber::EnvFilter::new("info,zenoh=warn,zenoh_transport=warn")

@@ -1,7 +1,7 @@
 //! The psi2 forward tile in AVX-512 intrinsics: eight points by eight pairs, i.e. eight
 //! independent registers through the exponent sum and `exp`, where the portable lane-array
 //! tile ([`super::psi2_points`]) holds four (with eight its arrays spill to the stack). The
-//! index arithmetic is unchecked (bounds asserted once per tile), and `exp` ends in one
+//! index arithmetic is unchecked (bounds asserted once per call), and `exp` ends in one
 //! `vscalefpd` instead of building 2^k from its bits. Every lane performs the operations of
 //! [`super::exp_lanes`] and [`super::psi2_points`] in the same order, and `scalef` is exact
 //! where the portable product with 2^k is, so every tier gives the same bits
