@@ -185,7 +185,7 @@ impl Posterior {
         s.check_shape("uncertain input variance", mu.rows(), mu.cols())?;
         let (m, d) = (self.z.rows(), self.output_dim());
         let prep = PsiPrep::new(&self.kernel, &self.z);
-        let mut scratch = Psi2Scratch::new(1, self.input_dim());
+        let mut scratch = Psi2Scratch::new(1, m, self.input_dim());
         let mut block = vec![0.0; prep.num_pairs()];
         let mut psi1 = vec![0.0; m];
         let mut psi2_wv = vec![0.0; d];
@@ -305,7 +305,7 @@ impl NewPointInference {
         Ok(PointObjective {
             inf: self,
             dl_dpsi1,
-            scratch: Psi2Scratch::new(1, q),
+            scratch: Psi2Scratch::new(1, m, q),
             grad_scratch: Psi2GradScratch::new(1, m, q),
             block: vec![0.0; self.prep.num_pairs()],
             psi1: vec![0.0; m],

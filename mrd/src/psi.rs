@@ -8,7 +8,11 @@
 //! (kept exact), a per-point scalar and `-sum_q d_q (mu_q - zbar_q)^2`, `zbar = (z_a + z_b) / 2`,
 //! which expands into two FMAs per latent dim against the n-independent sums
 //! `zs_q[p] = z_aq + z_bq`; pairs are tiled flat (no per-row terms), four points at a time
-//! (eight on AVX-512, in [`avx512`]), and each entry then costs one `exp`.
+//! (eight on AVX-512, in [`avx512`]), and each entry then costs one `exp`. Where the
+//! points' variances are small against the lengthscales (in training, nearly always), the
+//! same exponent is split instead into per-row factors and a small cross term
+//! `x_ab = sum_q c_q z_aq z_bq`, and an entry costs Q FMAs and `exp(x)`, often a short
+//! polynomial ([`psi2_packed`] says when).
 //!
 //! The chain rule needs, per point, the block `T = dL_dpsi2 .* psi2n` only through its row
 //! sums `r` and `zw_q = z_q' T z_q` (a contraction with `zz_q[p] = z_aq z_bq` weighted by
@@ -65,6 +69,13 @@ pub struct PsiPrep {
     zz: Vec<f64>,
     /// `zs_q[p] = z_aq + z_bq` (Q x P row-major).
     zs: Vec<f64>,
+    /// Row length of `zt_pad` and of the row factors: M plus at least seven, a multiple of
+    /// eight, so the row kernels read whole lane blocks past a row's end.
+    mp: usize,
+    /// Z transposed, each row zero-padded to `mp` (Q x mp).
+    zt_pad: Vec<f64>,
+    /// `max_a z_aq^2` per latent dim: bounds the cross term of the row form.
+    z_sq_max: Vec<f64>,
 }
 
 impl PsiPrep {
@@ -79,6 +90,15 @@ impl PsiPrep {
                 zt[d * m + i] = z.get(i, d);
             }
         }
+        let mp = (m + 7).next_multiple_of(8);
+        let mut zt_pad = vec![0.0; q * mp];
+        for (row, col) in zt_pad.chunks_exact_mut(mp).zip(zt.chunks_exact(m)) {
+            row[..m].copy_from_slice(col);
+        }
+        let z_sq_max = zt
+            .chunks_exact(m)
+            .map(|col| col.iter().map(|v| v * v).fold(0.0, f64::max))
+            .collect();
         let mut kz = vec![0.0; p_len];
         let mut zz = vec![0.0; q * p_len];
         let mut zs = vec![0.0; q * p_len];
@@ -102,6 +122,9 @@ impl PsiPrep {
             kz,
             zz,
             zs,
+            mp,
+            zt_pad,
+            z_sq_max,
         }
     }
 
@@ -396,8 +419,11 @@ fn psi1_row_grads_impl(
         if let Some(sh) = out.shared.as_deref_mut() {
             sh.kern.lengthscale[d] +=
                 (a2 / den + s[d] * prep.inv_l2[d] * s1) * prep.lengthscale[d] / den;
+            // One division per dim, not per inducing point: the loop is otherwise a few
+            // FMAs per entry and the divisions dominated it.
+            let inv_den = 1.0 / den;
             for ((g, &t), &zv) in sh.zt[d * m..(d + 1) * m].iter_mut().zip(&*t1).zip(zt) {
-                *g -= t * (zv - mu[d]) / den;
+                *g -= t * (zv - mu[d]) * inv_den;
             }
         }
     }
@@ -407,7 +433,7 @@ fn psi1_row_grads_impl(
 }
 
 /// Scratch of [`psi2_packed`] for up to `rows` points: each point's coefficients of the
-/// exponent (see [`psi2_packed`]).
+/// exponent, in the flat form (`alpha`, `beta`, `shift`) or the row form (`cross`, `factor`).
 #[derive(Clone, Debug, Default)]
 pub struct Psi2Scratch {
     /// `-d_q / 4` (rows x Q).
@@ -415,23 +441,82 @@ pub struct Psi2Scratch {
     /// `d_q mu_q` (rows x Q).
     beta: Vec<f64>,
     shift: Vec<f64>,
+    /// `c_q = S_q d_q / l_q^2` (rows x Q).
+    cross: Vec<f64>,
+    /// The row factors `F[a]` (rows x mp, zero past M).
+    factor: Vec<f64>,
+    /// One row's `c_q z_aq` per point (rows x Q), rebuilt row by row by the row kernels.
+    row_coeffs: Vec<f64>,
 }
 
 impl Psi2Scratch {
-    pub fn new(rows: usize, q: usize) -> Self {
+    /// For up to `rows` points, `m` inducing points and `q` latent dims.
+    pub fn new(rows: usize, m: usize, q: usize) -> Self {
         Self {
             alpha: vec![0.0; rows * q],
             beta: vec![0.0; rows * q],
             shift: vec![0.0; rows],
+            cross: vec![0.0; rows * q],
+            factor: vec![0.0; rows * (m + 7).next_multiple_of(8)],
+            row_coeffs: vec![0.0; rows * q],
         }
     }
 }
 
+/// Largest bound on the row form's cross term `|x|` for which `exp(x)` is [`CROSS_COEFFS`]'
+/// polynomial; above it, the range-reduced [`exp_lanes`].
+const CROSS_SHORT: f64 = 0.0625;
+/// Largest bound on `|x|` for which the row form is used at all: below it, a row factor that
+/// underflows belongs to entries under `exp(-708 + 64)`, negligible in every sum.
+const CROSS_LIMIT: f64 = 64.0;
+/// `exp(x) = sum_k x^k / k!` to degree 8, highest first (the tail of [`EXP_COEFFS`]): for
+/// `|x| <= CROSS_SHORT` the remainder is below 4e-17 relative, so no range reduction is
+/// needed.
+const CROSS_COEFFS: &[f64] = EXP_COEFFS.split_at(3).1;
+
+/// How [`psi2_packed`] forms a set of points' blocks.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Psi2Form {
+    /// Row form, `exp(x)` as the short polynomial.
+    ShortRows,
+    /// Row form, `exp(x)` range-reduced.
+    Rows,
+    /// Flat tiles of pairs, the whole exponent through `exp`.
+    Flat,
+}
+
+/// Each point's cross coefficients `c_q = S_q d_q / l_q^2` (`s`: k x Q) into `cross`, and
+/// the form their bound `max_n sum_q c_nq max_a z_aq^2` on `|x|` allows.
+fn cross_terms(prep: &PsiPrep, s: &[f64], cross: &mut [f64]) -> Psi2Form {
+    let q = prep.q;
+    let mut bound: f64 = 0.0;
+    for (s_i, c_i) in s.chunks_exact(q).zip(cross.chunks_exact_mut(q)) {
+        for (d, c) in c_i.iter_mut().enumerate() {
+            *c = s_i[d] * prep.precision(s_i, d) * prep.inv_l2[d];
+        }
+        bound = bound.max(c_i.iter().zip(&prep.z_sq_max).map(|(c, z)| c * z).sum());
+    }
+    if bound <= CROSS_SHORT {
+        Psi2Form::ShortRows
+    } else if bound <= CROSS_LIMIT {
+        Psi2Form::Rows
+    } else {
+        Psi2Form::Flat
+    }
+}
+
 /// The packed psi2n blocks of `k` points (`mu`, `s`: k x Q row-major) into `out` (k x P
-/// row-major), each also added into `sum` if given (training sums them). With
-/// `zbar = (z_a + z_b) / 2` the exponent is `kz[p] + shift - sum_q d_q (mu_q - zbar_q)^2`,
-/// i.e. `kz[p] + shift_n + sum_q zs_q[p] (beta_q + alpha_q zs_q[p])` with the point's
-/// `shift_n` absorbing `-sum_q d_q mu_q^2`: no per-row terms, so pairs are tiled flat.
+/// row-major), each also added into `sum` if given (training sums them).
+///
+/// With `d_q = 1 / (2 S_q + l_q^2)` and `c_q = S_q d_q / l_q^2 = (1 / l_q^2 - d_q) / 2 >= 0`,
+/// the exponent of entry `(a, b)` is `log sf^4 - sum_q log(1 + 2 S_q / l_q^2) / 2
+/// - sum_q [d_q ((mu_q - z_aq)^2 + (mu_q - z_bq)^2) + c_q (z_aq - z_bq)^2] / 2`, so
+/// `psi2n[a, b] = F[a] F[b] exp(x_ab)` with `x_ab = sum_q c_q z_aq z_bq` and per-row
+/// factors `F`. `|x_ab| <= sum_q c_q max_a z_aq^2`; where that bound is at most
+/// [`CROSS_LIMIT`] for every point, an entry costs Q FMAs and `exp(x)`, row by row
+/// ([`psi2_rows`]), and where it is at most [`CROSS_SHORT`] (small variances against the
+/// lengthscales, as late in training) that `exp` is a short polynomial. Otherwise the exponent is `kz[p] + shift_n + sum_q zs_q[p] (beta_q + alpha_q zs_q[p])`
+/// (`shift_n` absorbing `-sum_q d_q mu_q^2`), tiled flat over pairs with a full `exp`.
 pub fn psi2_packed(
     prep: &PsiPrep,
     mu: &[f64],
@@ -441,9 +526,25 @@ pub fn psi2_packed(
     sum: Option<&mut [f64]>,
 ) {
     let q = prep.q;
-    let Psi2Scratch { alpha, beta, shift } = scratch;
     let log_sf4 = 2.0 * prep.variance.ln();
-    for (i, (mu_i, s_i)) in mu.chunks_exact(q).zip(s.chunks_exact(q)).enumerate() {
+    let points = mu.chunks_exact(q).zip(s.chunks_exact(q));
+    let form = cross_terms(prep, s, &mut scratch.cross);
+    if form != Psi2Form::Flat {
+        for (i, (mu_i, s_i)) in points.enumerate() {
+            let half_log_c = 0.5 * log_sf4
+                - 0.25
+                    * (0..q)
+                        .map(|d| (2.0 * s_i[d] * prep.inv_l2[d]).ln_1p())
+                        .sum::<f64>();
+            let factor = &mut scratch.factor[i * prep.mp..(i + 1) * prep.mp];
+            row_factors(prep, mu_i, s_i, half_log_c, &mut factor[..prep.m]);
+        }
+        return psi2_rows(prep, scratch, form == Psi2Form::Rows, out, sum);
+    }
+    let Psi2Scratch {
+        alpha, beta, shift, ..
+    } = scratch;
+    for (i, (mu_i, s_i)) in points.enumerate() {
         shift[i] = log_sf4;
         for d in 0..q {
             let dd = prep.precision(s_i, d);
@@ -453,6 +554,170 @@ pub fn psi2_packed(
         }
     }
     psi2_tiles(prep, scratch, out, sum);
+}
+
+simd_dispatch! {
+    /// One point's row factors `F[a] = exp(half_log_c - sum_q [d_q (mu_q - z_aq)^2 +
+    /// c_q z_aq^2] / 2)` into `out` (M), `half_log_c` half the log of the constant factor.
+    pub fn row_factors => row_factors_impl(prep: &PsiPrep, mu: &[f64], s: &[f64], half_log_c: f64, out: &mut [f64])
+}
+
+#[inline(always)]
+fn row_factors_impl(prep: &PsiPrep, mu: &[f64], s: &[f64], half_log_c: f64, out: &mut [f64]) {
+    let m = prep.m;
+    out.fill(half_log_c);
+    for d in 0..prep.q {
+        let dd = prep.precision(s, d);
+        let (half_d, half_c) = (0.5 * dd, 0.5 * s[d] * dd * prep.inv_l2[d]);
+        for (o, &zv) in out.iter_mut().zip(&prep.zt[d * m..(d + 1) * m]) {
+            let u = mu[d] - zv;
+            *o -= half_d * u * u + half_c * zv * zv;
+        }
+    }
+    exp_in_place(out);
+}
+
+/// The row form of [`psi2_packed`], `exp(x)` range-reduced if `full_exp`: on AVX-512 eight
+/// points at a time ([`avx512::row_points`]), the rest by [`psi2_rows_from`].
+fn psi2_rows(
+    prep: &PsiPrep,
+    scratch: &mut Psi2Scratch,
+    full_exp: bool,
+    out: &mut [f64],
+    mut sum: Option<&mut [f64]>,
+) {
+    let mut first = 0;
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f") {
+        // SAFETY: the CPU supports AVX-512F.
+        first = unsafe { avx512::row_points(prep, scratch, full_exp, out, sum.as_deref_mut()) };
+    }
+    psi2_rows_from(prep, scratch, (first, full_exp), out, sum)
+}
+
+simd_dispatch! {
+    /// The row form of [`psi2_packed`] for the points from `first`, four at a time.
+    pub fn psi2_rows_from => psi2_rows_impl(
+        prep: &PsiPrep, scratch: &mut Psi2Scratch, from: (usize, bool), out: &mut [f64],
+        sum: Option<&mut [f64]>,
+    )
+}
+
+#[inline(always)]
+fn psi2_rows_impl(
+    prep: &PsiPrep,
+    scratch: &mut Psi2Scratch,
+    (first, full_exp): (usize, bool),
+    out: &mut [f64],
+    sum: Option<&mut [f64]>,
+) {
+    if full_exp {
+        psi2_row_groups::<true>(prep, scratch, first, out, sum)
+    } else {
+        psi2_row_groups::<false>(prep, scratch, first, out, sum)
+    }
+}
+
+#[inline(always)]
+fn psi2_row_groups<const FULL_EXP: bool>(
+    prep: &PsiPrep,
+    scratch: &mut Psi2Scratch,
+    first: usize,
+    out: &mut [f64],
+    mut sum: Option<&mut [f64]>,
+) {
+    let k = out.len() / prep.num_pairs();
+    let mut start = first;
+    while start + 4 <= k {
+        psi2_row_points::<4, FULL_EXP>(prep, scratch, start, out, sum.as_deref_mut());
+        start += 4;
+    }
+    while start < k {
+        psi2_row_points::<1, FULL_EXP>(prep, scratch, start, out, sum.as_deref_mut());
+        start += 1;
+    }
+}
+
+/// The row form for the `NP` points from `start`: row `a` of every point, eight entries
+/// `b..b + 8` at a time (the last block of a row reads into the zero padding and stores
+/// only the row's entries), each added into `sum` in point order. Per lane:
+/// `x = sum_q (c_q z_aq) z_bq` from `q = 0` up, `exp(x)` by [`exp_lanes`] (`FULL_EXP`) or
+/// Horner's rule over [`CROSS_COEFFS`], then `(F[a] F[b]) exp(x)`: [`avx512::row_points`]
+/// performs the same operations.
+#[inline(always)]
+fn psi2_row_points<const NP: usize, const FULL_EXP: bool>(
+    prep: &PsiPrep,
+    scratch: &mut Psi2Scratch,
+    start: usize,
+    out: &mut [f64],
+    mut sum: Option<&mut [f64]>,
+) {
+    const L: usize = 8;
+    let (m, q, mp, p_len) = (prep.m, prep.q, prep.mp, prep.num_pairs());
+    let Psi2Scratch {
+        cross,
+        factor,
+        row_coeffs,
+        ..
+    } = scratch;
+    let factor: [&[f64]; NP] = std::array::from_fn(|j| &factor[(start + j) * mp..][..mp]);
+    let mut row_start = 0;
+    for a in 0..m {
+        for j in 0..NP {
+            for d in 0..q {
+                row_coeffs[j * q + d] = cross[(start + j) * q + d] * prep.z[a * q + d];
+            }
+        }
+        for b0 in (a..m).step_by(L) {
+            let mut x = [[0.0; L]; NP];
+            for (j, xj) in x.iter_mut().enumerate() {
+                let zt = &prep.zt_pad[b0..b0 + L];
+                for l in 0..L {
+                    xj[l] = row_coeffs[j * q] * zt[l];
+                }
+            }
+            for d in 1..q {
+                let zt = &prep.zt_pad[d * mp + b0..][..L];
+                for (j, xj) in x.iter_mut().enumerate() {
+                    let c = row_coeffs[j * q + d];
+                    for l in 0..L {
+                        xj[l] = c.mul_add(zt[l], xj[l]);
+                    }
+                }
+            }
+            let mut p = [[CROSS_COEFFS[0]; L]; NP];
+            if FULL_EXP {
+                p = x;
+                for pj in &mut p {
+                    exp_lanes(pj);
+                }
+            } else {
+                for c in &CROSS_COEFFS[1..] {
+                    for (pj, xj) in p.iter_mut().zip(&x) {
+                        for l in 0..L {
+                            pj[l] = pj[l].mul_add(xj[l], *c);
+                        }
+                    }
+                }
+            }
+            let (off, len) = (row_start + b0 - a, (m - b0).min(L));
+            for (j, pj) in p.iter_mut().enumerate() {
+                let (fa, fb) = (factor[j][a], &factor[j][b0..b0 + L]);
+                for l in 0..L {
+                    pj[l] *= fa * fb[l];
+                }
+                out[(start + j) * p_len + off..][..len].copy_from_slice(&pj[..len]);
+            }
+            if let Some(sum) = sum.as_deref_mut() {
+                for (l, acc) in sum[off..off + len].iter_mut().enumerate() {
+                    for pj in &p {
+                        *acc += pj[l];
+                    }
+                }
+            }
+        }
+        row_start += m - a;
+    }
 }
 
 simd_dispatch! {
@@ -864,7 +1129,7 @@ impl PsiWorkspace {
         if !fits {
             self.chunks = (0..count)
                 .map(|_| Chunk {
-                    scratch: Psi2Scratch::new(CHUNK_POINTS, q),
+                    scratch: Psi2Scratch::new(CHUNK_POINTS, m, q),
                     grad_scratch: Psi2GradScratch::new(CHUNK_POINTS, m, q),
                     psi2: vec![0.0; p_len],
                     shared: SharedSums::zeros(m, q),
@@ -1093,37 +1358,49 @@ mod tests {
         e.exp()
     }
 
-    #[test]
-    fn packed_psi2_matches_the_formula() {
-        let (m, q) = (13, 3);
+    /// One form's test case: Z (21 x 8), a kernel and 19 points ([`tile_points`]) that take
+    /// that form, and scratch in which [`cross_terms`] has chosen it.
+    struct FormCase {
+        z: Matrix,
+        kern: Rbf,
+        prep: PsiPrep,
+        mu: Vec<f64>,
+        s: Vec<f64>,
+        scratch: Psi2Scratch,
+    }
+
+    fn form_case(form: Psi2Form) -> FormCase {
+        let (m, q, k) = (21, 8, 19);
+        let scale = if form == Psi2Form::Flat { 30.0 } else { 2.0 };
         let z = Matrix::new(
             m,
             q,
-            (0..m * q).map(|i| (i as f64 * 0.77).sin() * 2.0).collect(),
+            (0..m * q)
+                .map(|i| (i as f64 * 0.37).sin() * scale)
+                .collect(),
         )
         .unwrap();
-        let kern = Rbf::new(1.7, vec![0.8, 2.5, 40.0]).unwrap();
+        // Lengthscales six times longer put the cross term's bound at ~0.04, near the short
+        // polynomial's limit, where its every coefficient matters.
+        let short = if form == Psi2Form::ShortRows {
+            6.0
+        } else {
+            1.0
+        };
+        let lengthscale = [0.5, 1.0, 2.0, 4.0, 8.0, 16.0, 1e3, 1e15];
+        let kern = Rbf::new(0.6, lengthscale.iter().map(|l| l * short).collect()).unwrap();
         let prep = PsiPrep::new(&kern, &z);
-        // Thirteen points (whole tiles of eight and of four, and single points), small
-        // variances and large ones; 91 pairs (whole tiles of eight and single pairs).
-        let k = 13;
         let (mu, s) = tile_points(k, q);
-        let mut scratch = Psi2Scratch::new(k, q);
-        let p_len = prep.num_pairs();
-        let mut out = vec![0.0; k * p_len];
-        let mut sum = vec![0.0; p_len];
-        psi2_packed(&prep, &mu, &s, &mut scratch, &mut out, Some(&mut sum));
-        let mut worst: f64 = 0.0;
-        for (p, (a, b)) in pairs(m).enumerate() {
-            let mut total = 0.0;
-            for n in 0..k {
-                let want = psi2_direct(&kern, &z, &mu[n * q..][..q], &s[n * q..][..q], a, b);
-                worst = worst.max(((out[n * p_len + p] - want) / want).abs());
-                total += want;
-            }
-            worst = worst.max(((sum[p] - total) / total).abs());
+        let mut scratch = Psi2Scratch::new(k, m, q);
+        assert_eq!(cross_terms(&prep, &s, &mut scratch.cross), form);
+        FormCase {
+            z,
+            kern,
+            prep,
+            mu,
+            s,
+            scratch,
         }
-        assert!(worst < 1e-13, "worst relative error {worst}");
     }
 
     /// `k` points' means and variances (k x q), small variances and large ones.
@@ -1135,34 +1412,84 @@ mod tests {
         (mu, s)
     }
 
-    /// The CPU's tier (AVX-512 tiles of eight points where the CPU has them) against the
-    /// portable tiles of four, bit for bit, over entries from ~1 down to the clamped underflow.
+    const FORMS: [Psi2Form; 3] = [Psi2Form::ShortRows, Psi2Form::Rows, Psi2Form::Flat];
+
+    /// Every form against GPy's formula, entry by entry and summed: 19 points (groups of
+    /// eight and four, and single points), 231 pairs (whole tiles and rows' partial blocks).
+    #[test]
+    fn packed_psi2_matches_the_formula() {
+        for form in FORMS {
+            let FormCase {
+                z,
+                kern,
+                prep,
+                mu,
+                s,
+                mut scratch,
+            } = form_case(form);
+            let (m, q, k) = (z.rows(), z.cols(), mu.len() / z.cols());
+            let p_len = prep.num_pairs();
+            let mut out = vec![0.0; k * p_len];
+            let mut sum = vec![0.0; p_len];
+            psi2_packed(&prep, &mu, &s, &mut scratch, &mut out, Some(&mut sum));
+            // Relative to the exponent's size: an exponent of -700 carries an absolute
+            // rounding error of ~1e-13 in either evaluation order.
+            let mut worst: f64 = 0.0;
+            let mut error = |got: f64, want: f64| {
+                if want > 1e-290 {
+                    let e = ((got - want) / want).abs() / (1.0 + want.ln().abs() / 100.0);
+                    worst = worst.max(e);
+                }
+            };
+            for (p, (a, b)) in pairs(m).enumerate() {
+                let mut total = 0.0;
+                for n in 0..k {
+                    let want = psi2_direct(&kern, &z, &mu[n * q..][..q], &s[n * q..][..q], a, b);
+                    error(out[n * p_len + p], want);
+                    total += want;
+                }
+                error(sum[p], total);
+            }
+            assert!(
+                worst < 1e-13,
+                "{form:?}: worst scaled relative error {worst}"
+            );
+        }
+    }
+
+    /// The CPU's tier (AVX-512 groups of eight points where the CPU has them) against the
+    /// portable kernels, bit for bit, in every form; the flat case reaches the clamped
+    /// underflow.
     #[test]
     fn every_tier_gives_the_same_blocks() {
-        let (m, q, k) = (21, 8, 19);
-        let z = Matrix::new(
-            m,
-            q,
-            (0..m * q).map(|i| (i as f64 * 0.37).sin() * 30.0).collect(),
-        )
-        .unwrap();
-        let kern = Rbf::new(0.6, vec![0.5, 1.0, 2.0, 4.0, 8.0, 16.0, 1e3, 1e15]).unwrap();
-        let prep = PsiPrep::new(&kern, &z);
-        let (mu, s) = tile_points(k, q);
-        let mut scratch = Psi2Scratch::new(k, q);
-        let p_len = prep.num_pairs();
-        let (mut fast, mut portable) = (vec![0.0; k * p_len], vec![0.0; k * p_len]);
-        let (mut fast_sum, mut portable_sum) = (vec![0.0; p_len], vec![0.0; p_len]);
-        psi2_packed(&prep, &mu, &s, &mut scratch, &mut fast, Some(&mut fast_sum));
-        psi2_tiles_impl(&prep, &scratch, 0, &mut portable, Some(&mut portable_sum));
-        let smallest = portable.iter().copied().fold(f64::INFINITY, f64::min);
-        assert!(
-            smallest < 1e-300,
-            "the case should reach the clamp, smallest {smallest}"
-        );
-        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-        assert_eq!(bits(&fast), bits(&portable));
-        assert_eq!(bits(&fast_sum), bits(&portable_sum));
+        for form in FORMS {
+            let FormCase {
+                prep,
+                mu,
+                s,
+                mut scratch,
+                ..
+            } = form_case(form);
+            let (p_len, k) = (prep.num_pairs(), mu.len() / prep.q);
+            let (mut fast, mut portable) = (vec![0.0; k * p_len], vec![0.0; k * p_len]);
+            let (mut fast_sum, mut portable_sum) = (vec![0.0; p_len], vec![0.0; p_len]);
+            psi2_packed(&prep, &mu, &s, &mut scratch, &mut fast, Some(&mut fast_sum));
+            let (out, sum) = (&mut portable, Some(&mut portable_sum[..]));
+            match form {
+                Psi2Form::Flat => psi2_tiles_impl(&prep, &scratch, 0, out, sum),
+                rows => psi2_rows_impl(&prep, &mut scratch, (0, rows == Psi2Form::Rows), out, sum),
+            }
+            if form == Psi2Form::Flat {
+                let smallest = portable.iter().copied().fold(f64::INFINITY, f64::min);
+                assert!(
+                    smallest < 1e-300,
+                    "the case should reach the clamp, smallest {smallest}"
+                );
+            }
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&fast), bits(&portable), "{form:?}");
+            assert_eq!(bits(&fast_sum), bits(&portable_sum), "{form:?}");
+        }
     }
 
     #[test]

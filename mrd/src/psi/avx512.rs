@@ -8,7 +8,9 @@
 //! (`every_tier_gives_the_same_blocks`).
 use std::arch::x86_64::*;
 
-use super::{Psi2Scratch, PsiPrep, EXP_COEFFS, EXP_LAST, EXP_LN2_HI, EXP_LN2_LO, EXP_SHIFT};
+use super::{
+    Psi2Scratch, PsiPrep, CROSS_COEFFS, EXP_COEFFS, EXP_LAST, EXP_LN2_HI, EXP_LN2_LO, EXP_SHIFT,
+};
 
 /// Points per full tile.
 const POINTS: usize = 8;
@@ -132,6 +134,114 @@ pub(super) unsafe fn pair_tiles(
                 s.as_mut_ptr(),
                 _mm512_add_pd(_mm512_loadu_pd(s.as_ptr()), acc),
             );
+        }
+    }
+    full
+}
+
+/// The row form for the points `start..start + POINTS` (see [`super::psi2_row_points`]):
+/// the same operations lane by lane, with masked stores for a row's last block.
+///
+/// # Safety
+/// The CPU must support AVX-512F; `start + POINTS <=` the points in `out`, and the scratch
+/// must hold them (as [`row_points`] asserts).
+#[inline]
+#[target_feature(enable = "avx512f")]
+unsafe fn row_group<const FULL_EXP: bool>(
+    prep: &PsiPrep,
+    scratch: &mut Psi2Scratch,
+    start: usize,
+    out: &mut [f64],
+    sum: Option<&mut [f64]>,
+) {
+    let (m, q, mp, p_len) = (prep.m, prep.q, prep.mp, prep.num_pairs());
+    let factor = scratch.factor.as_ptr().add(start * mp);
+    let cross = scratch.cross.as_ptr().add(start * q);
+    let coeffs = scratch.row_coeffs.as_mut_ptr();
+    let out = out.as_mut_ptr().add(start * p_len);
+    let sum = sum.map(|s| s.as_mut_ptr());
+    let mut row_start = 0;
+    for a in 0..m {
+        for j in 0..POINTS {
+            for d in 0..q {
+                *coeffs.add(j * q + d) = *cross.add(j * q + d) * *prep.z.get_unchecked(a * q + d);
+            }
+        }
+        let mut b0 = a;
+        while b0 < m {
+            // An opaque pointer, so the coefficients are broadcast from memory at their use
+            // rather than hoisted into (spilled) registers once per row.
+            let c = std::hint::black_box(coeffs.cast_const());
+            let zt = prep.zt_pad.as_ptr().add(b0);
+            let z0 = _mm512_loadu_pd(zt);
+            let mut x: [__m512d; POINTS] =
+                std::array::from_fn(|j| _mm512_mul_pd(_mm512_set1_pd(*c.add(j * q)), z0));
+            for d in 1..q {
+                let zd = _mm512_loadu_pd(zt.add(d * mp));
+                for (j, xj) in x.iter_mut().enumerate() {
+                    *xj = _mm512_fmadd_pd(_mm512_set1_pd(*c.add(j * q + d)), zd, *xj);
+                }
+            }
+            let mut p = [_mm512_set1_pd(CROSS_COEFFS[0]); POINTS];
+            if FULL_EXP {
+                p = x;
+                exp_regs(&mut p);
+            } else {
+                for &cf in &CROSS_COEFFS[1..] {
+                    let cf = _mm512_set1_pd(cf);
+                    for (pj, xj) in p.iter_mut().zip(&x) {
+                        *pj = _mm512_fmadd_pd(*pj, *xj, cf);
+                    }
+                }
+            }
+            let (off, len) = (row_start + b0 - a, (m - b0).min(PAIRS));
+            let mask: __mmask8 = (u16::MAX >> (16 - len)) as u8;
+            for (j, pj) in p.iter_mut().enumerate() {
+                let fa = _mm512_set1_pd(*factor.add(j * mp + a));
+                let fb = _mm512_loadu_pd(factor.add(j * mp + b0));
+                *pj = _mm512_mul_pd(*pj, _mm512_mul_pd(fa, fb));
+                _mm512_mask_storeu_pd(out.add(j * p_len + off), mask, *pj);
+            }
+            if let Some(sum) = sum {
+                let mut acc = _mm512_maskz_loadu_pd(mask, sum.add(off));
+                for pj in &p {
+                    acc = _mm512_add_pd(acc, *pj);
+                }
+                _mm512_mask_storeu_pd(sum.add(off), mask, acc);
+            }
+            b0 += PAIRS;
+        }
+        row_start += m - a;
+    }
+}
+
+/// [`super::psi2_rows`] for the points `0..k / 8 * 8`, eight at a time, `exp(x)`
+/// range-reduced if `full_exp`; returns where the remaining points start.
+///
+/// # Safety
+/// The CPU must support AVX-512F.
+#[target_feature(enable = "avx512f")]
+pub(super) unsafe fn row_points(
+    prep: &PsiPrep,
+    scratch: &mut Psi2Scratch,
+    full_exp: bool,
+    out: &mut [f64],
+    mut sum: Option<&mut [f64]>,
+) -> usize {
+    let (m, q, mp, p_len) = (prep.m, prep.q, prep.mp, prep.num_pairs());
+    let k = out.len() / p_len;
+    // What the unchecked row kernel relies on.
+    assert!(out.len() == k * p_len && q >= 1 && mp >= m + PAIRS - 1);
+    assert!(prep.z.len() == m * q && prep.zt_pad.len() == q * mp);
+    assert!(scratch.factor.len() >= k * mp && scratch.cross.len() >= k * q);
+    assert!(scratch.row_coeffs.len() >= POINTS.min(k) * q);
+    assert!(sum.as_deref().is_none_or(|s| s.len() == p_len));
+    let full = k / POINTS * POINTS;
+    for start in (0..full).step_by(POINTS) {
+        if full_exp {
+            row_group::<true>(prep, scratch, start, out, sum.as_deref_mut());
+        } else {
+            row_group::<false>(prep, scratch, start, out, sum.as_deref_mut());
         }
     }
     full
