@@ -14,7 +14,7 @@ use crate::inference::Posterior;
 use crate::kern::{Rbf, RbfGradient};
 use crate::matrix::Matrix;
 use crate::optimize::Objective;
-use crate::psi::{psi_gradients, psi_statistics, PsiPartials, PsiPrep, PsiWorkspace};
+use crate::psi::{add_into, psi_gradients, psi_statistics, PsiPartials, PsiPrep, PsiWorkspace};
 use crate::vardtc::{var_dtc, VarDtcInput, VarDtcWorkspace};
 
 /// paramz's Logexp transform `theta = log(1 + e^x)`, the identity above 36.
@@ -565,12 +565,6 @@ fn grad_values(g: &MrdGradient, p: Param) -> &[f64] {
         Param::KernelVariance(v) => std::slice::from_ref(&g.views[v].kernel.variance),
         Param::Lengthscale(v) => &g.views[v].kernel.lengthscale,
         Param::NoiseVariance(v) => std::slice::from_ref(&g.views[v].noise_variance),
-    }
-}
-
-fn add_into(acc: &mut [f64], x: &[f64]) {
-    for (a, b) in acc.iter_mut().zip(x) {
-        *a += b;
     }
 }
 

@@ -25,6 +25,8 @@
 //! rebuilding the blocks costs more than reading them back. Work is split into fixed chunks
 //! of points (or of pairs) that do not depend on the number of threads, and partial sums are
 //! added in chunk order, so results are bit-identical run to run.
+use std::sync::OnceLock;
+
 use rayon::prelude::*;
 
 use crate::kern::{Rbf, RbfGradient};
@@ -63,12 +65,11 @@ pub struct PsiPrep {
     z: Vec<f64>,
     /// Z transposed (Q x M), so loops over m are contiguous.
     zt: Vec<f64>,
-    /// `-sum_q (z_aq - z_bq)^2 / (4 l_q^2)` per pair (P).
-    kz: Vec<f64>,
-    /// `zz_q[p] = z_aq z_bq` (Q x P row-major).
-    zz: Vec<f64>,
-    /// `zs_q[p] = z_aq + z_bq` (Q x P row-major).
-    zs: Vec<f64>,
+    /// Packed block length P.
+    p_len: usize,
+    /// The flat form's per-pair tables, built on its first use: the row form, which
+    /// training takes nearly always, needs none of them.
+    flat: OnceLock<FlatTables>,
     /// Row length of `zt_pad` and of the row factors: M plus at least seven, a multiple of
     /// eight, so the row kernels read whole lane blocks past a row's end.
     mp: usize,
@@ -99,17 +100,6 @@ impl PsiPrep {
             .chunks_exact(m)
             .map(|col| col.iter().map(|v| v * v).fold(0.0, f64::max))
             .collect();
-        let mut kz = vec![0.0; p_len];
-        let mut zz = vec![0.0; q * p_len];
-        let mut zs = vec![0.0; q * p_len];
-        for (p, (a, b)) in pairs(m).enumerate() {
-            for d in 0..q {
-                let (za, zb) = (z.get(a, d), z.get(b, d));
-                kz[p] -= 0.25 * (za - zb) * (za - zb) * inv_l2[d];
-                zz[d * p_len + p] = za * zb;
-                zs[d * p_len + p] = za + zb;
-            }
-        }
         Self {
             m,
             q,
@@ -119,9 +109,8 @@ impl PsiPrep {
             inv_l2,
             z: z.data().to_vec(),
             zt,
-            kz,
-            zz,
-            zs,
+            p_len,
+            flat: OnceLock::new(),
             mp,
             zt_pad,
             z_sq_max,
@@ -138,13 +127,39 @@ impl PsiPrep {
 
     /// Packed block length P.
     pub fn num_pairs(&self) -> usize {
-        self.kz.len()
+        self.p_len
+    }
+
+    /// The flat form's tables, built on first use.
+    fn flat(&self) -> &FlatTables {
+        self.flat.get_or_init(|| {
+            let (m, q, p_len) = (self.m, self.q, self.p_len);
+            let mut kz = vec![0.0; p_len];
+            let mut zs = vec![0.0; q * p_len];
+            for (p, (a, b)) in pairs(m).enumerate() {
+                for d in 0..q {
+                    let (za, zb) = (self.z[a * q + d], self.z[b * q + d]);
+                    kz[p] -= 0.25 * (za - zb) * (za - zb) * self.inv_l2[d];
+                    zs[d * p_len + p] = za + zb;
+                }
+            }
+            FlatTables { kz, zs }
+        })
     }
 
     /// `d_q = 1 / (2 S_q + l_q^2)` of one point.
     fn precision(&self, s: &[f64], d: usize) -> f64 {
         1.0 / (2.0 * s[d] + self.l2[d])
     }
+}
+
+/// Per-pair tables of the flat form (see [`psi2_packed`]).
+#[derive(Clone, Debug)]
+struct FlatTables {
+    /// `-sum_q (z_aq - z_bq)^2 / (4 l_q^2)` per pair (P).
+    kz: Vec<f64>,
+    /// `zs_q[p] = z_aq + z_bq` (Q x P row-major).
+    zs: Vec<f64>,
 }
 
 /// A symmetric `dL_dpsi2` in the forms the psi2 chain rule reads: packed, and multiplied
@@ -167,10 +182,11 @@ impl Psi2Weights {
             g[p] = g2[a * m + b];
             w[p] = if a == b { g[p] } else { 2.0 * g[p] };
         }
-        let mut gzz = prep.zz.clone();
-        for row in gzz.chunks_exact_mut(p_len) {
-            for (o, &wv) in row.iter_mut().zip(&w) {
-                *o *= wv;
+        let (q, z) = (prep.q, &prep.z);
+        let mut gzz = vec![0.0; q * p_len];
+        for (d, row) in gzz.chunks_exact_mut(p_len).enumerate() {
+            for ((o, (a, b)), &wv) in row.iter_mut().zip(pairs(m)).zip(&w) {
+                *o = z[a * q + d] * z[b * q + d] * wv;
             }
         }
         Self { g, gzz }
@@ -770,7 +786,8 @@ fn psi2_points<const TW: usize, const NP: usize, const W: usize>(
     acc: &mut [f64; TW],
 ) {
     let (q, p_len) = (prep.q, prep.num_pairs());
-    let kz: &[f64; TW] = prep.kz[p0..p0 + TW].try_into().expect("TW pairs");
+    let flat = prep.flat();
+    let kz: &[f64; TW] = flat.kz[p0..p0 + TW].try_into().expect("TW pairs");
     let mut e = [[0.0; TW]; NP];
     for (j, ej) in e.iter_mut().enumerate() {
         let shift = scratch.shift[start + j];
@@ -780,7 +797,7 @@ fn psi2_points<const TW: usize, const NP: usize, const W: usize>(
     }
     let alpha: [&[f64]; NP] = std::array::from_fn(|j| &scratch.alpha[(start + j) * q..][..q]);
     let beta: [&[f64]; NP] = std::array::from_fn(|j| &scratch.beta[(start + j) * q..][..q]);
-    for (d, zs) in prep.zs.chunks_exact(p_len).enumerate() {
+    for (d, zs) in flat.zs.chunks_exact(p_len).enumerate() {
         let zs: &[f64; TW] = zs[p0..p0 + TW].try_into().expect("TW pairs");
         for (j, ej) in e.iter_mut().enumerate() {
             let (al, be) = (alpha[j][d], beta[j][d]);
@@ -1194,7 +1211,7 @@ pub fn psi_statistics(
 }
 
 /// `acc += x`.
-fn add_into(acc: &mut [f64], x: &[f64]) {
+pub(crate) fn add_into(acc: &mut [f64], x: &[f64]) {
     for (a, &b) in acc.iter_mut().zip(x) {
         *a += b;
     }

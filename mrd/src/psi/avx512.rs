@@ -68,16 +68,17 @@ unsafe fn tile<const NP: usize>(
     let (q, p_len) = (prep.q, prep.num_pairs());
     debug_assert!(p0 + PAIRS <= p_len && (start + NP) * p_len <= out.len());
     debug_assert!((start + NP) * q <= scratch.alpha.len().min(scratch.beta.len()));
-    debug_assert!(prep.zs.len() == q * p_len && start + NP <= scratch.shift.len());
+    let flat = prep.flat();
+    debug_assert!(flat.zs.len() == q * p_len && start + NP <= scratch.shift.len());
     // Unchecked from here on (the bounds above).
-    let kz = _mm512_loadu_pd(prep.kz.as_ptr().add(p0));
+    let kz = _mm512_loadu_pd(flat.kz.as_ptr().add(p0));
     let mut e = [_mm512_setzero_pd(); NP];
     for (j, ej) in e.iter_mut().enumerate() {
         *ej = _mm512_add_pd(kz, _mm512_set1_pd(*scratch.shift.get_unchecked(start + j)));
     }
     let alpha = scratch.alpha.as_ptr().add(start * q);
     let beta = scratch.beta.as_ptr().add(start * q);
-    let mut zs_row = prep.zs.as_ptr().add(p0);
+    let mut zs_row = flat.zs.as_ptr().add(p0);
     for d in 0..q {
         let zs = _mm512_loadu_pd(zs_row);
         zs_row = zs_row.add(p_len);
@@ -114,7 +115,8 @@ pub(super) unsafe fn pair_tiles(
     let (q, p_len) = (prep.q, prep.num_pairs());
     let k = out.len() / p_len;
     // What the unchecked tiles rely on.
-    assert!(out.len() == k * p_len && prep.kz.len() == p_len && prep.zs.len() == q * p_len);
+    let flat = prep.flat();
+    assert!(out.len() == k * p_len && flat.kz.len() == p_len && flat.zs.len() == q * p_len);
     assert!(scratch.alpha.len().min(scratch.beta.len()) >= k * q && scratch.shift.len() >= k);
     let full = p_len / PAIRS * PAIRS;
     for p0 in (0..full).step_by(PAIRS) {
