@@ -1,15 +1,17 @@
-//! The psi2 forward tile in AVX-512 intrinsics: eight points by eight pairs, i.e. eight
-//! independent registers through the exponent sum and `exp`, where the portable lane-array
-//! tile ([`super::psi2_points`]) holds four (with eight its arrays spill to the stack). The
-//! index arithmetic is unchecked (bounds asserted once per call), and `exp` ends in one
-//! `vscalefpd` instead of building 2^k from its bits. Every lane performs the operations of
-//! [`super::exp_lanes`] and [`super::psi2_points`] in the same order, and `scalef` is exact
-//! where the portable product with 2^k is, so every tier gives the same bits
+//! The psi2 forward kernels in AVX-512 intrinsics, eight points at a time: the flat tile of
+//! eight pairs ([`pair_tiles`]) and the row form's blocks of eight entries of a row
+//! ([`row_points`]), i.e. eight independent registers through the exponent sum and `exp`,
+//! where the portable lane-array kernels ([`super::psi2_points`], [`super::psi2_row_points`])
+//! hold four (with eight their arrays spill to the stack). The index arithmetic is unchecked
+//! (bounds asserted once per call), and `exp` ends in one `vscalefpd` instead of building 2^k
+//! from its bits. Every lane performs the portable kernels' operations in the same order, and
+//! `scalef` is exact where the portable product with 2^k is, so every tier gives the same bits
 //! (`every_tier_gives_the_same_blocks`).
 use std::arch::x86_64::*;
 
 use super::{
-    Psi2Scratch, PsiPrep, CROSS_COEFFS, EXP_COEFFS, EXP_LAST, EXP_LN2_HI, EXP_LN2_LO, EXP_SHIFT,
+    FlatTables, Psi2Scratch, PsiPrep, CROSS_COEFFS, EXP_COEFFS, EXP_LAST, EXP_LN2_HI, EXP_LN2_LO,
+    EXP_SHIFT,
 };
 
 /// Points per full tile.
@@ -59,6 +61,7 @@ unsafe fn exp_regs<const NP: usize>(x: &mut [__m512d; NP]) {
 #[target_feature(enable = "avx512f")]
 unsafe fn tile<const NP: usize>(
     prep: &PsiPrep,
+    flat: &FlatTables,
     scratch: &Psi2Scratch,
     p0: usize,
     start: usize,
@@ -68,7 +71,6 @@ unsafe fn tile<const NP: usize>(
     let (q, p_len) = (prep.q, prep.num_pairs());
     debug_assert!(p0 + PAIRS <= p_len && (start + NP) * p_len <= out.len());
     debug_assert!((start + NP) * q <= scratch.alpha.len().min(scratch.beta.len()));
-    let flat = prep.flat();
     debug_assert!(flat.zs.len() == q * p_len && start + NP <= scratch.shift.len());
     // Unchecked from here on (the bounds above).
     let kz = _mm512_loadu_pd(flat.kz.as_ptr().add(p0));
@@ -123,11 +125,11 @@ pub(super) unsafe fn pair_tiles(
         let mut acc = _mm512_setzero_pd();
         let mut start = 0;
         while start + POINTS <= k {
-            tile::<POINTS>(prep, scratch, p0, start, out, &mut acc);
+            tile::<POINTS>(prep, flat, scratch, p0, start, out, &mut acc);
             start += POINTS;
         }
         while start < k {
-            tile::<1>(prep, scratch, p0, start, out, &mut acc);
+            tile::<1>(prep, flat, scratch, p0, start, out, &mut acc);
             start += 1;
         }
         if let Some(sum) = sum.as_deref_mut() {
