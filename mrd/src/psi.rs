@@ -370,12 +370,17 @@ fn moments(t: &[f64], z: &[f64], c: f64) -> (f64, f64) {
         a1 += w;
         a2 += w * (zv - c);
     }
+    // The two sums in separate passes: in one loop LLVM pairs s1[l] with s2[l] in a 2-lane
+    // register instead of running eight lanes of each.
+    for (tv, zv) in tc.clone().zip(zc.clone()) {
+        for l in 0..8 {
+            s1[l] += tv[l] * (zv[l] - c);
+        }
+    }
     for (tv, zv) in tc.zip(zc) {
         for l in 0..8 {
             let u = zv[l] - c;
-            let w = tv[l] * u;
-            s1[l] += w;
-            s2[l] += w * u;
+            s2[l] += tv[l] * u * u;
         }
     }
     (s1.iter().sum::<f64>() + a1, s2.iter().sum::<f64>() + a2)
