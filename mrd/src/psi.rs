@@ -536,8 +536,9 @@ fn cross_terms(prep: &PsiPrep, s: &[f64], cross: &mut [f64]) -> Psi2Form {
 /// factors `F`. `|x_ab| <= sum_q c_q max_a z_aq^2`; where that bound is at most
 /// [`CROSS_LIMIT`] for every point, an entry costs Q FMAs and `exp(x)`, row by row
 /// ([`psi2_rows`]), and where it is at most [`CROSS_SHORT`] (small variances against the
-/// lengthscales, as late in training) that `exp` is a short polynomial. Otherwise the exponent is `kz[p] + shift_n + sum_q zs_q[p] (beta_q + alpha_q zs_q[p])`
-/// (`shift_n` absorbing `-sum_q d_q mu_q^2`), tiled flat over pairs with a full `exp`.
+/// lengthscales, as late in training) that `exp` is a short polynomial. Otherwise the
+/// exponent is `kz[p] + shift_n + sum_q zs_q[p] (beta_q + alpha_q zs_q[p])` (`shift_n`
+/// absorbing `-sum_q d_q mu_q^2`), tiled flat over pairs with a full `exp`.
 pub fn psi2_packed(
     prep: &PsiPrep,
     mu: &[f64],
