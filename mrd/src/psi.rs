@@ -47,6 +47,12 @@ pub fn packed_len(m: usize) -> usize {
     m * (m + 1) / 2
 }
 
+/// Row length of the row form's padded tables for M inducing points: M plus at least seven,
+/// a multiple of eight, so the row kernels read whole lane blocks past a row's end.
+fn padded_len(m: usize) -> usize {
+    (m + 7).next_multiple_of(8)
+}
+
 /// The pairs `(a, b)`, `a <= b`, in packed order.
 pub fn pairs(m: usize) -> impl Iterator<Item = (usize, usize)> {
     (0..m).flat_map(move |a| (a..m).map(move |b| (a, b)))
@@ -70,8 +76,7 @@ pub struct PsiPrep {
     /// The flat form's per-pair tables, built on its first use: the row form, which
     /// training takes nearly always, needs none of them.
     flat: OnceLock<FlatTables>,
-    /// Row length of `zt_pad` and of the row factors: M plus at least seven, a multiple of
-    /// eight, so the row kernels read whole lane blocks past a row's end.
+    /// Row length of `zt_pad` and of the row factors ([`padded_len`]).
     mp: usize,
     /// Z transposed, each row zero-padded to `mp` (Q x mp).
     zt_pad: Vec<f64>,
@@ -91,7 +96,7 @@ impl PsiPrep {
                 zt[d * m + i] = z.get(i, d);
             }
         }
-        let mp = (m + 7).next_multiple_of(8);
+        let mp = padded_len(m);
         let mut zt_pad = vec![0.0; q * mp];
         for (row, col) in zt_pad.chunks_exact_mut(mp).zip(zt.chunks_exact(m)) {
             row[..m].copy_from_slice(col);
@@ -478,7 +483,7 @@ impl Psi2Scratch {
             beta: vec![0.0; rows * q],
             shift: vec![0.0; rows],
             cross: vec![0.0; rows * q],
-            factor: vec![0.0; rows * (m + 7).next_multiple_of(8)],
+            factor: vec![0.0; rows * padded_len(m)],
             row_coeffs: vec![0.0; rows * q],
         }
     }
@@ -559,7 +564,8 @@ pub fn psi2_packed(
                         .map(|d| (2.0 * s_i[d] * prep.inv_l2[d]).ln_1p())
                         .sum::<f64>();
             let factor = &mut scratch.factor[i * prep.mp..(i + 1) * prep.mp];
-            row_factors(prep, mu_i, s_i, half_log_c, &mut factor[..prep.m]);
+            let cross = &scratch.cross[i * q..(i + 1) * q];
+            row_factors(prep, (mu_i, s_i, cross), half_log_c, &mut factor[..prep.m]);
         }
         return psi2_rows(prep, scratch, form == Psi2Form::Rows, out, sum);
     }
@@ -580,17 +586,25 @@ pub fn psi2_packed(
 
 simd_dispatch! {
     /// One point's row factors `F[a] = exp(half_log_c - sum_q [d_q (mu_q - z_aq)^2 +
-    /// c_q z_aq^2] / 2)` into `out` (M), `half_log_c` half the log of the constant factor.
-    pub fn row_factors => row_factors_impl(prep: &PsiPrep, mu: &[f64], s: &[f64], half_log_c: f64, out: &mut [f64])
+    /// c_q z_aq^2] / 2)` into `out` (M), from its mean, variance and cross coefficients `c`
+    /// ([`cross_terms`]); `half_log_c` is half the log of the constant factor.
+    pub fn row_factors => row_factors_impl(
+        prep: &PsiPrep, point: (&[f64], &[f64], &[f64]), half_log_c: f64, out: &mut [f64],
+    )
 }
 
 #[inline(always)]
-fn row_factors_impl(prep: &PsiPrep, mu: &[f64], s: &[f64], half_log_c: f64, out: &mut [f64]) {
+fn row_factors_impl(
+    prep: &PsiPrep,
+    (mu, s, cross): (&[f64], &[f64], &[f64]),
+    half_log_c: f64,
+    out: &mut [f64],
+) {
     let m = prep.m;
     out.fill(half_log_c);
     for d in 0..prep.q {
         let dd = prep.precision(s, d);
-        let (half_d, half_c) = (0.5 * dd, 0.5 * s[d] * dd * prep.inv_l2[d]);
+        let (half_d, half_c) = (0.5 * dd, 0.5 * cross[d]);
         for (o, &zv) in out.iter_mut().zip(&prep.zt[d * m..(d + 1) * m]) {
             let u = mu[d] - zv;
             *o -= half_d * u * u + half_c * zv * zv;
@@ -614,14 +628,14 @@ fn psi2_rows(
         // SAFETY: the CPU supports AVX-512F.
         first = unsafe { avx512::row_points(prep, scratch, full_exp, out, sum.as_deref_mut()) };
     }
-    psi2_rows_from(prep, scratch, (first, full_exp), out, sum)
+    psi2_rows_from(prep, scratch, first, full_exp, out, sum)
 }
 
 simd_dispatch! {
     /// The row form of [`psi2_packed`] for the points from `first`, four at a time.
     pub fn psi2_rows_from => psi2_rows_impl(
-        prep: &PsiPrep, scratch: &mut Psi2Scratch, from: (usize, bool), out: &mut [f64],
-        sum: Option<&mut [f64]>,
+        prep: &PsiPrep, scratch: &mut Psi2Scratch, first: usize, full_exp: bool,
+        out: &mut [f64], sum: Option<&mut [f64]>,
     )
 }
 
@@ -629,7 +643,8 @@ simd_dispatch! {
 fn psi2_rows_impl(
     prep: &PsiPrep,
     scratch: &mut Psi2Scratch,
-    (first, full_exp): (usize, bool),
+    first: usize,
+    full_exp: bool,
     out: &mut [f64],
     sum: Option<&mut [f64]>,
 ) {
@@ -692,8 +707,8 @@ fn psi2_row_points<const NP: usize, const FULL_EXP: bool>(
         }
         for b0 in (a..m).step_by(L) {
             let mut x = [[0.0; L]; NP];
+            let zt = &prep.zt_pad[b0..b0 + L];
             for (j, xj) in x.iter_mut().enumerate() {
-                let zt = &prep.zt_pad[b0..b0 + L];
                 for l in 0..L {
                     xj[l] = row_coeffs[j * q] * zt[l];
                 }
@@ -707,21 +722,21 @@ fn psi2_row_points<const NP: usize, const FULL_EXP: bool>(
                     }
                 }
             }
-            let mut p = [[CROSS_COEFFS[0]; L]; NP];
-            if FULL_EXP {
-                p = x;
-                for pj in &mut p {
-                    exp_lanes(pj);
-                }
+            let mut p = if FULL_EXP {
+                let mut e = x;
+                e.iter_mut().for_each(exp_lanes);
+                e
             } else {
+                let mut h = [[CROSS_COEFFS[0]; L]; NP];
                 for c in &CROSS_COEFFS[1..] {
-                    for (pj, xj) in p.iter_mut().zip(&x) {
+                    for (hj, xj) in h.iter_mut().zip(&x) {
                         for l in 0..L {
-                            pj[l] = pj[l].mul_add(xj[l], *c);
+                            hj[l] = hj[l].mul_add(xj[l], *c);
                         }
                     }
                 }
-            }
+                h
+            };
             let (off, len) = (row_start + b0 - a, (m - b0).min(L));
             for (j, pj) in p.iter_mut().enumerate() {
                 let (fa, fb) = (factor[j][a], &factor[j][b0..b0 + L]);
@@ -1500,7 +1515,7 @@ mod tests {
             let (out, sum) = (&mut portable, Some(&mut portable_sum[..]));
             match form {
                 Psi2Form::Flat => psi2_tiles_impl(&prep, &scratch, 0, out, sum),
-                rows => psi2_rows_impl(&prep, &mut scratch, (0, rows == Psi2Form::Rows), out, sum),
+                rows => psi2_rows_impl(&prep, &mut scratch, 0, rows == Psi2Form::Rows, out, sum),
             }
             if form == Psi2Form::Flat {
                 let smallest = portable.iter().copied().fold(f64::INFINITY, f64::min);

@@ -186,18 +186,20 @@ unsafe fn row_group<const FULL_EXP: bool>(
                     *xj = _mm512_fmadd_pd(_mm512_set1_pd(*c.add(j * q + d)), zd, *xj);
                 }
             }
-            let mut p = [_mm512_set1_pd(CROSS_COEFFS[0]); POINTS];
-            if FULL_EXP {
-                p = x;
-                exp_regs(&mut p);
+            let mut p = if FULL_EXP {
+                let mut e = x;
+                exp_regs(&mut e);
+                e
             } else {
+                let mut h = [_mm512_set1_pd(CROSS_COEFFS[0]); POINTS];
                 for &cf in &CROSS_COEFFS[1..] {
                     let cf = _mm512_set1_pd(cf);
-                    for (pj, xj) in p.iter_mut().zip(&x) {
-                        *pj = _mm512_fmadd_pd(*pj, *xj, cf);
+                    for (hj, xj) in h.iter_mut().zip(&x) {
+                        *hj = _mm512_fmadd_pd(*hj, *xj, cf);
                     }
                 }
-            }
+                h
+            };
             let (off, len) = (row_start + b0 - a, (m - b0).min(PAIRS));
             let mask: __mmask8 = (u16::MAX >> (16 - len)) as u8;
             for (j, pj) in p.iter_mut().enumerate() {
