@@ -306,7 +306,7 @@ impl NewPointInference {
             inf: self,
             dl_dpsi1,
             scratch: Psi2Scratch::new(1, m, q),
-            grad_scratch: Psi2GradScratch::new(1, m, q),
+            grad_scratch: Psi2GradScratch::new(m, q),
             block: vec![0.0; self.prep.num_pairs()],
             psi1: vec![0.0; m],
             t1: vec![0.0; m],

@@ -15,10 +15,12 @@
 //! polynomial ([`psi2_packed`] says when).
 //!
 //! The chain rule needs, per point, the block `T = dL_dpsi2 .* psi2n` only through its row
-//! sums `r` and `zw_q = z_q' T z_q` (a contraction with `zz_q[p] = z_aq z_bq` weighted by
-//! dL_dpsi2), which is how GPy's `Lpsi2sum / Lpsi2Z / Lpsi2Z2 / Lpsi2Z2p` contractions read
-//! when expanded; Z needs `sum_n (1 / l^2 - d_n) T_n`. `zw` and that sum come from one sweep
-//! over a chunk's blocks ([`zw_cw_sums`]).
+//! sums `r` and `zw_q = z_q' T z_q`, which is how GPy's `Lpsi2sum / Lpsi2Z / Lpsi2Z2 /
+//! Lpsi2Z2p` contractions read when expanded, and Z needs `sum_n (1 / l^2 - d_n) T_n Z`. All
+//! come from two passes over each point's block ([`psi2_grads`]): a row pass that forms `T`
+//! in padded rows and the rows' side of `T Z`, and a column pass that sums `T`'s strict upper
+//! triangle down its columns, plain and weighted by Z; both keep their sums in registers,
+//! and only Z, one point's `T` and M x Q sums are touched besides the block.
 //!
 //! Every point's packed block is kept between the forward pass and the chain rule (N x P,
 //! 8 MB for N = 200, M = 100), because dL_dpsi2 is known only after psi2 has been summed and
@@ -39,8 +41,6 @@ mod avx512;
 /// chain rule's sweeps over them. Fixed, so the chunking (and every sum's order) depends on
 /// N only.
 const CHUNK_POINTS: usize = 16;
-/// Pairs per chunk of the Z-gradient sum over chunks (disjoint outputs).
-const CHUNK_PAIRS: usize = 1024;
 
 /// Length of a packed upper triangle of an M x M matrix.
 pub fn packed_len(m: usize) -> usize {
@@ -51,6 +51,49 @@ pub fn packed_len(m: usize) -> usize {
 /// a multiple of eight, so the row kernels read whole lane blocks past a row's end.
 fn padded_len(m: usize) -> usize {
     (m + 7).next_multiple_of(8)
+}
+
+/// A zeroed buffer whose first entry sits on a 64-byte boundary, so that blocks of eight
+/// entries at multiples of eight are whole cache lines (a `Vec<f64>` is only 16-aligned).
+#[derive(Debug, Default)]
+struct Aligned {
+    buf: Vec<f64>,
+    len: usize,
+}
+
+impl Aligned {
+    fn zeros(len: usize) -> Self {
+        Self {
+            buf: vec![0.0; len + 7],
+            len,
+        }
+    }
+
+    /// Where the aligned entries start (none are allocated for an empty buffer).
+    fn offset(&self) -> usize {
+        self.buf
+            .as_ptr()
+            .align_offset(64)
+            .min(self.buf.len() - self.len)
+    }
+
+    fn as_slice(&self) -> &[f64] {
+        let o = self.offset();
+        &self.buf[o..o + self.len]
+    }
+
+    fn as_mut_slice(&mut self) -> &mut [f64] {
+        let o = self.offset();
+        &mut self.buf[o..o + self.len]
+    }
+}
+
+impl Clone for Aligned {
+    fn clone(&self) -> Self {
+        let mut c = Self::zeros(self.len);
+        c.as_mut_slice().copy_from_slice(self.as_slice());
+        c
+    }
 }
 
 /// The pairs `(a, b)`, `a <= b`, in packed order.
@@ -78,8 +121,8 @@ pub struct PsiPrep {
     flat: OnceLock<FlatTables>,
     /// Row length of `zt_pad` and of the row factors ([`padded_len`]).
     mp: usize,
-    /// Z transposed, each row zero-padded to `mp` (Q x mp).
-    zt_pad: Vec<f64>,
+    /// Z transposed, each row zero-padded to `mp` (Q x mp), rows 64-byte aligned.
+    zt_pad: Aligned,
     /// `max_a z_aq^2` per latent dim: bounds the cross term of the row form.
     z_sq_max: Vec<f64>,
 }
@@ -97,8 +140,12 @@ impl PsiPrep {
             }
         }
         let mp = padded_len(m);
-        let mut zt_pad = vec![0.0; q * mp];
-        for (row, col) in zt_pad.chunks_exact_mut(mp).zip(zt.chunks_exact(m)) {
+        let mut zt_pad = Aligned::zeros(q * mp);
+        for (row, col) in zt_pad
+            .as_mut_slice()
+            .chunks_exact_mut(mp)
+            .zip(zt.chunks_exact(m))
+        {
             row[..m].copy_from_slice(col);
         }
         let z_sq_max = zt
@@ -152,6 +199,11 @@ impl PsiPrep {
         })
     }
 
+    /// Z transposed and padded (Q x mp, rows 64-byte aligned).
+    fn zt_pad(&self) -> &[f64] {
+        self.zt_pad.as_slice()
+    }
+
     /// `d_q = 1 / (2 S_q + l_q^2)` of one point.
     fn precision(&self, s: &[f64], d: usize) -> f64 {
         1.0 / (2.0 * s[d] + self.l2[d])
@@ -167,34 +219,20 @@ struct FlatTables {
     zs: Vec<f64>,
 }
 
-/// A symmetric `dL_dpsi2` in the forms the psi2 chain rule reads: packed, and multiplied
-/// into the products `zz` (with weight 2 off the diagonal, so a packed sum is the full one).
+/// A symmetric `dL_dpsi2`, packed as the psi2 chain rule reads it.
 #[derive(Clone, Debug, Default)]
 pub struct Psi2Weights {
     /// `g2[a, b]`, packed (P).
     g: Vec<f64>,
-    /// `w g2[p] zz_q[p]` (Q x P row-major).
-    gzz: Vec<f64>,
 }
 
 impl Psi2Weights {
     /// From `g2` (M x M row-major, symmetric).
     pub fn new(prep: &PsiPrep, g2: &[f64]) -> Self {
-        let (m, p_len) = (prep.m, prep.num_pairs());
-        let mut g = vec![0.0; p_len];
-        let mut w = vec![0.0; p_len];
-        for (p, (a, b)) in pairs(m).enumerate() {
-            g[p] = g2[a * m + b];
-            w[p] = if a == b { g[p] } else { 2.0 * g[p] };
+        let m = prep.m;
+        Self {
+            g: pairs(m).map(|(a, b)| g2[a * m + b]).collect(),
         }
-        let (q, z) = (prep.q, &prep.z);
-        let mut gzz = vec![0.0; q * p_len];
-        for (d, row) in gzz.chunks_exact_mut(p_len).enumerate() {
-            for ((o, (a, b)), &wv) in row.iter_mut().zip(pairs(m)).zip(&w) {
-                *o = z[a * q + d] * z[b * q + d] * wv;
-            }
-        }
-        Self { g, gzz }
     }
 }
 
@@ -221,6 +259,8 @@ impl SharedGrad {
 pub struct SharedSums {
     kern: RbfGradient,
     zt: Vec<f64>,
+    /// Z's `T Z` term from the upper rows, lane by lane (M x Q x 8, see [`psi2_upper_rows`]).
+    zl: Vec<f64>,
 }
 
 impl SharedSums {
@@ -228,6 +268,7 @@ impl SharedSums {
         Self {
             kern: RbfGradient::zeros(q),
             zt: vec![0.0; q * m],
+            zl: vec![0.0; m * q * 8],
         }
     }
 
@@ -235,19 +276,22 @@ impl SharedSums {
         self.kern.variance = 0.0;
         self.kern.lengthscale.fill(0.0);
         self.zt.fill(0.0);
+        self.zl.fill(0.0);
     }
 
     /// Adds these sums into `total` (callers add chunks in a fixed order).
     fn add_to(&self, total: &mut SharedGrad) {
         total.kern.add(&self.kern);
-        let m = self.zt.len() / self.kern.lengthscale.len();
-        for (i, row) in total
+        let q = self.kern.lengthscale.len();
+        let m = self.zt.len() / q;
+        for (i, (row, lanes)) in total
             .z
-            .chunks_exact_mut(self.kern.lengthscale.len())
+            .chunks_exact_mut(q)
+            .zip(self.zl.chunks_exact(q * 8))
             .enumerate()
         {
-            for (d, g) in row.iter_mut().enumerate() {
-                *g += self.zt[d * m + i];
+            for (d, (g, l)) in row.iter_mut().zip(lanes.chunks_exact(8)).enumerate() {
+                *g += self.zt[d * m + i] + l.iter().sum::<f64>();
             }
         }
     }
@@ -707,14 +751,14 @@ fn psi2_row_points<const NP: usize, const FULL_EXP: bool>(
         }
         for b0 in (a..m).step_by(L) {
             let mut x = [[0.0; L]; NP];
-            let zt = &prep.zt_pad[b0..b0 + L];
+            let zt = &prep.zt_pad()[b0..b0 + L];
             for (j, xj) in x.iter_mut().enumerate() {
                 for l in 0..L {
                     xj[l] = row_coeffs[j * q] * zt[l];
                 }
             }
             for d in 1..q {
-                let zt = &prep.zt_pad[d * mp + b0..][..L];
+                let zt = &prep.zt_pad()[d * mp + b0..][..L];
                 for (j, xj) in x.iter_mut().enumerate() {
                     let c = row_coeffs[j * q + d];
                     for l in 0..L {
@@ -867,34 +911,8 @@ fn psi2_tile<const TW: usize, const W: usize>(
     }
 }
 
-simd_dispatch! {
-    /// `out[q] = x . rows_q` for the rows of `rows` (row-major, rows of `x.len()`), lane-blocked:
-    /// the single-point form of the chain rule's `zw` (see [`zw_cw_sums`]).
-    pub fn dots => dots_impl(x: &[f64], rows: &[f64], out: &mut [f64])
-}
-
-#[inline(always)]
-fn dots_impl(x: &[f64], rows: &[f64], out: &mut [f64]) {
-    for (o, row) in out.iter_mut().zip(rows.chunks_exact(x.len())) {
-        let mut acc = [0.0; 8];
-        let (xc, rc) = (x.chunks_exact(8), row.chunks_exact(8));
-        let tail: f64 = xc
-            .remainder()
-            .iter()
-            .zip(rc.remainder())
-            .map(|(a, b)| a * b)
-            .sum();
-        for (xv, rv) in xc.zip(rc) {
-            for l in 0..8 {
-                acc[l] = xv[l].mul_add(rv[l], acc[l]);
-            }
-        }
-        *o = acc.iter().sum::<f64>() + tail;
-    }
-}
-
 /// Contractions of one point's block with `dL_dpsi2` (full symmetric sums).
-struct BlockSums<'a> {
+pub struct BlockSums<'a> {
     /// `sum T`.
     total: f64,
     /// `r[a] = sum_b T[a, b]`.
@@ -903,47 +921,194 @@ struct BlockSums<'a> {
     zw: &'a [f64],
 }
 
+/// Where the row pass of the psi2 chain rule writes one point's `T = g .* block`.
+pub struct RowSums<'a> {
+    /// `T[a, a] + sum_{b > a} T[a, b]` (M, overwritten).
+    r: &'a mut [f64],
+    /// The diagonal of `T` (M).
+    diag: &'a mut [f64],
+    /// The strict upper triangle of `T` in padded, 64-byte aligned rows (M x mp); every
+    /// other entry is zero.
+    t: &'a mut [f64],
+    /// Training: the point's `cw_q = 1 / l_q^2 - d_q` (Q) and the chunk's lane sums of Z's
+    /// upper-row `T Z` term, `zl[a, q, l] += cw_q sum_j T[a, b_j + l] z_{b_j + l, q}`
+    /// (M x Q x 8), summed across lanes once per chunk ([`SharedSums::add_to`]).
+    zl: Option<(&'a [f64], &'a mut [f64])>,
+}
+
+/// The row pass over one point's packed block, in blocks `b0 = 8 j` of the padded rows
+/// (lanes outside `a < b < M` masked to zero): `t = g .* block`, the row's sum, and in
+/// training the upper-row `T Z` lanes. On AVX-512 with Q = 8 in one sweep
+/// ([`avx512::row_sums`]), else [`psi2_row_sums_portable`], which performs the same
+/// operations lane by lane.
+pub fn psi2_row_sums(prep: &PsiPrep, g: &[f64], block: &[f64], out: RowSums<'_>) {
+    #[cfg(target_arch = "x86_64")]
+    if prep.q == 8 && std::arch::is_x86_feature_detected!("avx512f") {
+        // SAFETY: the CPU supports AVX-512F.
+        return unsafe { avx512::row_sums(prep, g, block, out) };
+    }
+    psi2_row_sums_portable(prep, g, block, out)
+}
+
 simd_dispatch! {
-    /// Row sums `r` (length M, overwritten) of one point's `T = g .* block` (packed).
-    pub fn psi2_row_sums => psi2_row_sums_impl(m: usize, g: &[f64], block: &[f64], r: &mut [f64])
+    /// [`psi2_row_sums`] lane by lane: the row's blocks, then each dim's lane sums over them.
+    pub fn psi2_row_sums_portable => psi2_row_sums_impl(
+        prep: &PsiPrep, g: &[f64], block: &[f64], out: RowSums<'_>,
+    )
 }
 
 #[inline(always)]
-fn psi2_row_sums_impl(m: usize, g: &[f64], block: &[f64], r: &mut [f64]) {
-    r.fill(0.0);
-    let mut start = 0;
+fn psi2_row_sums_impl(prep: &PsiPrep, g: &[f64], block: &[f64], out: RowSums<'_>) {
+    let (m, q, mp) = (prep.m, prep.q, prep.mp);
+    let RowSums { r, diag, t, mut zl } = out;
+    let mut dp = 0;
     for a in 0..m {
-        let (diag, rest) = (start, start + 1..start + m - a);
-        start = rest.end;
         let mut acc = [0.0; 8];
-        let (gc, bc) = (
-            g[rest.clone()].chunks_exact(8),
-            block[rest.clone()].chunks_exact(8),
-        );
-        let (gt, bt) = (gc.remainder(), bc.remainder());
-        let mut rc = r[a + 1..].chunks_exact_mut(8);
-        for ((gv, bv), rv) in gc.zip(bc).zip(&mut rc) {
+        let first = (a + 1) / 8 * 8;
+        for b0 in (first..m).step_by(8) {
+            let mut x = [0.0; 8];
+            for (l, xl) in x.iter_mut().enumerate() {
+                let b = b0 + l;
+                if b > a && b < m {
+                    *xl = g[dp + b - a] * block[dp + b - a];
+                }
+            }
             for l in 0..8 {
-                let t = gv[l] * bv[l];
-                acc[l] += t;
-                rv[l] += t;
+                acc[l] += x[l];
+            }
+            t[a * mp + b0..][..8].copy_from_slice(&x);
+        }
+        diag[a] = g[dp] * block[dp];
+        r[a] = diag[a] + acc.iter().sum::<f64>();
+        if let Some((cw, zl)) = zl.as_mut() {
+            let row = &t[a * mp..(a + 1) * mp];
+            for d in 0..q {
+                let zt = &prep.zt_pad()[d * mp..(d + 1) * mp];
+                let mut acc = [0.0; 8];
+                for b0 in (first..m).step_by(8) {
+                    for l in 0..8 {
+                        acc[l] = row[b0 + l].mul_add(zt[b0 + l], acc[l]);
+                    }
+                }
+                let lanes = &mut zl[(a * q + d) * 8..][..8];
+                for l in 0..8 {
+                    lanes[l] = cw[d].mul_add(acc[l], lanes[l]);
+                }
             }
         }
-        let mut tail = 0.0;
-        for ((&gv, &bv), rv) in gt.iter().zip(bt).zip(rc.into_remainder()) {
-            let t = gv * bv;
-            tail += t;
-            *rv += t;
-        }
-        r[a] += g[diag] * block[diag] + acc.iter().sum::<f64>() + tail;
+        dp += m - a;
     }
 }
 
-/// One point's psi2 chain rule into mu, S and (training) the kernel and Z (`_psi2compDer`
-/// for one point). With `t = mu - zbar`: `sum T t = mu sum T - r'z`,
-/// `sum T t^2 = mu^2 sum T - 2 mu r'z + (r'z^2 + z'Tz) / 2`, `sum T dz^2 = 2 (r'z^2 - z'Tz)`.
-/// Z gets only its `r` part here; the `T Z` part is summed over points by [`psi_gradients`].
-fn psi2_point_grads(
+/// Column sums of the strict upper triangle `t` (M x mp, padded rows), weighted by Z and
+/// plain: `y2t[q, b] = sum_{a < b} T[a, b] z_aq` for `q < Q`, and `y2t[Q, b] = sum_{a < b}
+/// T[a, b]` ((Q + 1) x mp). A column block's sums stay in registers over the rows (in
+/// order; rows at or below a block add zeros). On AVX-512 with Q = 8 two blocks at a time
+/// ([`avx512::upper_columns`]), else [`psi2_upper_columns_portable`].
+pub fn psi2_upper_columns(prep: &PsiPrep, t: &[f64], y2t: &mut [f64]) {
+    #[cfg(target_arch = "x86_64")]
+    if prep.q == 8 && std::arch::is_x86_feature_detected!("avx512f") {
+        // SAFETY: the CPU supports AVX-512F.
+        return unsafe { avx512::upper_columns(prep, t, y2t) };
+    }
+    psi2_upper_columns_portable(prep, t, y2t)
+}
+
+simd_dispatch! {
+    /// [`psi2_upper_columns`] one block and one dim at a time.
+    pub fn psi2_upper_columns_portable => psi2_upper_columns_impl(
+        prep: &PsiPrep, t: &[f64], y2t: &mut [f64],
+    )
+}
+
+#[inline(always)]
+fn psi2_upper_columns_impl(prep: &PsiPrep, t: &[f64], y2t: &mut [f64]) {
+    let (m, q, mp) = (prep.m, prep.q, prep.mp);
+    for b0 in (0..mp).step_by(8) {
+        let rows = (b0 + 8).min(m);
+        for d in 0..q {
+            let mut acc = [0.0; 8];
+            for a in 0..rows {
+                let (tv, zv) = (&t[a * mp + b0..][..8], prep.z[a * q + d]);
+                for l in 0..8 {
+                    acc[l] = tv[l].mul_add(zv, acc[l]);
+                }
+            }
+            y2t[d * mp + b0..][..8].copy_from_slice(&acc);
+        }
+        let mut acc = [0.0; 8];
+        for a in 0..rows {
+            let tv = &t[a * mp + b0..][..8];
+            for l in 0..8 {
+                acc[l] += tv[l];
+            }
+        }
+        y2t[q * mp + b0..][..8].copy_from_slice(&acc);
+    }
+}
+
+simd_dispatch! {
+    /// One point's `zw_q = z_q' T z_q = 2 z_q' y2t_q + sum_a T_aa z_aq^2` (Q) from the
+    /// column sums and the diagonal, and in training (`zt`: the chunk's Z sums, Q x M) the
+    /// lower part of Z's `T Z` term, `cw_q (y2t_q[a] + T_aa z_aq)`.
+    pub fn psi2_column_terms => psi2_column_terms_impl(
+        prep: &PsiPrep, y2t: &[f64], diag: &[f64], zw: &mut [f64],
+        zt: Option<(&[f64], &mut [f64])>,
+    )
+}
+
+#[inline(always)]
+fn psi2_column_terms_impl(
+    prep: &PsiPrep,
+    y2t: &[f64],
+    diag: &[f64],
+    zw: &mut [f64],
+    mut zt: Option<(&[f64], &mut [f64])>,
+) {
+    let (m, mp) = (prep.m, prep.mp);
+    for (d, zw_d) in zw.iter_mut().enumerate() {
+        let (z, y) = (&prep.zt[d * m..(d + 1) * m], &y2t[d * mp..d * mp + m]);
+        let mut acc = [0.0; 8];
+        let lane = |acc: &mut f64, (z, y, t): (f64, f64, f64)| {
+            *acc = (t * z).mul_add(z, (2.0 * y).mul_add(z, *acc));
+        };
+        let (zc, yc, tc) = (z.chunks_exact(8), y.chunks_exact(8), diag.chunks_exact(8));
+        let tail = zc
+            .remainder()
+            .iter()
+            .zip(yc.remainder())
+            .zip(tc.remainder());
+        for (acc, ((&zv, &yv), &tv)) in acc.iter_mut().zip(tail) {
+            lane(acc, (zv, yv, tv));
+        }
+        for ((zv, yv), tv) in zc.zip(yc).zip(tc) {
+            for l in 0..8 {
+                lane(&mut acc[l], (zv[l], yv[l], tv[l]));
+            }
+        }
+        *zw_d = acc.iter().sum();
+        if let Some((cw, sums)) = zt.as_mut() {
+            for (((g, &yv), &tv), &zv) in
+                sums[d * m..(d + 1) * m].iter_mut().zip(y).zip(diag).zip(z)
+            {
+                *g = cw[d].mul_add(tv.mul_add(zv, yv), *g);
+            }
+        }
+    }
+}
+
+simd_dispatch! {
+    /// One point's psi2 chain rule into mu, S and (training) the kernel and Z (`_psi2compDer`
+    /// for one point). With `t = mu - zbar`: `sum T t = mu sum T - r'z`, `sum T t^2 =
+    /// mu^2 sum T - 2 mu r'z + (r'z^2 + z'Tz) / 2`, `sum T dz^2 = 2 (r'z^2 - z'Tz)`. Z gets
+    /// only its `r` part here; [`psi2_grads`] adds the `T Z` part.
+    pub fn psi2_point_grads => psi2_point_grads_impl(
+        prep: &PsiPrep, mu: &[f64], s: &[f64], sums: &BlockSums<'_>, out: &mut PointGrad<'_>,
+    )
+}
+
+#[inline(always)]
+fn psi2_point_grads_impl(
     prep: &PsiPrep,
     mu: &[f64],
     s: &[f64],
@@ -978,148 +1143,103 @@ fn psi2_point_grads(
     }
 }
 
-/// Per-point buffers of the psi2 chain rule for up to `rows` points.
+/// One point's buffers of the psi2 chain rule.
 #[derive(Clone, Debug, Default)]
 pub struct Psi2GradScratch {
-    /// `z_q' T z_q` per point (rows x Q).
-    zw: Vec<f64>,
+    /// Row sums of `T` (M).
     r: Vec<f64>,
+    /// The diagonal of `T` (M).
+    diag: Vec<f64>,
+    /// The strict upper triangle of `T` in padded rows (M x mp), zero elsewhere.
+    t: Aligned,
+    /// `sum_{a < b} T[a, b] z_aq`, and the plain column sums as row Q ((Q + 1) x mp).
+    y2t: Aligned,
+    /// `z_q' T z_q` (Q).
+    zw: Vec<f64>,
+    /// `1 / l_q^2 - d_q` of the point (Q).
+    cw: Vec<f64>,
 }
 
 impl Psi2GradScratch {
-    pub fn new(rows: usize, m: usize, q: usize) -> Self {
+    pub fn new(m: usize, q: usize) -> Self {
+        let mp = padded_len(m);
         Self {
-            zw: vec![0.0; rows * q],
             r: vec![0.0; m],
+            diag: vec![0.0; m],
+            t: Aligned::zeros(m * mp),
+            y2t: Aligned::zeros((q + 1) * mp),
+            zw: vec![0.0; q],
+            cw: vec![0.0; q],
         }
     }
 }
 
-/// psi2's chain rule for `k` points whose packed blocks are `blocks` (k x P): `zw` point by
-/// point against `weights.gzz`, then [`psi2_grads_with_zw`]. Returns `sum_n sum T_n`, the
-/// points' share of `sum dL_dpsi2 .* psi2`.
+/// psi2's chain rule for `k` points whose packed blocks are `blocks` (k x P), point by
+/// point into `dmu`, `ds` (k x Q, added to) and `shared` (training). Per point, with
+/// `T = dL_dpsi2 .* psi2n`: the row sums `r` ([`psi2_row_sums`]), the strict upper
+/// triangle's column sums, plain and weighted by Z ([`psi2_upper_columns`]), and `zw`
+/// ([`psi2_column_terms`]); in training also Z's `T Z` term, `sum_n cw_n T_n Z` with
+/// `cw = 1 / l^2 - d_n`, from the rows' and the columns' sides. Returns `sum_n sum T_n`,
+/// the points' share of `sum dL_dpsi2 .* psi2`.
 pub fn psi2_grads(
-    prep: &PsiPrep,
-    points: (&[f64], &[f64]),
-    blocks: &[f64],
-    weights: &Psi2Weights,
-    scratch: &mut Psi2GradScratch,
-    grads: (&mut [f64], &mut [f64]),
-    shared: Option<&mut SharedSums>,
-) -> f64 {
-    let (q, p_len) = (prep.q, prep.num_pairs());
-    let Psi2GradScratch { zw, r } = scratch;
-    for (block, zw_i) in blocks.chunks_exact(p_len).zip(zw.chunks_exact_mut(q)) {
-        dots(block, &weights.gzz, zw_i);
-    }
-    psi2_grads_with_zw(prep, points, blocks, weights, (zw, q, r), grads, shared)
-}
-
-/// psi2's chain rule for `k` points given their `zw_q = z_q' T z_q` (row `i` of `zw` at
-/// `i * stride`), point by point into `dmu`, `ds` (k x Q, added to) and `shared` (training);
-/// `r` is scratch of length M. Returns `sum_n sum T_n`.
-fn psi2_grads_with_zw(
     prep: &PsiPrep,
     (mu, s): (&[f64], &[f64]),
     blocks: &[f64],
     weights: &Psi2Weights,
-    (zw, stride, r): (&[f64], usize, &mut [f64]),
+    scratch: &mut Psi2GradScratch,
     (dmu, ds): (&mut [f64], &mut [f64]),
     mut shared: Option<&mut SharedSums>,
 ) -> f64 {
-    let (q, p_len) = (prep.q, prep.num_pairs());
+    let (q, mp, p_len) = (prep.q, prep.mp, prep.num_pairs());
+    let Psi2GradScratch {
+        r,
+        diag,
+        t,
+        y2t,
+        zw,
+        cw,
+    } = scratch;
     let mut sum = 0.0;
     for (i, (block, (dmu_i, ds_i))) in blocks
         .chunks_exact(p_len)
         .zip(dmu.chunks_exact_mut(q).zip(ds.chunks_exact_mut(q)))
         .enumerate()
     {
-        psi2_row_sums(prep.m, &weights.g, block, r);
+        let span = i * q..(i + 1) * q;
+        let (mu_i, s_i) = (&mu[span.clone()], &s[span]);
+        if shared.is_some() {
+            for (d, c) in cw.iter_mut().enumerate() {
+                *c = prep.inv_l2[d] - prep.precision(s_i, d);
+            }
+        }
+        let (t, y2t) = (t.as_mut_slice(), y2t.as_mut_slice());
+        let rows = RowSums {
+            r,
+            diag,
+            t,
+            zl: shared.as_deref_mut().map(|sh| (&cw[..], &mut sh.zl[..])),
+        };
+        psi2_row_sums(prep, &weights.g, block, rows);
+        psi2_upper_columns(prep, t, y2t);
+        for (rv, &c) in r.iter_mut().zip(&y2t[q * mp..]) {
+            *rv += c;
+        }
+        let zt = shared.as_deref_mut().map(|sh| (&cw[..], &mut sh.zt[..]));
+        psi2_column_terms(prep, y2t, diag, zw, zt);
         let sums = BlockSums {
             total: r.iter().sum(),
             r,
-            zw: &zw[i * stride..i * stride + q],
+            zw,
         };
-        let span = i * q..(i + 1) * q;
         let mut out = PointGrad {
             dmu: dmu_i,
             ds: ds_i,
             shared: shared.as_deref_mut(),
         };
-        psi2_point_grads(prep, &mu[span.clone()], &s[span], &sums, &mut out);
+        psi2_point_grads(prep, mu_i, s_i, &sums, &mut out);
         sum += sums.total;
     }
     sum
-}
-
-/// Lanes of the fused `zw` / `cw` kernel: latent dims are padded to a multiple of this.
-const LANES: usize = 8;
-/// Pairs per tile of the fused kernel (their weights and `cw` sums stay in registers).
-const TILE_PAIRS: usize = 8;
-
-simd_dispatch! {
-    /// For the `k` packed blocks `blocks` (k x P) of a chunk, in one sweep over them:
-    /// `zw[n, q] = sum_p blocks[n, p] gzzt[p, q]` and `part[p, q] = sum_n blocks[n, p] cw[n, q]`,
-    /// with `gzzt` (P x qp), `cw` and `zw` (k x qp) and `part` (P x qp) row-major, `qp` a
-    /// multiple of [`LANES`]. Every sum runs in a fixed order (n, respectively p, ascending).
-    pub fn zw_cw_sums => zw_cw_sums_impl(
-        qp: usize, blocks: &[f64], gzzt: &[f64], cw: &[f64], zw: &mut [f64], part: &mut [f64],
-    )
-}
-
-#[inline(always)]
-fn zw_cw_sums_impl(
-    qp: usize,
-    blocks: &[f64],
-    gzzt: &[f64],
-    cw: &[f64],
-    zw: &mut [f64],
-    part: &mut [f64],
-) {
-    let p_len = gzzt.len() / qp;
-    let k = blocks.len() / p_len;
-    zw[..k * qp].fill(0.0);
-    let full = p_len / TILE_PAIRS * TILE_PAIRS;
-    for g in (0..qp).step_by(LANES) {
-        for p0 in (0..full).step_by(TILE_PAIRS) {
-            zw_cw_tile::<TILE_PAIRS>((qp, g, p0), blocks, gzzt, cw, zw, part);
-        }
-        for p0 in full..p_len {
-            zw_cw_tile::<1>((qp, g, p0), blocks, gzzt, cw, zw, part);
-        }
-    }
-}
-
-/// [`zw_cw_sums`] for the pairs `p0..p0 + TP` and the lanes `g..g + LANES`.
-#[inline(always)]
-fn zw_cw_tile<const TP: usize>(
-    (qp, g, p0): (usize, usize, usize),
-    blocks: &[f64],
-    gzzt: &[f64],
-    cw: &[f64],
-    zw: &mut [f64],
-    part: &mut [f64],
-) {
-    let p_len = gzzt.len() / qp;
-    let mut gz = [[0.0; LANES]; TP];
-    let mut acc = [[0.0; LANES]; TP];
-    for (t, gv) in gz.iter_mut().enumerate() {
-        gv.copy_from_slice(&gzzt[(p0 + t) * qp + g..][..LANES]);
-    }
-    for (n, b) in blocks.chunks_exact(p_len).enumerate() {
-        let b = &b[p0..p0 + TP];
-        let c = &cw[n * qp + g..][..LANES];
-        let z = &mut zw[n * qp + g..][..LANES];
-        for t in 0..TP {
-            for l in 0..LANES {
-                z[l] = b[t].mul_add(gz[t][l], z[l]);
-                acc[t][l] = b[t].mul_add(c[l], acc[t][l]);
-            }
-        }
-    }
-    for (t, a) in acc.iter().enumerate() {
-        part[(p0 + t) * qp + g..][..LANES].copy_from_slice(a);
-    }
 }
 
 /// One chunk of points: its scratch and partial sums.
@@ -1131,12 +1251,6 @@ struct Chunk {
     psi2: Vec<f64>,
     shared: SharedSums,
     t1: Vec<f64>,
-    /// `1 / l_q^2 - d_nq` of the chunk's points (rows x qp, padding lanes zero).
-    cw: Vec<f64>,
-    /// `z_q' T_n z_q` of the chunk's points (rows x qp).
-    zw: Vec<f64>,
-    /// `sum_n cw_nq psi2n[p]` over the chunk's points (P x qp).
-    cw_part: Vec<f64>,
 }
 
 /// Reusable buffers for the psi passes of one view, and the forward pass's blocks that the
@@ -1146,40 +1260,30 @@ pub struct PsiWorkspace {
     chunks: Vec<Chunk>,
     /// Every point's packed psi2n block (N x P).
     blocks: Vec<f64>,
-    /// `w g2[p] zz_q[p]` (P x qp), pair-major for the fused kernel.
-    gzzt: Vec<f64>,
-    /// `sum_n cw_nq psi2n[p]` (P x qp row-major), the chunks' parts added in chunk order.
-    cw_sums: Vec<f64>,
 }
 
 impl PsiWorkspace {
     /// Sizes the buffers for `n` points, `m` inducing points and `q` latent dims.
     fn ensure(&mut self, n: usize, m: usize, q: usize) {
-        let (p_len, qp) = (packed_len(m), q.div_ceil(LANES) * LANES);
+        let p_len = packed_len(m);
         let count = n.div_ceil(CHUNK_POINTS);
         let fits = self.chunks.len() == count
             && self.blocks.len() == n * p_len
-            && self.cw_sums.len() == p_len * qp
             && self
                 .chunks
                 .first()
-                .is_none_or(|c| c.shared.zt.len() == q * m);
+                .is_none_or(|c| c.shared.zt.len() == q * m && c.psi2.len() == p_len);
         if !fits {
             self.chunks = (0..count)
                 .map(|_| Chunk {
                     scratch: Psi2Scratch::new(CHUNK_POINTS, m, q),
-                    grad_scratch: Psi2GradScratch::new(CHUNK_POINTS, m, q),
+                    grad_scratch: Psi2GradScratch::new(m, q),
                     psi2: vec![0.0; p_len],
                     shared: SharedSums::zeros(m, q),
                     t1: vec![0.0; m],
-                    cw: vec![0.0; CHUNK_POINTS * qp],
-                    zw: vec![0.0; CHUNK_POINTS * qp],
-                    cw_part: vec![0.0; p_len * qp],
                 })
                 .collect();
             self.blocks = vec![0.0; n * p_len];
-            self.gzzt = vec![0.0; p_len * qp];
-            self.cw_sums = vec![0.0; p_len * qp];
         }
     }
 }
@@ -1263,9 +1367,6 @@ pub struct PsiPartials<'a> {
 /// the same for every point) into mu and S (written to `dmu`, `ds`, N x Q, overwritten) and
 /// the kernel and Z (returned). `ws` must hold [`psi_statistics`] of the same `prep`, `mu`
 /// and `s`. The psi0 part (`d sf2 += sum_n dL_dpsi0[n]`) is the caller's.
-///
-/// Z's `T Z` part, `sum_n (1 / l^2 - d_n) T_n z`, is `g2 .* (sum_n cw_n psi2n)` times Z:
-/// each chunk sums its points ([`zw_cw_sums`]), and the chunks' sums are added in order.
 pub fn psi_gradients(
     prep: &PsiPrep,
     (mu, s): (&Matrix, &Matrix),
@@ -1283,13 +1384,6 @@ pub fn psi_gradients(
     let p_len = prep.num_pairs();
     ws.ensure(n, m, q);
     let weights = Psi2Weights::new(prep, dl_dpsi2);
-    let qp = q.div_ceil(LANES) * LANES;
-    for (p, row) in ws.gzzt.chunks_exact_mut(qp).enumerate() {
-        for (d, v) in row[..q].iter_mut().enumerate() {
-            *v = weights.gzz[d * p_len + p];
-        }
-    }
-    let gzzt = &ws.gzzt;
     ws.chunks
         .par_iter_mut()
         .zip(ws.blocks.par_chunks(CHUNK_POINTS * p_len))
@@ -1301,23 +1395,18 @@ pub fn psi_gradients(
                 grad_scratch,
                 shared,
                 t1,
-                cw,
-                zw,
-                cw_part,
                 ..
             } = chunk;
             shared.reset();
             dmu_rows.fill(0.0);
             ds_rows.fill(0.0);
             let rows = c * CHUNK_POINTS..c * CHUNK_POINTS + dmu_rows.len() / q;
-            for (j, ((dmu_i, ds_i), cw_i)) in dmu_rows
+            for (j, (dmu_i, ds_i)) in dmu_rows
                 .chunks_exact_mut(q)
                 .zip(ds_rows.chunks_exact_mut(q))
-                .zip(cw.chunks_exact_mut(qp))
                 .enumerate()
             {
                 let i = rows.start + j;
-                let (mu_i, s_i) = (mu.row(i), s.row(i));
                 let span = i * m..(i + 1) * m;
                 let mut out = PointGrad {
                     dmu: dmu_i,
@@ -1326,55 +1415,28 @@ pub fn psi_gradients(
                 };
                 psi1_row_grads(
                     prep,
-                    mu_i,
-                    s_i,
+                    mu.row(i),
+                    s.row(i),
                     &psi1[span.clone()],
                     &dl_dpsi1[span],
                     t1,
                     &mut out,
                 );
-                for (d, cw) in cw_i[..q].iter_mut().enumerate() {
-                    *cw = prep.inv_l2[d] - prep.precision(s_i, d);
-                }
             }
-            let k = rows.len();
-            zw_cw_sums(qp, blocks, gzzt, &cw[..k * qp], zw, cw_part);
             let span = rows.start * q..rows.end * q;
-            psi2_grads_with_zw(
+            psi2_grads(
                 prep,
                 (&mu.data()[span.clone()], &s.data()[span]),
                 blocks,
                 &weights,
-                (zw, qp, &mut grad_scratch.r),
+                grad_scratch,
                 (dmu_rows, ds_rows),
                 Some(shared),
             );
         });
-    // sum_n cw_n psi2n: the chunks' parts in chunk order, pair-chunk by pair-chunk.
-    let chunks = &ws.chunks;
-    ws.cw_sums
-        .par_chunks_mut(CHUNK_PAIRS * qp)
-        .enumerate()
-        .for_each(|(c, out)| {
-            let span = c * CHUNK_PAIRS * qp..c * CHUNK_PAIRS * qp + out.len();
-            out.fill(0.0);
-            for chunk in chunks {
-                add_into(out, &chunk.cw_part[span.clone()]);
-            }
-        });
     let mut total = SharedGrad::zeros(m, q);
     for chunk in &ws.chunks {
         chunk.shared.add_to(&mut total);
-    }
-    // dL/dz_a += sum_b g2[a, b] (sum_n cw_n psi2n)[a, b] z_b (both entries of each pair).
-    for ((a, b), (&g, sums)) in pairs(m).zip(weights.g.iter().zip(ws.cw_sums.chunks_exact(qp))) {
-        for (d, &sum) in sums[..q].iter().enumerate() {
-            let v = g * sum;
-            total.z[a * q + d] += v * prep.z[b * q + d];
-            if a != b {
-                total.z[b * q + d] += v * prep.z[a * q + d];
-            }
-        }
     }
     total
 }
@@ -1527,6 +1589,58 @@ mod tests {
             let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
             assert_eq!(bits(&fast), bits(&portable), "{form:?}");
             assert_eq!(bits(&fast_sum), bits(&portable_sum), "{form:?}");
+        }
+    }
+
+    #[test]
+    fn every_tier_gives_the_same_chain_rule_sums() {
+        let FormCase {
+            prep,
+            mu,
+            s,
+            mut scratch,
+            ..
+        } = form_case(Psi2Form::Rows);
+        let (m, q, p_len) = (prep.m, prep.q, prep.num_pairs());
+        assert!(
+            prep.mp > m + 7,
+            "the case should have padding past M's last block"
+        );
+        let mut blocks = vec![0.0; mu.len() / q * p_len];
+        psi2_packed(&prep, &mu, &s, &mut scratch, &mut blocks, None);
+        let g: Vec<f64> = (0..p_len)
+            .map(|p| (p * 7919 % 23) as f64 / 11.0 - 1.0)
+            .collect();
+        let cw: Vec<f64> = (0..q).map(|d| 0.1 + 0.05 * d as f64).collect();
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        for block in blocks.chunks_exact(p_len) {
+            for training in [false, true] {
+                let run = |fast: bool| {
+                    let mut sc = Psi2GradScratch::new(m, q);
+                    let mut zl = vec![0.5; m * q * 8];
+                    let out = RowSums {
+                        r: &mut sc.r,
+                        diag: &mut sc.diag,
+                        t: sc.t.as_mut_slice(),
+                        zl: training.then_some((&cw[..], &mut zl[..])),
+                    };
+                    if fast {
+                        psi2_row_sums(&prep, &g, block, out);
+                        psi2_upper_columns(&prep, sc.t.as_slice(), sc.y2t.as_mut_slice());
+                    } else {
+                        psi2_row_sums_impl(&prep, &g, block, out);
+                        psi2_upper_columns_impl(&prep, sc.t.as_slice(), sc.y2t.as_mut_slice());
+                    }
+                    [
+                        bits(&sc.r),
+                        bits(&sc.diag),
+                        bits(sc.t.as_slice()),
+                        bits(sc.y2t.as_slice()),
+                        bits(&zl),
+                    ]
+                };
+                assert_eq!(run(true), run(false), "training {training}");
+            }
         }
     }
 

@@ -1,17 +1,19 @@
-//! The psi2 forward kernels in AVX-512 intrinsics, eight points at a time: the flat tile of
-//! eight pairs ([`pair_tiles`]) and the row form's blocks of eight entries of a row
+//! The psi2 kernels in AVX-512 intrinsics. Forward, eight points at a time: the flat tile
+//! of eight pairs ([`pair_tiles`]) and the row form's blocks of eight entries of a row
 //! ([`row_points`]), i.e. eight independent registers through the exponent sum and `exp`,
 //! where the portable lane-array kernels ([`super::psi2_points`], [`super::psi2_row_points`])
-//! hold four (with eight their arrays spill to the stack). The index arithmetic is unchecked
+//! hold four (with eight their arrays spill to the stack). Chain rule, for Q = 8, over one
+//! point's block: the row sweep with its eight dims' sums in registers ([`row_sums`]) and the
+//! column sums two blocks at a time ([`upper_columns`]). The index arithmetic is unchecked
 //! (bounds asserted once per call), and `exp` ends in one `vscalefpd` instead of building 2^k
 //! from its bits. Every lane performs the portable kernels' operations in the same order, and
 //! `scalef` is exact where the portable product with 2^k is, so every tier gives the same bits
-//! (`every_tier_gives_the_same_blocks`).
+//! (`every_tier_gives_the_same_blocks`, `every_tier_gives_the_same_chain_rule_sums`).
 use std::arch::x86_64::*;
 
 use super::{
-    FlatTables, Psi2Scratch, PsiPrep, CROSS_COEFFS, EXP_COEFFS, EXP_LAST, EXP_LN2_HI, EXP_LN2_LO,
-    EXP_SHIFT,
+    FlatTables, Psi2Scratch, PsiPrep, RowSums, CROSS_COEFFS, EXP_COEFFS, EXP_LAST, EXP_LN2_HI,
+    EXP_LN2_LO, EXP_SHIFT,
 };
 
 /// Points per full tile.
@@ -176,7 +178,7 @@ unsafe fn row_group<const FULL_EXP: bool>(
             // An opaque pointer, so the coefficients are broadcast from memory at their use
             // rather than hoisted into (spilled) registers once per row.
             let c = std::hint::black_box(coeffs.cast_const());
-            let zt = prep.zt_pad.as_ptr().add(b0);
+            let zt = prep.zt_pad().as_ptr().add(b0);
             let z0 = _mm512_loadu_pd(zt);
             let mut x: [__m512d; POINTS] =
                 std::array::from_fn(|j| _mm512_mul_pd(_mm512_set1_pd(*c.add(j * q)), z0));
@@ -238,7 +240,7 @@ pub(super) unsafe fn row_points(
     let k = out.len() / p_len;
     // What the unchecked row kernel relies on.
     assert!(out.len() == k * p_len && q >= 1 && mp >= m + PAIRS - 1);
-    assert!(prep.z.len() == m * q && prep.zt_pad.len() == q * mp);
+    assert!(prep.z.len() == m * q && prep.zt_pad().len() == q * mp);
     assert!(scratch.factor.len() >= k * mp && scratch.cross.len() >= k * q);
     assert!(scratch.row_coeffs.len() >= POINTS.min(k) * q);
     assert!(sum.as_deref().is_none_or(|s| s.len() == p_len));
@@ -251,4 +253,125 @@ pub(super) unsafe fn row_points(
         }
     }
     full
+}
+
+/// [`super::psi2_row_sums`] for Q = 8 in one sweep per row, the eight dims' lane sums in
+/// registers (training).
+///
+/// # Safety
+/// The CPU must support AVX-512F.
+#[target_feature(enable = "avx512f")]
+pub(super) unsafe fn row_sums(prep: &PsiPrep, g: &[f64], block: &[f64], out: RowSums<'_>) {
+    let (m, mp) = (prep.m, prep.mp);
+    // What the unchecked loops rely on.
+    assert!(prep.q == 8 && mp >= m + PAIRS - 1 && mp % PAIRS == 0);
+    assert!(prep.zt_pad().len() == 8 * mp);
+    assert!(g.len() == m * (m + 1) / 2 && block.len() == g.len());
+    assert!(out.r.len() == m && out.diag.len() == m && out.t.len() == m * mp);
+    match out.zl {
+        Some((cw, zl)) => {
+            assert!(cw.len() == 8 && zl.len() == m * 64);
+            row_sweep::<true>(prep, g, block, (out.r, out.diag, out.t), (cw, zl))
+        }
+        None => row_sweep::<false>(prep, g, block, (out.r, out.diag, out.t), (&[], &mut [])),
+    }
+}
+
+/// The body of [`row_sums`], with the dims' lane sums if `TRAINING`.
+#[inline]
+#[target_feature(enable = "avx512f")]
+unsafe fn row_sweep<const TRAINING: bool>(
+    prep: &PsiPrep,
+    g: &[f64],
+    block: &[f64],
+    (r, diag, t): (&mut [f64], &mut [f64], &mut [f64]),
+    (cw, zl): (&[f64], &mut [f64]),
+) {
+    let (m, mp) = (prep.m, prep.mp);
+    let (gp, bp, tp) = (g.as_ptr(), block.as_ptr(), t.as_mut_ptr());
+    let zt = prep.zt_pad().as_ptr();
+    let lane = _mm512_set_pd(7.0, 6.0, 5.0, 4.0, 3.0, 2.0, 1.0, 0.0);
+    let mut dp = 0;
+    for a in 0..m {
+        let mut acc = _mm512_setzero_pd();
+        let mut lanes = [_mm512_setzero_pd(); 8];
+        let first = (a + 1) / PAIRS * PAIRS;
+        let mut b0 = first;
+        while b0 < m {
+            // Lanes b with a < b < M: the packed entry of (a, b) is dp + b - a.
+            let b = _mm512_add_pd(_mm512_set1_pd(b0 as f64), lane);
+            let mask = _mm512_cmp_pd_mask::<_CMP_GT_OQ>(b, _mm512_set1_pd(a as f64))
+                & _mm512_cmp_pd_mask::<_CMP_LT_OQ>(b, _mm512_set1_pd(m as f64));
+            let off = dp + b0 - a;
+            _mm_prefetch::<_MM_HINT_T0>(bp.add(off + 1024).cast());
+            let x = _mm512_mul_pd(
+                _mm512_maskz_loadu_pd(mask, gp.add(off)),
+                _mm512_maskz_loadu_pd(mask, bp.add(off)),
+            );
+            acc = _mm512_add_pd(acc, x);
+            _mm512_storeu_pd(tp.add(a * mp + b0), x);
+            if TRAINING {
+                for (k, lk) in lanes.iter_mut().enumerate() {
+                    *lk = _mm512_fmadd_pd(x, _mm512_loadu_pd(zt.add(k * mp + b0)), *lk);
+                }
+            }
+            b0 += PAIRS;
+        }
+        *diag.get_unchecked_mut(a) = *gp.add(dp) * *bp.add(dp);
+        let mut sums = [0.0; PAIRS];
+        _mm512_storeu_pd(sums.as_mut_ptr(), acc);
+        *r.get_unchecked_mut(a) = *diag.get_unchecked(a) + sums.iter().sum::<f64>();
+        if TRAINING {
+            for (k, lk) in lanes.iter().enumerate() {
+                let out = zl.as_mut_ptr().add((a * 8 + k) * 8);
+                let c = _mm512_set1_pd(*cw.get_unchecked(k));
+                _mm512_storeu_pd(out, _mm512_fmadd_pd(c, *lk, _mm512_loadu_pd(out)));
+            }
+        }
+        dp += m - a;
+    }
+}
+
+/// [`super::psi2_upper_columns`] for Q = 8, two column blocks at a time (each row's eight
+/// broadcasts serve both).
+///
+/// # Safety
+/// The CPU must support AVX-512F.
+#[target_feature(enable = "avx512f")]
+pub(super) unsafe fn upper_columns(prep: &PsiPrep, t: &[f64], y2t: &mut [f64]) {
+    let (m, mp) = (prep.m, prep.mp);
+    assert!(prep.q == 8 && mp % PAIRS == 0 && prep.z.len() == m * 8);
+    assert!(t.len() == m * mp && y2t.len() == 9 * mp);
+    let (tp, zp, yp) = (t.as_ptr(), prep.z.as_ptr(), y2t.as_mut_ptr());
+    let blocks = mp / PAIRS;
+    let mut k0 = 0;
+    while k0 < blocks {
+        let pair = k0 + 2 <= blocks;
+        let b0 = k0 * PAIRS;
+        let mut acc = [[_mm512_setzero_pd(); 9]; 2];
+        // Rows past a block's last column add zeros: its entries are left of their diagonal.
+        for a in 0..(b0 + if pair { 2 } else { 1 } * PAIRS).min(m) {
+            let t0 = _mm512_loadu_pd(tp.add(a * mp + b0));
+            let t1 = if pair {
+                _mm512_loadu_pd(tp.add(a * mp + b0 + PAIRS))
+            } else {
+                _mm512_setzero_pd()
+            };
+            let [acc0, acc1] = &mut acc;
+            for (d, (a0, a1)) in acc0.iter_mut().zip(acc1.iter_mut()).take(8).enumerate() {
+                let z = _mm512_set1_pd(*zp.add(a * 8 + d));
+                *a0 = _mm512_fmadd_pd(t0, z, *a0);
+                *a1 = _mm512_fmadd_pd(t1, z, *a1);
+            }
+            acc0[8] = _mm512_add_pd(acc0[8], t0);
+            acc1[8] = _mm512_add_pd(acc1[8], t1);
+        }
+        for (d, (a0, a1)) in acc[0].iter().zip(&acc[1]).enumerate() {
+            _mm512_storeu_pd(yp.add(d * mp + b0), *a0);
+            if pair {
+                _mm512_storeu_pd(yp.add(d * mp + b0 + PAIRS), *a1);
+            }
+        }
+        k0 += 2;
+    }
 }
