@@ -337,6 +337,9 @@ unsafe fn row_sweep<const TRAINING: bool>(
 ///
 /// # Safety
 /// The CPU must support AVX-512F.
+// Indexed loops over the two accumulator arrays: written as zipped iterators, LLVM kept
+// them in memory instead of registers (an evaluation ran 25 % slower).
+#[allow(clippy::needless_range_loop)]
 #[target_feature(enable = "avx512f")]
 pub(super) unsafe fn upper_columns(prep: &PsiPrep, t: &[f64], y2t: &mut [f64]) {
     let (m, mp) = (prep.m, prep.mp);
@@ -348,7 +351,7 @@ pub(super) unsafe fn upper_columns(prep: &PsiPrep, t: &[f64], y2t: &mut [f64]) {
     while k0 < blocks {
         let pair = k0 + 2 <= blocks;
         let b0 = k0 * PAIRS;
-        let mut acc = [[_mm512_setzero_pd(); 9]; 2];
+        let (mut acc0, mut acc1) = ([_mm512_setzero_pd(); 9], [_mm512_setzero_pd(); 9]);
         // Rows past a block's last column add zeros: its entries are left of their diagonal.
         for a in 0..(b0 + if pair { 2 } else { 1 } * PAIRS).min(m) {
             let t0 = _mm512_loadu_pd(tp.add(a * mp + b0));
@@ -357,19 +360,18 @@ pub(super) unsafe fn upper_columns(prep: &PsiPrep, t: &[f64], y2t: &mut [f64]) {
             } else {
                 _mm512_setzero_pd()
             };
-            let [acc0, acc1] = &mut acc;
-            for (d, (a0, a1)) in acc0.iter_mut().zip(acc1.iter_mut()).take(8).enumerate() {
+            for d in 0..8 {
                 let z = _mm512_set1_pd(*zp.add(a * 8 + d));
-                *a0 = _mm512_fmadd_pd(t0, z, *a0);
-                *a1 = _mm512_fmadd_pd(t1, z, *a1);
+                acc0[d] = _mm512_fmadd_pd(t0, z, acc0[d]);
+                acc1[d] = _mm512_fmadd_pd(t1, z, acc1[d]);
             }
             acc0[8] = _mm512_add_pd(acc0[8], t0);
             acc1[8] = _mm512_add_pd(acc1[8], t1);
         }
-        for (d, (a0, a1)) in acc[0].iter().zip(&acc[1]).enumerate() {
-            _mm512_storeu_pd(yp.add(d * mp + b0), *a0);
+        for d in 0..9 {
+            _mm512_storeu_pd(yp.add(d * mp + b0), acc0[d]);
             if pair {
-                _mm512_storeu_pd(yp.add(d * mp + b0 + PAIRS), *a1);
+                _mm512_storeu_pd(yp.add(d * mp + b0 + PAIRS), acc1[d]);
             }
         }
         k0 += 2;
