@@ -11,6 +11,7 @@
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::linalg::cholesky::llt::factor::{cholesky_in_place, cholesky_in_place_scratch};
 use faer::linalg::matmul::matmul;
+use faer::linalg::matmul::triangular::{matmul as triangular_matmul, BlockStructure};
 use faer::linalg::triangular_inverse::invert_lower_triangular;
 use faer::linalg::triangular_solve::{
     solve_lower_triangular_in_place, solve_upper_triangular_in_place,
@@ -176,19 +177,47 @@ fn mul(dst: &mut Mat<f64>, a: MatRef<'_, f64>, b: MatRef<'_, f64>) {
     matmul(dst.as_mut(), Accum::Replace, a, b, 1.0, Par::Seq);
 }
 
-/// `dst = l' x l` (GPy's `backsub_both_sides(Lm, x)` with `l = inv(Lm)`); `tmp` holds `x l`.
-fn sandwich(dst: &mut Mat<f64>, tmp: &mut Mat<f64>, l: MatRef<'_, f64>, x: MatRef<'_, f64>) {
-    mul(tmp, x, l);
-    mul(dst, l.transpose(), tmp.as_ref());
+/// `dst = a b` where `a` and `b` have the given triangular `structure`s (the other half is
+/// not read), written only where `dst_structure` says: products with the Cholesky factors'
+/// inverses cost half of a full one, and a symmetric result's upper half is not formed.
+fn mul_structured(
+    dst: &mut Mat<f64>,
+    dst_structure: BlockStructure,
+    (a, a_structure): (MatRef<'_, f64>, BlockStructure),
+    (b, b_structure): (MatRef<'_, f64>, BlockStructure),
+) {
+    triangular_matmul(
+        dst.as_mut(),
+        dst_structure,
+        Accum::Replace,
+        a,
+        a_structure,
+        b,
+        b_structure,
+        1.0,
+        Par::Seq,
+    );
 }
 
-/// `(x + x') / 2`, to remove rounding asymmetry where the math is symmetric.
-fn symmetrise(x: &mut Mat<f64>) {
-    for i in 0..x.nrows() {
-        for j in 0..i {
-            let v = 0.5 * (x[(i, j)] + x[(j, i)]);
-            x[(i, j)] = v;
-            x[(j, i)] = v;
+/// The symmetric `dst = l' x l` from its lower half, for a lower triangular `l` (GPy's
+/// `backsub_both_sides(Lm, x)` with `l = inv(Lm)`); `tmp` holds `x l`.
+fn sandwich(dst: &mut Mat<f64>, tmp: &mut Mat<f64>, l: MatRef<'_, f64>, x: MatRef<'_, f64>) {
+    use BlockStructure::{Rectangular, TriangularLower, TriangularUpper};
+    mul_structured(tmp, Rectangular, (x, Rectangular), (l, TriangularLower));
+    mul_structured(
+        dst,
+        TriangularLower,
+        (l.transpose(), TriangularUpper),
+        (tmp.as_ref(), Rectangular),
+    );
+    mirror_lower(dst);
+}
+
+/// Copies the lower triangle of a symmetric result into its upper one.
+fn mirror_lower(x: &mut Mat<f64>) {
+    for j in 0..x.ncols() {
+        for i in j + 1..x.nrows() {
+            x[(j, i)] = x[(i, j)];
         }
     }
 }
@@ -233,8 +262,19 @@ pub fn var_dtc<'w>(inp: &VarDtcInput<'_>, ws: &'w mut VarDtcWorkspace) -> Result
     let lm_inv = ws.lm_inv.as_ref();
 
     // A = inv(Lm) (beta psi2) inv(Lm)', B = I + A.
-    mul(&mut ws.tmp, lm_inv, inp.psi2);
-    mul(&mut ws.a, ws.tmp.as_ref(), lm_inv.transpose());
+    {
+        use BlockStructure::{Rectangular, TriangularLower, TriangularUpper};
+        let psi2 = (inp.psi2, Rectangular);
+        mul_structured(&mut ws.tmp, Rectangular, (lm_inv, TriangularLower), psi2);
+        let tmp = (ws.tmp.as_ref(), Rectangular);
+        mul_structured(
+            &mut ws.a,
+            TriangularLower,
+            tmp,
+            (lm_inv.transpose(), TriangularUpper),
+        );
+        mirror_lower(&mut ws.a);
+    }
     scale(ws.a.as_mut(), beta);
     ws.b.copy_from(&ws.a);
     for i in 0..m {
@@ -255,8 +295,13 @@ pub fn var_dtc<'w>(inp: &VarDtcInput<'_>, ws: &'w mut VarDtcWorkspace) -> Result
 
     // inv(B) from inv(LB); P = inv(LB') (D I + E E') inv(LB) = D inv(B) + F F'.
     invert_lower_triangular(ws.lb_inv.as_mut(), ws.lb.as_ref(), Par::Seq);
-    mul(&mut ws.b_inv, ws.lb_inv.transpose(), ws.lb_inv.as_ref());
-    symmetrise(&mut ws.b_inv);
+    mul_structured(
+        &mut ws.b_inv,
+        BlockStructure::TriangularLower,
+        (ws.lb_inv.transpose(), BlockStructure::TriangularUpper),
+        (ws.lb_inv.as_ref(), BlockStructure::TriangularLower),
+    );
+    mirror_lower(&mut ws.b_inv);
     mul(&mut ws.p, ws.f.as_ref(), ws.f.transpose());
     for j in 0..m {
         for i in 0..m {
@@ -287,11 +332,9 @@ pub fn var_dtc<'w>(inp: &VarDtcInput<'_>, ws: &'w mut VarDtcWorkspace) -> Result
         lm_inv,
         ws.i_minus_binv.as_ref(),
     );
-    symmetrise(&mut ws.woodbury_inv);
     mul(&mut ws.wvwv, ws.wv.as_ref(), ws.wv.transpose());
     // dL_dKmm = inv(Lm')(-P/2 - D B/2 + D I) inv(Lm) = D Winv/2 - wv wv'/2 - D inv(Lm') A inv(Lm)/2.
     sandwich(&mut ws.kak, &mut ws.tmp, lm_inv, a);
-    symmetrise(&mut ws.kak);
     // Column by column: faer's matrices are column-major.
     for j in 0..m {
         for i in 0..m {
