@@ -25,8 +25,8 @@
 //! Every point's packed block is kept between the forward pass and the chain rule (N x P,
 //! 8 MB for N = 200, M = 100), because dL_dpsi2 is known only after psi2 has been summed and
 //! rebuilding the blocks costs more than reading them back. Work is split into fixed chunks
-//! of points (or of pairs) that do not depend on the number of threads, and partial sums are
-//! added in chunk order, so results are bit-identical run to run.
+//! of points that do not depend on the number of threads, and partial sums are added in
+//! chunk order, so results are bit-identical run to run.
 use std::sync::OnceLock;
 
 use rayon::prelude::*;
@@ -37,9 +37,9 @@ use crate::matrix::Matrix;
 #[cfg(target_arch = "x86_64")]
 mod avx512;
 
-/// Points per chunk of the psi2 passes: a chunk's blocks (16 x P) stay in L2 between the
-/// chain rule's sweeps over them. Fixed, so the chunking (and every sum's order) depends on
-/// N only.
+/// Points per chunk of the psi passes: two of the forward kernel's eight-point groups, and
+/// small enough that N = 200 makes 13 tasks per view to balance over the cores. Fixed, so
+/// the chunking (and every sum's order) depends on N only.
 const CHUNK_POINTS: usize = 16;
 
 /// Length of a packed upper triangle of an M x M matrix.
