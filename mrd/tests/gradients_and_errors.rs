@@ -85,6 +85,16 @@ fn finite_differences_three_views() {
     check_gradient(&mut model);
 }
 
+/// Q = 8 takes the chain rule's AVX-512 kernels where the CPU has them and Q = 10 the
+/// portable ones; N = 20 leaves a short last chunk and M = 11 a row padding past M.
+#[test]
+fn finite_differences_eight_and_ten_latent_dims() {
+    for (seed, q) in [(6, 8), (7, 10)] {
+        let mut model = Mrd::new(random_params(seed, 20, q, 11, &[4, 3])).unwrap();
+        check_gradient(&mut model);
+    }
+}
+
 #[test]
 fn finite_differences_with_fixed_parameters() {
     let mut model = Mrd::new(random_params(3, 14, 2, 5, &[3, 2])).unwrap();
