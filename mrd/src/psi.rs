@@ -55,36 +55,27 @@ fn padded_len(m: usize) -> usize {
 
 /// A zeroed buffer whose first entry sits on a 64-byte boundary, so that blocks of eight
 /// entries at multiples of eight are whole cache lines (a `Vec<f64>` is only 16-aligned).
+/// The buffer is never resized, so the aligned start found at construction stays valid.
 #[derive(Debug, Default)]
 struct Aligned {
     buf: Vec<f64>,
+    start: usize,
     len: usize,
 }
 
 impl Aligned {
     fn zeros(len: usize) -> Self {
-        Self {
-            buf: vec![0.0; len + 7],
-            len,
-        }
-    }
-
-    /// Where the aligned entries start (none are allocated for an empty buffer).
-    fn offset(&self) -> usize {
-        self.buf
-            .as_ptr()
-            .align_offset(64)
-            .min(self.buf.len() - self.len)
+        let buf = vec![0.0; len + 7];
+        let start = buf.as_ptr().align_offset(64).min(7);
+        Self { buf, start, len }
     }
 
     fn as_slice(&self) -> &[f64] {
-        let o = self.offset();
-        &self.buf[o..o + self.len]
+        &self.buf[self.start..self.start + self.len]
     }
 
     fn as_mut_slice(&mut self) -> &mut [f64] {
-        let o = self.offset();
-        &mut self.buf[o..o + self.len]
+        &mut self.buf[self.start..self.start + self.len]
     }
 }
 
@@ -259,7 +250,7 @@ impl SharedGrad {
 pub struct SharedSums {
     kern: RbfGradient,
     zt: Vec<f64>,
-    /// Z's `T Z` term from the upper rows, lane by lane (M x Q x 8, see [`psi2_upper_rows`]).
+    /// Z's `T Z` term from the upper rows, lane by lane (M x Q x 8, see [`RowSums`]).
     zl: Vec<f64>,
 }
 

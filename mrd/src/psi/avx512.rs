@@ -303,7 +303,9 @@ unsafe fn row_sweep<const TRAINING: bool>(
             let mask = _mm512_cmp_pd_mask::<_CMP_GT_OQ>(b, _mm512_set1_pd(a as f64))
                 & _mm512_cmp_pd_mask::<_CMP_LT_OQ>(b, _mm512_set1_pd(m as f64));
             let off = dp + b0 - a;
-            _mm_prefetch::<_MM_HINT_T0>(bp.add(off + 1024).cast());
+            // Past the last point's block the address is outside the buffer: prefetches do not
+            // fault, and `wrapping_add` keeps the pointer arithmetic defined.
+            _mm_prefetch::<_MM_HINT_T0>(bp.wrapping_add(off + 1024).cast());
             let x = _mm512_mul_pd(
                 _mm512_maskz_loadu_pd(mask, gp.add(off)),
                 _mm512_maskz_loadu_pd(mask, bp.add(off)),
@@ -338,7 +340,7 @@ unsafe fn row_sweep<const TRAINING: bool>(
 /// # Safety
 /// The CPU must support AVX-512F.
 // Indexed loops over the two accumulator arrays: written as zipped iterators, LLVM kept
-// them in memory instead of registers (an evaluation ran 25 % slower).
+// them in memory instead of registers (an evaluation ran about 30 % slower).
 #[allow(clippy::needless_range_loop)]
 #[target_feature(enable = "avx512f")]
 pub(super) unsafe fn upper_columns(prep: &PsiPrep, t: &[f64], y2t: &mut [f64]) {
