@@ -199,15 +199,25 @@ fn mul_structured(
     );
 }
 
-/// The symmetric `dst = l' x l` from its lower half, for a lower triangular `l` (GPy's
-/// `backsub_both_sides(Lm, x)` with `l = inv(Lm)`); `tmp` holds `x l`.
-fn sandwich(dst: &mut Mat<f64>, tmp: &mut Mat<f64>, l: MatRef<'_, f64>, x: MatRef<'_, f64>) {
+/// The symmetric `dst = l' x l` from its lower half, for a triangular `l` of the given
+/// `structure` (GPy's `backsub_both_sides(Lm, x)` with `l = inv(Lm)`); `tmp` holds `x l`.
+fn sandwich(
+    dst: &mut Mat<f64>,
+    tmp: &mut Mat<f64>,
+    (l, structure): (MatRef<'_, f64>, BlockStructure),
+    x: MatRef<'_, f64>,
+) {
     use BlockStructure::{Rectangular, TriangularLower, TriangularUpper};
-    mul_structured(tmp, Rectangular, (x, Rectangular), (l, TriangularLower));
+    let transposed = match structure {
+        TriangularLower => TriangularUpper,
+        TriangularUpper => TriangularLower,
+        other => other,
+    };
+    mul_structured(tmp, Rectangular, (x, Rectangular), (l, structure));
     mul_structured(
         dst,
         TriangularLower,
-        (l.transpose(), TriangularUpper),
+        (l.transpose(), transposed),
         (tmp.as_ref(), Rectangular),
     );
     mirror_lower(dst);
@@ -262,19 +272,8 @@ pub fn var_dtc<'w>(inp: &VarDtcInput<'_>, ws: &'w mut VarDtcWorkspace) -> Result
     let lm_inv = ws.lm_inv.as_ref();
 
     // A = inv(Lm) (beta psi2) inv(Lm)', B = I + A.
-    {
-        use BlockStructure::{Rectangular, TriangularLower, TriangularUpper};
-        let psi2 = (inp.psi2, Rectangular);
-        mul_structured(&mut ws.tmp, Rectangular, (lm_inv, TriangularLower), psi2);
-        let tmp = (ws.tmp.as_ref(), Rectangular);
-        mul_structured(
-            &mut ws.a,
-            TriangularLower,
-            tmp,
-            (lm_inv.transpose(), TriangularUpper),
-        );
-        mirror_lower(&mut ws.a);
-    }
+    let lm_inv_t = (lm_inv.transpose(), BlockStructure::TriangularUpper);
+    sandwich(&mut ws.a, &mut ws.tmp, lm_inv_t, inp.psi2);
     scale(ws.a.as_mut(), beta);
     ws.b.copy_from(&ws.a);
     for i in 0..m {
@@ -329,12 +328,17 @@ pub fn var_dtc<'w>(inp: &VarDtcInput<'_>, ws: &'w mut VarDtcWorkspace) -> Result
     sandwich(
         &mut ws.woodbury_inv,
         &mut ws.tmp,
-        lm_inv,
+        (lm_inv, BlockStructure::TriangularLower),
         ws.i_minus_binv.as_ref(),
     );
     mul(&mut ws.wvwv, ws.wv.as_ref(), ws.wv.transpose());
     // dL_dKmm = inv(Lm')(-P/2 - D B/2 + D I) inv(Lm) = D Winv/2 - wv wv'/2 - D inv(Lm') A inv(Lm)/2.
-    sandwich(&mut ws.kak, &mut ws.tmp, lm_inv, a);
+    sandwich(
+        &mut ws.kak,
+        &mut ws.tmp,
+        (lm_inv, BlockStructure::TriangularLower),
+        a,
+    );
     // Column by column: faer's matrices are column-major.
     for j in 0..m {
         for i in 0..m {
