@@ -17,10 +17,10 @@
 //! The chain rule needs, per point, the block `T = dL_dpsi2 .* psi2n` only through its row
 //! sums `r` and `zw_q = z_q' T z_q`, which is how GPy's `Lpsi2sum / Lpsi2Z / Lpsi2Z2 /
 //! Lpsi2Z2p` contractions read when expanded, and Z needs `sum_n (1 / l^2 - d_n) T_n Z`. All
-//! come from two passes over each point's block ([`psi2_grads`]): a row pass that forms `T`
-//! in padded rows and the rows' side of `T Z`, and a column pass that sums `T`'s strict upper
-//! triangle down its columns, plain and weighted by Z; both keep their sums in registers,
-//! and only Z, one point's `T` and M x Q sums are touched besides the block.
+//! come from one pass over each point's block ([`psi2_tile_sums`]): `T` is symmetric, so each
+//! stored entry of its strict upper triangle serves both `(T Z)_a` and `(T Z)_b`; 8 x 8 tiles
+//! of the triangle are summed down their columns and along their rows, and only Z and
+//! (Q + 1) x M sums are touched besides the block.
 //!
 //! Every point's packed block is kept between the forward pass and the chain rule (N x P,
 //! 8 MB for N = 200, M = 100), because dL_dpsi2 is known only after psi2 has been summed and
@@ -116,6 +116,8 @@ pub struct PsiPrep {
     zt_pad: Aligned,
     /// `max_a z_aq^2` per latent dim: bounds the cross term of the row form.
     z_sq_max: Vec<f64>,
+    /// Z (mp x Q row-major), zero past M: the tile pass reads whole tiles' rows of it.
+    z_pad: Vec<f64>,
 }
 
 impl PsiPrep {
@@ -143,6 +145,8 @@ impl PsiPrep {
             .chunks_exact(m)
             .map(|col| col.iter().map(|v| v * v).fold(0.0, f64::max))
             .collect();
+        let mut z_pad = vec![0.0; mp * q];
+        z_pad[..m * q].copy_from_slice(z.data());
         Self {
             m,
             q,
@@ -157,6 +161,7 @@ impl PsiPrep {
             mp,
             zt_pad,
             z_sq_max,
+            z_pad,
         }
     }
 
@@ -250,8 +255,6 @@ impl SharedGrad {
 pub struct SharedSums {
     kern: RbfGradient,
     zt: Vec<f64>,
-    /// Z's `T Z` term from the upper rows, lane by lane (M x Q x 8, see [`RowSums`]).
-    zl: Vec<f64>,
 }
 
 impl SharedSums {
@@ -259,7 +262,6 @@ impl SharedSums {
         Self {
             kern: RbfGradient::zeros(q),
             zt: vec![0.0; q * m],
-            zl: vec![0.0; m * q * 8],
         }
     }
 
@@ -267,7 +269,6 @@ impl SharedSums {
         self.kern.variance = 0.0;
         self.kern.lengthscale.fill(0.0);
         self.zt.fill(0.0);
-        self.zl.fill(0.0);
     }
 
     /// Adds these sums into `total` (callers add chunks in a fixed order).
@@ -275,14 +276,9 @@ impl SharedSums {
         total.kern.add(&self.kern);
         let q = self.kern.lengthscale.len();
         let m = self.zt.len() / q;
-        for (i, (row, lanes)) in total
-            .z
-            .chunks_exact_mut(q)
-            .zip(self.zl.chunks_exact(q * 8))
-            .enumerate()
-        {
-            for (d, (g, l)) in row.iter_mut().zip(lanes.chunks_exact(8)).enumerate() {
-                *g += self.zt[d * m + i] + l.iter().sum::<f64>();
+        for (i, row) in total.z.chunks_exact_mut(q).enumerate() {
+            for (d, g) in row.iter_mut().enumerate() {
+                *g += self.zt[d * m + i];
             }
         }
     }
@@ -912,138 +908,110 @@ pub struct BlockSums<'a> {
     zw: &'a [f64],
 }
 
-/// Where the row pass of the psi2 chain rule writes one point's `T = g .* block`.
-pub struct RowSums<'a> {
-    /// `T[a, a] + sum_{b > a} T[a, b]` (M, overwritten).
-    r: &'a mut [f64],
+/// Where the tile pass of the psi2 chain rule writes one point's sums of `T = g .* block`.
+pub struct TileSums<'a> {
     /// The diagonal of `T` (M).
     diag: &'a mut [f64],
-    /// The strict upper triangle of `T` in padded, 64-byte aligned rows (M x mp); every
-    /// other entry is zero.
-    t: &'a mut [f64],
-    /// Training: the point's `cw_q = 1 / l_q^2 - d_q` (Q) and the chunk's lane sums of Z's
-    /// upper-row `T Z` term, `zl[a, q, l] += cw_q sum_j T[a, b_j + l] z_{b_j + l, q}`
-    /// (M x Q x 8), summed across lanes once per chunk ([`SharedSums::add_to`]).
-    zl: Option<(&'a [f64], &'a mut [f64])>,
+    /// `y[q, a] = sum_{b != a} T[a, b] z_bq` for `q < Q`, and `y[Q, a] = sum_{b != a}
+    /// T[a, b]` ((Q + 1) x mp, overwritten; zero past M).
+    y: &'a mut [f64],
+    /// A row group's sums along its rows ((Q + 1) x 8).
+    along: &'a mut [f64],
 }
 
-/// The row pass over one point's packed block, in blocks `b0 = 8 j` of the padded rows
-/// (lanes outside `a < b < M` masked to zero): `t = g .* block`, the row's sum, and in
-/// training the upper-row `T Z` lanes. On AVX-512 with Q = 8 in one sweep
-/// ([`avx512::row_sums`]), else [`psi2_row_sums_portable`], which performs the same
-/// operations lane by lane.
-pub fn psi2_row_sums(prep: &PsiPrep, g: &[f64], block: &[f64], out: RowSums<'_>) {
+/// Rows per tile of the tile pass, and its columns: one register of lanes.
+const TILE: usize = 8;
+
+/// Where row `a`'s entries start in a packed upper triangle of M rows.
+fn packed_row_start(m: usize, a: usize) -> usize {
+    a * m - a * a.saturating_sub(1) / 2
+}
+
+/// The tile pass over one point's packed block. `T` is symmetric and only its strict upper
+/// triangle is stored, so each entry serves two sums: the 8 x 8 tiles `(a0, b0)`, `b0 >=
+/// a0`, of that triangle (entries outside `a < b < M` zero) are summed down their columns,
+/// weighted by `z_a` (into `y`, read and written per tile), and along their rows, weighted
+/// by `z_b` (a row group's sums stay in registers over its tiles and are added to `y` after
+/// them). One read of the block gives the full `T Z` and the row sums. On AVX-512 with
+/// Q = 8 ([`avx512::tile_sums`], which turns each tile once to sum along its rows), else
+/// [`psi2_tile_sums_portable`], which performs the same operations lane by lane.
+pub fn psi2_tile_sums(prep: &PsiPrep, g: &[f64], block: &[f64], out: TileSums<'_>) {
     #[cfg(target_arch = "x86_64")]
     if prep.q == 8 && std::arch::is_x86_feature_detected!("avx512f") {
         // SAFETY: the CPU supports AVX-512F.
-        return unsafe { avx512::row_sums(prep, g, block, out) };
+        return unsafe { avx512::tile_sums(prep, g, block, out) };
     }
-    psi2_row_sums_portable(prep, g, block, out)
+    psi2_tile_sums_portable(prep, g, block, out)
 }
 
 simd_dispatch! {
-    /// [`psi2_row_sums`] lane by lane: the row's blocks, then each dim's lane sums over them.
-    pub fn psi2_row_sums_portable => psi2_row_sums_impl(
-        prep: &PsiPrep, g: &[f64], block: &[f64], out: RowSums<'_>,
+    /// [`psi2_tile_sums`] lane by lane.
+    pub fn psi2_tile_sums_portable => psi2_tile_sums_impl(
+        prep: &PsiPrep, g: &[f64], block: &[f64], out: TileSums<'_>,
     )
 }
 
 #[inline(always)]
-fn psi2_row_sums_impl(prep: &PsiPrep, g: &[f64], block: &[f64], out: RowSums<'_>) {
+fn psi2_tile_sums_impl(prep: &PsiPrep, g: &[f64], block: &[f64], out: TileSums<'_>) {
     let (m, q, mp) = (prep.m, prep.q, prep.mp);
-    let RowSums { r, diag, t, mut zl } = out;
-    let mut dp = 0;
-    for a in 0..m {
-        let mut acc = [0.0; 8];
-        let first = (a + 1) / 8 * 8;
-        for b0 in (first..m).step_by(8) {
-            let mut x = [0.0; 8];
-            for (l, xl) in x.iter_mut().enumerate() {
-                let b = b0 + l;
-                if b > a && b < m {
-                    *xl = g[dp + b - a] * block[dp + b - a];
-                }
-            }
-            for l in 0..8 {
-                acc[l] += x[l];
-            }
-            t[a * mp + b0..][..8].copy_from_slice(&x);
-        }
-        diag[a] = g[dp] * block[dp];
-        r[a] = diag[a] + acc.iter().sum::<f64>();
-        if let Some((cw, zl)) = zl.as_mut() {
-            let row = &t[a * mp..(a + 1) * mp];
-            for d in 0..q {
-                let zt = &prep.zt_pad()[d * mp..(d + 1) * mp];
-                let mut acc = [0.0; 8];
-                for b0 in (first..m).step_by(8) {
-                    for l in 0..8 {
-                        acc[l] = row[b0 + l].mul_add(zt[b0 + l], acc[l]);
+    let TileSums { diag, y, along } = out;
+    let z = &prep.z_pad;
+    y.fill(0.0);
+    for a0 in (0..m).step_by(TILE) {
+        along.fill(0.0);
+        for b0 in (a0..m).step_by(TILE) {
+            let mut tile = [[0.0; TILE]; TILE];
+            for (i, row) in tile.iter_mut().enumerate() {
+                let a = a0 + i;
+                for (l, t) in row.iter_mut().enumerate() {
+                    let b = b0 + l;
+                    if a < b && b < m {
+                        let p = packed_row_start(m, a) + b - a;
+                        *t = g[p] * block[p];
                     }
                 }
-                let lanes = &mut zl[(a * q + d) * 8..][..8];
-                for l in 0..8 {
-                    lanes[l] = cw[d].mul_add(acc[l], lanes[l]);
+            }
+            for d in 0..=q {
+                let yd = &mut y[d * mp + b0..][..TILE];
+                for (i, row) in tile.iter().enumerate() {
+                    for l in 0..TILE {
+                        yd[l] = if d < q {
+                            row[l].mul_add(z[(a0 + i) * q + d], yd[l])
+                        } else {
+                            yd[l] + row[l]
+                        };
+                    }
+                }
+                let ad = &mut along[d * TILE..][..TILE];
+                for l in 0..TILE {
+                    for (i, row) in tile.iter().enumerate() {
+                        ad[i] = if d < q {
+                            row[l].mul_add(z[(b0 + l) * q + d], ad[i])
+                        } else {
+                            ad[i] + row[l]
+                        };
+                    }
                 }
             }
         }
-        dp += m - a;
-    }
-}
-
-/// Column sums of the strict upper triangle `t` (M x mp, padded rows), weighted by Z and
-/// plain: `y2t[q, b] = sum_{a < b} T[a, b] z_aq` for `q < Q`, and `y2t[Q, b] = sum_{a < b}
-/// T[a, b]` ((Q + 1) x mp). A column block's sums stay in registers over the rows (in
-/// order; rows at or below a block add zeros). On AVX-512 with Q = 8 two blocks at a time
-/// ([`avx512::upper_columns`]), else [`psi2_upper_columns_portable`].
-pub fn psi2_upper_columns(prep: &PsiPrep, t: &[f64], y2t: &mut [f64]) {
-    #[cfg(target_arch = "x86_64")]
-    if prep.q == 8 && std::arch::is_x86_feature_detected!("avx512f") {
-        // SAFETY: the CPU supports AVX-512F.
-        return unsafe { avx512::upper_columns(prep, t, y2t) };
-    }
-    psi2_upper_columns_portable(prep, t, y2t)
-}
-
-simd_dispatch! {
-    /// [`psi2_upper_columns`] one block and one dim at a time.
-    pub fn psi2_upper_columns_portable => psi2_upper_columns_impl(
-        prep: &PsiPrep, t: &[f64], y2t: &mut [f64],
-    )
-}
-
-#[inline(always)]
-fn psi2_upper_columns_impl(prep: &PsiPrep, t: &[f64], y2t: &mut [f64]) {
-    let (m, q, mp) = (prep.m, prep.q, prep.mp);
-    for b0 in (0..mp).step_by(8) {
-        let rows = (b0 + 8).min(m);
-        for d in 0..q {
-            let mut acc = [0.0; 8];
-            for a in 0..rows {
-                let (tv, zv) = (&t[a * mp + b0..][..8], prep.z[a * q + d]);
-                for l in 0..8 {
-                    acc[l] = tv[l].mul_add(zv, acc[l]);
-                }
-            }
-            y2t[d * mp + b0..][..8].copy_from_slice(&acc);
-        }
-        let mut acc = [0.0; 8];
-        for a in 0..rows {
-            let tv = &t[a * mp + b0..][..8];
-            for l in 0..8 {
-                acc[l] += tv[l];
+        for d in 0..=q {
+            for (yv, &av) in y[d * mp + a0..][..TILE].iter_mut().zip(&along[d * TILE..]) {
+                *yv += av;
             }
         }
-        y2t[q * mp + b0..][..8].copy_from_slice(&acc);
+    }
+    for (a, dv) in diag.iter_mut().enumerate() {
+        let p = packed_row_start(m, a);
+        *dv = g[p] * block[p];
     }
 }
 
 simd_dispatch! {
-    /// One point's `zw_q = z_q' T z_q = 2 z_q' y2t_q + sum_a T_aa z_aq^2` (Q) from the
-    /// column sums and the diagonal, and in training (`zt`: the chunk's Z sums, Q x M) the
-    /// lower part of Z's `T Z` term, `cw_q (y2t_q[a] + T_aa z_aq)`.
+    /// One point's `zw_q = z_q' T z_q = z_q' y_q + sum_a T_aa z_aq^2` (Q) from the tile
+    /// sums and the diagonal, and in training (`zt`: the chunk's Z sums, Q x M) Z's `T Z`
+    /// term, `cw_q (y_q[a] + T_aa z_aq)`.
     pub fn psi2_column_terms => psi2_column_terms_impl(
-        prep: &PsiPrep, y2t: &[f64], diag: &[f64], zw: &mut [f64],
+        prep: &PsiPrep, y: &[f64], diag: &[f64], zw: &mut [f64],
         zt: Option<(&[f64], &mut [f64])>,
     )
 }
@@ -1051,17 +1019,17 @@ simd_dispatch! {
 #[inline(always)]
 fn psi2_column_terms_impl(
     prep: &PsiPrep,
-    y2t: &[f64],
+    y: &[f64],
     diag: &[f64],
     zw: &mut [f64],
     mut zt: Option<(&[f64], &mut [f64])>,
 ) {
     let (m, mp) = (prep.m, prep.mp);
     for (d, zw_d) in zw.iter_mut().enumerate() {
-        let (z, y) = (&prep.zt[d * m..(d + 1) * m], &y2t[d * mp..d * mp + m]);
+        let (z, y) = (&prep.zt[d * m..(d + 1) * m], &y[d * mp..d * mp + m]);
         let mut acc = [0.0; 8];
         let lane = |acc: &mut f64, (z, y, t): (f64, f64, f64)| {
-            *acc = (t * z).mul_add(z, (2.0 * y).mul_add(z, *acc));
+            *acc = (t * z).mul_add(z, y.mul_add(z, *acc));
         };
         let (zc, yc, tc) = (z.chunks_exact(8), y.chunks_exact(8), diag.chunks_exact(8));
         let tail = zc
@@ -1141,10 +1109,10 @@ pub struct Psi2GradScratch {
     r: Vec<f64>,
     /// The diagonal of `T` (M).
     diag: Vec<f64>,
-    /// The strict upper triangle of `T` in padded rows (M x mp), zero elsewhere.
-    t: Aligned,
-    /// `sum_{a < b} T[a, b] z_aq`, and the plain column sums as row Q ((Q + 1) x mp).
-    y2t: Aligned,
+    /// The tile pass's sums ((Q + 1) x mp, see [`TileSums`]).
+    y: Vec<f64>,
+    /// A row group's sums along its rows ((Q + 1) x 8).
+    along: Vec<f64>,
     /// `z_q' T z_q` (Q).
     zw: Vec<f64>,
     /// `1 / l_q^2 - d_q` of the point (Q).
@@ -1153,12 +1121,11 @@ pub struct Psi2GradScratch {
 
 impl Psi2GradScratch {
     pub fn new(m: usize, q: usize) -> Self {
-        let mp = padded_len(m);
         Self {
             r: vec![0.0; m],
             diag: vec![0.0; m],
-            t: Aligned::zeros(m * mp),
-            y2t: Aligned::zeros((q + 1) * mp),
+            y: vec![0.0; (q + 1) * padded_len(m)],
+            along: vec![0.0; (q + 1) * TILE],
             zw: vec![0.0; q],
             cw: vec![0.0; q],
         }
@@ -1167,11 +1134,10 @@ impl Psi2GradScratch {
 
 /// psi2's chain rule for `k` points whose packed blocks are `blocks` (k x P), point by
 /// point into `dmu`, `ds` (k x Q, added to) and `shared` (training). Per point, with
-/// `T = dL_dpsi2 .* psi2n`: the row sums `r` ([`psi2_row_sums`]), the strict upper
-/// triangle's column sums, plain and weighted by Z ([`psi2_upper_columns`]), and `zw`
-/// ([`psi2_column_terms`]); in training also Z's `T Z` term, `sum_n cw_n T_n Z` with
-/// `cw = 1 / l^2 - d_n`, from the rows' and the columns' sides. Returns `sum_n sum T_n`,
-/// the points' share of `sum dL_dpsi2 .* psi2`.
+/// `T = dL_dpsi2 .* psi2n`: `T Z` and the row sums `r` ([`psi2_tile_sums`]), then `zw`
+/// and, in training, Z's `T Z` term `sum_n cw_n T_n Z` with `cw = 1 / l^2 - d_n`
+/// ([`psi2_column_terms`]). Returns `sum_n sum T_n`, the points' share of
+/// `sum dL_dpsi2 .* psi2`.
 pub fn psi2_grads(
     prep: &PsiPrep,
     (mu, s): (&[f64], &[f64]),
@@ -1185,8 +1151,8 @@ pub fn psi2_grads(
     let Psi2GradScratch {
         r,
         diag,
-        t,
-        y2t,
+        y,
+        along,
         zw,
         cw,
     } = scratch;
@@ -1198,25 +1164,22 @@ pub fn psi2_grads(
     {
         let span = i * q..(i + 1) * q;
         let (mu_i, s_i) = (&mu[span.clone()], &s[span]);
-        if shared.is_some() {
+        let tiles = TileSums {
+            diag: &mut diag[..],
+            y: &mut y[..],
+            along: &mut along[..],
+        };
+        psi2_tile_sums(prep, &weights.g, block, tiles);
+        for ((rv, &dv), &yv) in r.iter_mut().zip(diag.iter()).zip(&y[q * mp..]) {
+            *rv = dv + yv;
+        }
+        let zt = shared.as_deref_mut().map(|sh| {
             for (d, c) in cw.iter_mut().enumerate() {
                 *c = prep.inv_l2[d] - prep.precision(s_i, d);
             }
-        }
-        let (t, y2t) = (t.as_mut_slice(), y2t.as_mut_slice());
-        let rows = RowSums {
-            r,
-            diag,
-            t,
-            zl: shared.as_deref_mut().map(|sh| (&cw[..], &mut sh.zl[..])),
-        };
-        psi2_row_sums(prep, &weights.g, block, rows);
-        psi2_upper_columns(prep, t, y2t);
-        for (rv, &c) in r.iter_mut().zip(&y2t[q * mp..]) {
-            *rv += c;
-        }
-        let zt = shared.as_deref_mut().map(|sh| (&cw[..], &mut sh.zt[..]));
-        psi2_column_terms(prep, y2t, diag, zw, zt);
+            (&cw[..], &mut sh.zt[..])
+        });
+        psi2_column_terms(prep, y, diag, zw, zt);
         let sums = BlockSums {
             total: r.iter().sum(),
             r,
@@ -1584,7 +1547,7 @@ mod tests {
     }
 
     #[test]
-    fn every_tier_gives_the_same_chain_rule_sums() {
+    fn every_tier_gives_the_same_tile_sums() {
         let FormCase {
             prep,
             mu,
@@ -1602,36 +1565,49 @@ mod tests {
         let g: Vec<f64> = (0..p_len)
             .map(|p| (p * 7919 % 23) as f64 / 11.0 - 1.0)
             .collect();
-        let cw: Vec<f64> = (0..q).map(|d| 0.1 + 0.05 * d as f64).collect();
         let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        let mp = prep.mp;
         for block in blocks.chunks_exact(p_len) {
-            for training in [false, true] {
-                let run = |fast: bool| {
-                    let mut sc = Psi2GradScratch::new(m, q);
-                    let mut zl = vec![0.5; m * q * 8];
-                    let out = RowSums {
-                        r: &mut sc.r,
-                        diag: &mut sc.diag,
-                        t: sc.t.as_mut_slice(),
-                        zl: training.then_some((&cw[..], &mut zl[..])),
-                    };
-                    if fast {
-                        psi2_row_sums(&prep, &g, block, out);
-                        psi2_upper_columns(&prep, sc.t.as_slice(), sc.y2t.as_mut_slice());
-                    } else {
-                        psi2_row_sums_impl(&prep, &g, block, out);
-                        psi2_upper_columns_impl(&prep, sc.t.as_slice(), sc.y2t.as_mut_slice());
-                    }
-                    [
-                        bits(&sc.r),
-                        bits(&sc.diag),
-                        bits(sc.t.as_slice()),
-                        bits(sc.y2t.as_slice()),
-                        bits(&zl),
-                    ]
+            let run = |fast: bool| {
+                let mut sc = Psi2GradScratch::new(m, q);
+                sc.y.fill(0.5);
+                let out = TileSums {
+                    diag: &mut sc.diag,
+                    y: &mut sc.y,
+                    along: &mut sc.along,
                 };
-                assert_eq!(run(true), run(false), "training {training}");
+                if fast {
+                    psi2_tile_sums(&prep, &g, block, out);
+                } else {
+                    psi2_tile_sums_impl(&prep, &g, block, out);
+                }
+                (sc.diag, sc.y)
+            };
+            let (diag, y) = run(true);
+            assert_eq!((bits(&diag), bits(&y)), {
+                let (d, y) = run(false);
+                (bits(&d), bits(&y))
+            });
+            // Against the full symmetric T, entry by entry.
+            let t = |a: usize, b: usize| {
+                let p = packed_row_start(m, a.min(b)) + a.max(b) - a.min(b);
+                g[p] * block[p]
+            };
+            for a in 0..m {
+                assert_eq!(diag[a], t(a, a));
+                let others = (0..m).filter(|&b| b != a);
+                let plain: f64 = others.clone().map(|b| t(a, b)).sum();
+                assert!((y[q * mp + a] - plain).abs() <= 1e-12 * (1.0 + plain.abs()));
+                for d in 0..q {
+                    let tz: f64 = others.clone().map(|b| t(a, b) * prep.z[b * q + d]).sum();
+                    let got = y[d * mp + a];
+                    assert!(
+                        (got - tz).abs() <= 1e-12 * (1.0 + tz.abs()),
+                        "{a} {d}: {got} {tz}"
+                    );
+                }
             }
+            assert!(y[q * mp + m..].iter().all(|&v| v == 0.0));
         }
     }
 

@@ -3,17 +3,17 @@
 //! ([`row_points`]), i.e. eight independent registers through the exponent sum and `exp`,
 //! where the portable lane-array kernels ([`super::psi2_points`], [`super::psi2_row_points`])
 //! hold four (with eight their arrays spill to the stack). Chain rule, for Q = 8, over one
-//! point's block: the row sweep with its eight dims' sums in registers ([`row_sums`]) and the
-//! column sums two blocks at a time ([`upper_columns`]). The index arithmetic is unchecked
+//! point's block: its 8 x 8 tiles in registers, each turned once to sum along its rows
+//! ([`tile_sums`]), the next block prefetched meanwhile. The index arithmetic is unchecked
 //! (bounds asserted once per call), and `exp` ends in one `vscalefpd` instead of building 2^k
 //! from its bits. Every lane performs the portable kernels' operations in the same order, and
 //! `scalef` is exact where the portable product with 2^k is, so every tier gives the same bits
-//! (`every_tier_gives_the_same_blocks`, `every_tier_gives_the_same_chain_rule_sums`).
+//! (`every_tier_gives_the_same_blocks`, `every_tier_gives_the_same_tile_sums`).
 use std::arch::x86_64::*;
 
 use super::{
-    FlatTables, Psi2Scratch, PsiPrep, RowSums, CROSS_COEFFS, EXP_COEFFS, EXP_LAST, EXP_LN2_HI,
-    EXP_LN2_LO, EXP_SHIFT,
+    packed_row_start, FlatTables, Psi2Scratch, PsiPrep, TileSums, CROSS_COEFFS, EXP_COEFFS,
+    EXP_LAST, EXP_LN2_HI, EXP_LN2_LO, EXP_SHIFT, TILE,
 };
 
 /// Points per full tile.
@@ -255,127 +255,125 @@ pub(super) unsafe fn row_points(
     full
 }
 
-/// [`super::psi2_row_sums`] for Q = 8 in one sweep per row, the eight dims' lane sums in
-/// registers (training).
+/// Cache lines of the next block prefetched per tile.
+const PREFETCH: usize = 8;
+
+/// [`super::psi2_tile_sums`] for Q = 8: each tile's rows in registers, summed down the
+/// columns into `y`, then turned (an 8 x 8 transpose in 24 shuffles) and summed along the
+/// rows into the row group's nine registers.
 ///
 /// # Safety
 /// The CPU must support AVX-512F.
 #[target_feature(enable = "avx512f")]
-pub(super) unsafe fn row_sums(prep: &PsiPrep, g: &[f64], block: &[f64], out: RowSums<'_>) {
+pub(super) unsafe fn tile_sums(prep: &PsiPrep, g: &[f64], block: &[f64], out: TileSums<'_>) {
     let (m, mp) = (prep.m, prep.mp);
+    let TileSums { diag, y, .. } = out;
     // What the unchecked loops rely on.
-    assert!(prep.q == 8 && mp >= m + PAIRS - 1 && mp % PAIRS == 0);
-    assert!(prep.zt_pad().len() == 8 * mp);
+    assert!(prep.q == 8 && mp >= m + TILE - 1 && prep.z_pad.len() == mp * 8);
     assert!(g.len() == m * (m + 1) / 2 && block.len() == g.len());
-    assert!(out.r.len() == m && out.diag.len() == m && out.t.len() == m * mp);
-    match out.zl {
-        Some((cw, zl)) => {
-            assert!(cw.len() == 8 && zl.len() == m * 64);
-            row_sweep::<true>(prep, g, block, (out.r, out.diag, out.t), (cw, zl))
-        }
-        None => row_sweep::<false>(prep, g, block, (out.r, out.diag, out.t), (&[], &mut [])),
-    }
-}
-
-/// The body of [`row_sums`], with the dims' lane sums if `TRAINING`.
-#[inline]
-#[target_feature(enable = "avx512f")]
-unsafe fn row_sweep<const TRAINING: bool>(
-    prep: &PsiPrep,
-    g: &[f64],
-    block: &[f64],
-    (r, diag, t): (&mut [f64], &mut [f64], &mut [f64]),
-    (cw, zl): (&[f64], &mut [f64]),
-) {
-    let (m, mp) = (prep.m, prep.mp);
-    let (gp, bp, tp) = (g.as_ptr(), block.as_ptr(), t.as_mut_ptr());
-    let zt = prep.zt_pad().as_ptr();
-    let lane = _mm512_set_pd(7.0, 6.0, 5.0, 4.0, 3.0, 2.0, 1.0, 0.0);
-    let mut dp = 0;
-    for a in 0..m {
-        let mut acc = _mm512_setzero_pd();
-        let mut lanes = [_mm512_setzero_pd(); 8];
-        let first = (a + 1) / PAIRS * PAIRS;
-        let mut b0 = first;
-        while b0 < m {
-            // Lanes b with a < b < M: the packed entry of (a, b) is dp + b - a.
-            let b = _mm512_add_pd(_mm512_set1_pd(b0 as f64), lane);
-            let mask = _mm512_cmp_pd_mask::<_CMP_GT_OQ>(b, _mm512_set1_pd(a as f64))
-                & _mm512_cmp_pd_mask::<_CMP_LT_OQ>(b, _mm512_set1_pd(m as f64));
-            let off = dp + b0 - a;
-            // Past the last point's block the address is outside the buffer: prefetches do not
-            // fault, and `wrapping_add` keeps the pointer arithmetic defined.
-            _mm_prefetch::<_MM_HINT_T0>(bp.wrapping_add(off + 1024).cast());
-            let x = _mm512_mul_pd(
-                _mm512_maskz_loadu_pd(mask, gp.add(off)),
-                _mm512_maskz_loadu_pd(mask, bp.add(off)),
-            );
-            acc = _mm512_add_pd(acc, x);
-            _mm512_storeu_pd(tp.add(a * mp + b0), x);
-            if TRAINING {
-                for (k, lk) in lanes.iter_mut().enumerate() {
-                    *lk = _mm512_fmadd_pd(x, _mm512_loadu_pd(zt.add(k * mp + b0)), *lk);
+    assert!(diag.len() == m && y.len() == 9 * mp);
+    let (gp, bp, zp, yp) = (
+        g.as_ptr(),
+        block.as_ptr(),
+        prep.z_pad.as_ptr(),
+        y.as_mut_ptr(),
+    );
+    y.fill(0.0);
+    // The next point's block follows this one: fetched a few lines per tile, it is in the
+    // cache when its tile pass starts (past the last block the addresses are outside the
+    // buffer: prefetches do not fault, and `wrapping_add` keeps the arithmetic defined).
+    let mut ahead = bp.wrapping_add(g.len());
+    for a0 in (0..m).step_by(TILE) {
+        let mut along = [_mm512_setzero_pd(); 9];
+        for b0 in (a0..m).step_by(TILE) {
+            for _ in 0..PREFETCH {
+                _mm_prefetch::<_MM_HINT_T1>(ahead.cast());
+                ahead = ahead.wrapping_add(8);
+            }
+            let tail = (u16::MAX >> (16 - (m - b0).min(TILE))) as u8;
+            let mut rows = [_mm512_setzero_pd(); TILE];
+            for (i, row) in rows.iter_mut().enumerate() {
+                let a = a0 + i;
+                if a >= m {
+                    break;
+                }
+                // Lanes b with a < b < M; the packed entry of (a, b) is row_start(a) + b - a.
+                let mask = if b0 == a0 {
+                    tail & (0xfe << i) as u8
+                } else {
+                    tail
+                };
+                let off = packed_row_start(m, a) + b0 - a;
+                *row = _mm512_mul_pd(
+                    _mm512_maskz_loadu_pd(mask, gp.add(off)),
+                    _mm512_maskz_loadu_pd(mask, bp.add(off)),
+                );
+            }
+            for d in 0..8 {
+                let yd = yp.add(d * mp + b0);
+                let mut acc = _mm512_loadu_pd(yd);
+                for (i, row) in rows.iter().enumerate() {
+                    acc = _mm512_fmadd_pd(*row, _mm512_set1_pd(*zp.add((a0 + i) * 8 + d)), acc);
+                }
+                _mm512_storeu_pd(yd, acc);
+            }
+            let yd = yp.add(8 * mp + b0);
+            let mut acc = _mm512_loadu_pd(yd);
+            for row in &rows {
+                acc = _mm512_add_pd(acc, *row);
+            }
+            _mm512_storeu_pd(yd, acc);
+            let cols = transpose(&rows);
+            for (d, al) in along[..8].iter_mut().enumerate() {
+                for (l, col) in cols.iter().enumerate() {
+                    let zb = _mm512_set1_pd(*zp.add((b0 + l) * 8 + d));
+                    *al = _mm512_fmadd_pd(*col, zb, *al);
                 }
             }
-            b0 += PAIRS;
-        }
-        *diag.get_unchecked_mut(a) = *gp.add(dp) * *bp.add(dp);
-        let mut sums = [0.0; PAIRS];
-        _mm512_storeu_pd(sums.as_mut_ptr(), acc);
-        *r.get_unchecked_mut(a) = *diag.get_unchecked(a) + sums.iter().sum::<f64>();
-        if TRAINING {
-            for (k, lk) in lanes.iter().enumerate() {
-                let out = zl.as_mut_ptr().add((a * 8 + k) * 8);
-                let c = _mm512_set1_pd(*cw.get_unchecked(k));
-                _mm512_storeu_pd(out, _mm512_fmadd_pd(c, *lk, _mm512_loadu_pd(out)));
+            for col in &cols {
+                along[8] = _mm512_add_pd(along[8], *col);
             }
         }
-        dp += m - a;
+        for (d, al) in along.iter().enumerate() {
+            let yd = yp.add(d * mp + a0);
+            _mm512_storeu_pd(yd, _mm512_add_pd(_mm512_loadu_pd(yd), *al));
+        }
+    }
+    for (a, dv) in diag.iter_mut().enumerate() {
+        let p = packed_row_start(m, a);
+        *dv = *gp.add(p) * *bp.add(p);
     }
 }
 
-/// [`super::psi2_upper_columns`] for Q = 8, two column blocks at a time (each row's eight
-/// broadcasts serve both).
-///
-/// # Safety
-/// The CPU must support AVX-512F.
-// Indexed loops over the two accumulator arrays: written as zipped iterators, LLVM kept
-// them in memory instead of registers (an evaluation ran about 30 % slower).
-#[allow(clippy::needless_range_loop)]
+/// The transpose of an 8 x 8 tile held as eight row registers.
+#[inline]
 #[target_feature(enable = "avx512f")]
-pub(super) unsafe fn upper_columns(prep: &PsiPrep, t: &[f64], y2t: &mut [f64]) {
-    let (m, mp) = (prep.m, prep.mp);
-    assert!(prep.q == 8 && mp % PAIRS == 0 && prep.z.len() == m * 8);
-    assert!(t.len() == m * mp && y2t.len() == 9 * mp);
-    let (tp, zp, yp) = (t.as_ptr(), prep.z.as_ptr(), y2t.as_mut_ptr());
-    let blocks = mp / PAIRS;
-    let mut k0 = 0;
-    while k0 < blocks {
-        let pair = k0 + 2 <= blocks;
-        let b0 = k0 * PAIRS;
-        let (mut acc0, mut acc1) = ([_mm512_setzero_pd(); 9], [_mm512_setzero_pd(); 9]);
-        // Rows past a block's last column add zeros: its entries are left of their diagonal.
-        for a in 0..(b0 + if pair { 2 } else { 1 } * PAIRS).min(m) {
-            let t0 = _mm512_loadu_pd(tp.add(a * mp + b0));
-            let t1 = if pair {
-                _mm512_loadu_pd(tp.add(a * mp + b0 + PAIRS))
-            } else {
-                _mm512_setzero_pd()
-            };
-            for d in 0..8 {
-                let z = _mm512_set1_pd(*zp.add(a * 8 + d));
-                acc0[d] = _mm512_fmadd_pd(t0, z, acc0[d]);
-                acc1[d] = _mm512_fmadd_pd(t1, z, acc1[d]);
-            }
-            acc0[8] = _mm512_add_pd(acc0[8], t0);
-            acc1[8] = _mm512_add_pd(acc1[8], t1);
+unsafe fn transpose(r: &[__m512d; TILE]) -> [__m512d; TILE] {
+    // Pairs of rows interleaved: t[2k] = (r[2k][j], r[2k+1][j]) for even j, t[2k+1] for odd j.
+    let t: [__m512d; TILE] = std::array::from_fn(|k| {
+        let (x, y) = (r[k & !1], r[k | 1]);
+        if k % 2 == 0 {
+            _mm512_unpacklo_pd(x, y)
+        } else {
+            _mm512_unpackhi_pd(x, y)
         }
-        for d in 0..9 {
-            _mm512_storeu_pd(yp.add(d * mp + b0), acc0[d]);
-            if pair {
-                _mm512_storeu_pd(yp.add(d * mp + b0 + PAIRS), acc1[d]);
-            }
+    });
+    // Quads: u[4h + c] holds column c (c < 4) of rows 4h..4h + 4, then column c + 4.
+    let (lo, hi) = (
+        _mm512_set_epi64(13, 12, 5, 4, 9, 8, 1, 0),
+        _mm512_set_epi64(15, 14, 7, 6, 11, 10, 3, 2),
+    );
+    let u: [__m512d; TILE] = std::array::from_fn(|k| {
+        let (h, c) = (k / 4, k % 4);
+        let (x, y) = (t[4 * h + c % 2], t[4 * h + 2 + c % 2]);
+        _mm512_permutex2var_pd(x, if c < 2 { lo } else { hi }, y)
+    });
+    std::array::from_fn(|j| {
+        let (x, y) = (u[j % 4], u[4 + j % 4]);
+        if j < 4 {
+            _mm512_shuffle_f64x2::<0b01_00_01_00>(x, y)
+        } else {
+            _mm512_shuffle_f64x2::<0b11_10_11_10>(x, y)
         }
-        k0 += 2;
-    }
+    })
 }
