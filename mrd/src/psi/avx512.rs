@@ -16,6 +16,8 @@ use super::{
     EXP_LAST, EXP_LN2_HI, EXP_LN2_LO, EXP_SHIFT, TILE,
 };
 
+/// How far ahead of its stores the row kernel prefetches a block, in entries.
+const STORE_AHEAD: usize = 128;
 /// Points per full tile.
 const POINTS: usize = 8;
 /// Pairs per tile: one register.
@@ -209,6 +211,12 @@ unsafe fn row_group<const FULL_EXP: bool>(
                 let fb = _mm512_loadu_pd(factor.add(j * mp + b0));
                 *pj = _mm512_mul_pd(*pj, _mm512_mul_pd(fa, fb));
                 _mm512_mask_storeu_pd(out.add(j * p_len + off), mask, *pj);
+                // The block's lines ahead are written soon: fetched for ownership now, the
+                // stores do not wait on them (about 4 % of an evaluation). Past the last
+                // block the address is outside the buffer: see `ahead` in `tile_sums`.
+                _mm_prefetch::<_MM_HINT_ET0>(
+                    out.wrapping_add(j * p_len + off + STORE_AHEAD).cast(),
+                );
             }
             if let Some(sum) = sum {
                 let mut acc = _mm512_maskz_loadu_pd(mask, sum.add(off));
