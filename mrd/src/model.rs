@@ -47,6 +47,30 @@ pub mod logexp {
             -(-theta).exp_m1()
         }
     }
+
+    #[cfg(test)]
+    mod tests {
+        /// `Mrd::set_optimizer_array` relies on this: no finite optimiser value gives a
+        /// parameter that is zero, negative or infinite.
+        #[test]
+        fn every_finite_value_maps_to_a_finite_positive_parameter() {
+            let xs = [
+                -f64::MAX,
+                -1e300,
+                -800.0,
+                -709.0,
+                -36.0,
+                0.0,
+                36.0,
+                36.5,
+                f64::MAX,
+            ];
+            for x in xs {
+                let theta = super::forward(x);
+                assert!(theta > 0.0 && theta.is_finite(), "{x} -> {theta}");
+            }
+        }
+    }
 }
 
 /// One view: its data and its own kernel and noise.
@@ -107,7 +131,7 @@ impl MrdParams {
                     cols: view.kernel.input_dim(),
                 });
             }
-            positive(&format!("Y{v} noise variance"), view.noise_variance)?;
+            positive(|| format!("Y{v} noise variance"), view.noise_variance)?;
         }
         self.mu.check_shape("latent mean", n, q)?;
         self.s.check_shape("latent variance", n, q)?;
@@ -125,7 +149,7 @@ impl MrdParams {
         self.mu.check_finite("latent mean")?;
         self.z.check_finite("inducing inputs")?;
         for (k, &v) in self.s.data().iter().enumerate() {
-            positive(&format!("latent variance [{}, {}]", k / q, k % q), v)?;
+            positive(|| format!("latent variance [{}, {}]", k / q, k % q), v)?;
         }
         Ok(())
     }
@@ -148,12 +172,14 @@ impl MrdParams {
     }
 }
 
-fn positive(what: &str, value: f64) -> Result<()> {
+/// `what` names the value in the error only: it is formed on failure, since the optimiser
+/// validates every latent variance at every evaluation.
+fn positive<S: Into<String>>(what: impl FnOnce() -> S, value: f64) -> Result<()> {
     if value > 0.0 && value.is_finite() {
         Ok(())
     } else {
         Err(Error::NotPositive {
-            what: what.into(),
+            what: what().into(),
             value,
         })
     }
@@ -326,7 +352,7 @@ impl Mrd {
     /// Sets a view's kernel variance.
     pub fn set_kernel_variance(&mut self, v: usize, value: f64) -> Result<()> {
         self.check_view(v)?;
-        positive("kernel variance", value)?;
+        positive(|| "kernel variance", value)?;
         self.params.views[v].kernel.variance = value;
         self.cache = None;
         Ok(())
@@ -355,7 +381,7 @@ impl Mrd {
     /// Sets a view's noise variance.
     pub fn set_noise_variance(&mut self, v: usize, value: f64) -> Result<()> {
         self.check_view(v)?;
-        positive("noise variance", value)?;
+        positive(|| "noise variance", value)?;
         self.params.views[v].noise_variance = value;
         self.cache = None;
         Ok(())
@@ -425,7 +451,9 @@ impl Mrd {
                 col: k,
             });
         }
-        let old = self.params.clone();
+        // Every value is finite (checked above) and positive ones pass through Logexp, which
+        // is positive for every finite input, so the record stays valid: no copy to restore
+        // and no validation at every evaluation.
         let mut offset = 0;
         for p in self.free_blocks().collect::<Vec<_>>() {
             let dst = self.values_mut(p);
@@ -439,10 +467,7 @@ impl Mrd {
                 };
             }
         }
-        if let Err(e) = self.params.validate() {
-            self.params = old;
-            return Err(e);
-        }
+        debug_assert!(self.params.validate().is_ok());
         self.cache = None;
         Ok(())
     }
