@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 use crate::matrix::Matrix;
-use crate::psi::exp_slice;
+use crate::psi::{add_into, exp_slice};
 
 /// `sum_q (x_q - x2_q)^2 / l_q^2`.
 fn scaled_sq_dist(inv_l2: &[f64], x: &[f64], x2: &[f64]) -> f64 {
@@ -146,23 +146,40 @@ impl Rbf {
     ) {
         let w = self.inv_l2();
         let (m, q) = (z.rows(), z.cols());
+        // With G = dL_dK .* K and S = G + G', both gradients need per row i only
+        // `u_i = sum_j S_ij (z_i - z_j) = z_i sum_j S_ij - (S Z)_i`, and
+        // `sum_ij G_ij (z_i - z_j)^2 = sum_i z_i' u_i`: one M x M x Q product instead of a
+        // difference per pair and dim. Only differences of Z enter K, so Z is centred first
+        // and those sums do not cancel large terms.
+        let mut centre = vec![0.0; q];
+        for row in z.data().chunks_exact(q) {
+            add_into(&mut centre, row);
+        }
+        centre.iter_mut().for_each(|c| *c /= m as f64);
+        let zc: Vec<f64> = z
+            .data()
+            .chunks_exact(q)
+            .flat_map(|row| row.iter().zip(&centre).map(|(v, c)| v - c))
+            .collect();
+        let g = |i: usize, j: usize| dl_dk[(i, j)] * k[(i, j)];
         let mut sum_g = 0.0;
-        for i in 0..m {
-            let zi = z.row(i);
-            for j in 0..m {
-                let g = dl_dk[(i, j)] * k[(i, j)];
-                sum_g += g;
-                if i == j {
-                    continue;
+        let mut sz = vec![0.0; q];
+        for (i, (zi, dzi)) in zc.chunks_exact(q).zip(dz.chunks_exact_mut(q)).enumerate() {
+            let mut rs = 0.0;
+            sz.fill(0.0);
+            for (j, zj) in zc.chunks_exact(q).enumerate() {
+                let gij = g(i, j);
+                sum_g += gij;
+                let s = gij + g(j, i);
+                rs += s;
+                for (v, &zv) in sz.iter_mut().zip(zj) {
+                    *v += s * zv;
                 }
-                // (G + G')[i, j] folded in by visiting both (i, j) and (j, i).
-                let gs = g + dl_dk[(j, i)] * k[(j, i)];
-                let zj = z.row(j);
-                for d in 0..q {
-                    let diff = zi[d] - zj[d];
-                    grad.lengthscale[d] += g * diff * diff * w[d] / self.lengthscale[d];
-                    dz[i * q + d] -= gs * diff * w[d];
-                }
+            }
+            for d in 0..q {
+                let u = zi[d] * rs - sz[d];
+                dzi[d] -= u * w[d];
+                grad.lengthscale[d] += zi[d] * u * w[d] / self.lengthscale[d];
             }
         }
         grad.variance += sum_g / self.variance;

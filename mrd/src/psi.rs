@@ -913,7 +913,7 @@ pub struct TileSums<'a> {
     /// The diagonal of `T` (M).
     diag: &'a mut [f64],
     /// `y[q, a] = sum_{b != a} T[a, b] z_bq` for `q < Q`, and `y[Q, a] = sum_{b != a}
-    /// T[a, b]` ((Q + 1) x mp, overwritten; zero past M).
+    /// T[a, b]` ((Q + 1) x mp; written up to the last tile's columns, zero past M).
     y: &'a mut [f64],
     /// A row group's sums along its rows ((Q + 1) x 8).
     along: &'a mut [f64],
@@ -932,7 +932,8 @@ fn packed_row_start(m: usize, a: usize) -> usize {
 /// a0`, of that triangle (entries outside `a < b < M` zero) are summed down their columns,
 /// weighted by `z_a` (into `y`, read and written per tile), and along their rows, weighted
 /// by `z_b` (a row group's sums stay in registers over its tiles and are added to `y` after
-/// them). One read of the block gives the full `T Z` and the row sums. On AVX-512 with
+/// them). One read of the block gives the full `T Z` and the row sums. The first row
+/// group's tiles start `y`'s sums, so it needs no clearing. On AVX-512 with
 /// Q = 8 ([`avx512::tile_sums`], which turns each tile once to sum along its rows), else
 /// [`psi2_tile_sums_portable`], which performs the same operations lane by lane.
 pub fn psi2_tile_sums(prep: &PsiPrep, g: &[f64], block: &[f64], out: TileSums<'_>) {
@@ -956,7 +957,6 @@ fn psi2_tile_sums_impl(prep: &PsiPrep, g: &[f64], block: &[f64], out: TileSums<'
     let (m, q, mp) = (prep.m, prep.q, prep.mp);
     let TileSums { diag, y, along } = out;
     let z = &prep.z_pad;
-    y.fill(0.0);
     for a0 in (0..m).step_by(TILE) {
         along.fill(0.0);
         for b0 in (a0..m).step_by(TILE) {
@@ -973,6 +973,9 @@ fn psi2_tile_sums_impl(prep: &PsiPrep, g: &[f64], block: &[f64], out: TileSums<'
             }
             for d in 0..=q {
                 let yd = &mut y[d * mp + b0..][..TILE];
+                if a0 == 0 {
+                    yd.fill(0.0);
+                }
                 for (i, row) in tile.iter().enumerate() {
                     for l in 0..TILE {
                         yd[l] = if d < q {
@@ -1007,7 +1010,7 @@ fn psi2_tile_sums_impl(prep: &PsiPrep, g: &[f64], block: &[f64], out: TileSums<'
 }
 
 simd_dispatch! {
-    /// One point's `zw_q = z_q' T z_q = z_q' y_q + sum_a T_aa z_aq^2` (Q) from the tile
+    /// One point's `zw_q = z_q' T z_q = z_q' (y_q + T_aa z_aq)` (Q) from the tile
     /// sums and the diagonal, and in training (`zt`: the chunk's Z sums, Q x M) Z's `T Z`
     /// term, `cw_q (y_q[a] + T_aa z_aq)`.
     pub fn psi2_column_terms => psi2_column_terms_impl(
@@ -1028,8 +1031,9 @@ fn psi2_column_terms_impl(
     for (d, zw_d) in zw.iter_mut().enumerate() {
         let (z, y) = (&prep.zt[d * m..(d + 1) * m], &y[d * mp..d * mp + m]);
         let mut acc = [0.0; 8];
+        // `(T Z)_a = y_a + T_aa z_a`, formed off the sum's dependency chain.
         let lane = |acc: &mut f64, (z, y, t): (f64, f64, f64)| {
-            *acc = (t * z).mul_add(z, y.mul_add(z, *acc));
+            *acc = t.mul_add(z, y).mul_add(z, *acc);
         };
         let (zc, yc, tc) = (z.chunks_exact(8), y.chunks_exact(8), diag.chunks_exact(8));
         let tail = zc
@@ -1607,7 +1611,9 @@ mod tests {
                     );
                 }
             }
-            assert!(y[q * mp + m..].iter().all(|&v| v == 0.0));
+            assert!(y[q * mp + m..q * mp + m.next_multiple_of(TILE)]
+                .iter()
+                .all(|&v| v == 0.0));
         }
     }
 

@@ -286,7 +286,6 @@ pub(super) unsafe fn tile_sums(prep: &PsiPrep, g: &[f64], block: &[f64], out: Ti
         prep.z_pad.as_ptr(),
         y.as_mut_ptr(),
     );
-    y.fill(0.0);
     // The next point's block follows this one: fetched a few lines per tile, it is in the
     // cache when its tile pass starts (past the last block the addresses are outside the
     // buffer: prefetches do not fault, and `wrapping_add` keeps the arithmetic defined).
@@ -317,16 +316,24 @@ pub(super) unsafe fn tile_sums(prep: &PsiPrep, g: &[f64], block: &[f64], out: Ti
                     _mm512_maskz_loadu_pd(mask, bp.add(off)),
                 );
             }
+            // The first row group starts the down-column sums.
+            let start = |yd: *const f64| {
+                if a0 == 0 {
+                    _mm512_setzero_pd()
+                } else {
+                    _mm512_loadu_pd(yd)
+                }
+            };
             for d in 0..8 {
                 let yd = yp.add(d * mp + b0);
-                let mut acc = _mm512_loadu_pd(yd);
+                let mut acc = start(yd);
                 for (i, row) in rows.iter().enumerate() {
                     acc = _mm512_fmadd_pd(*row, _mm512_set1_pd(*zp.add((a0 + i) * 8 + d)), acc);
                 }
                 _mm512_storeu_pd(yd, acc);
             }
             let yd = yp.add(8 * mp + b0);
-            let mut acc = _mm512_loadu_pd(yd);
+            let mut acc = start(yd);
             for row in &rows {
                 acc = _mm512_add_pd(acc, *row);
             }
