@@ -394,6 +394,20 @@ pub struct PointGrad<'a> {
     pub shared: Option<&'a mut SharedSums>,
 }
 
+/// `sum_i v_i` in eight interleaved accumulators (one running sum is a serial chain).
+#[inline(always)]
+fn lane_sum(v: &[f64]) -> f64 {
+    let chunks = v.chunks_exact(8);
+    let tail: f64 = chunks.remainder().iter().sum();
+    let mut lanes = [0.0; 8];
+    for c in chunks {
+        for l in 0..8 {
+            lanes[l] += c[l];
+        }
+    }
+    lanes.iter().sum::<f64>() + tail
+}
+
 /// `(sum_i t_i u_i, sum_i t_i u_i^2)` with `u = z - c`, in eight interleaved accumulators:
 /// a single running sum would be one serial chain of dependent additions.
 #[inline(always)]
@@ -466,7 +480,7 @@ fn psi1_row_grads_impl(
     for ((t, p), g) in t1.iter_mut().zip(psi1).zip(dl_dpsi1) {
         *t = p * g;
     }
-    let s1: f64 = t1.iter().sum();
+    let s1 = lane_sum(t1);
     for d in 0..prep.q {
         let den = s[d] + prep.l2[d];
         let zt = &prep.zt[d * m..(d + 1) * m];
@@ -521,8 +535,11 @@ impl Psi2Scratch {
 }
 
 /// Largest bound on the row form's cross term `|x|` for which `exp(x)` is [`CROSS_COEFFS`]'
-/// polynomial; above it, the range-reduced [`exp_lanes`].
+/// polynomial.
 const CROSS_SHORT: f64 = 0.0625;
+/// Largest bound on `|x|` for which `exp(x)` is the square of [`HALF_COEFFS`]' polynomial;
+/// above it, the range-reduced [`exp_lanes`].
+const CROSS_SQUARED: f64 = 1.0;
 /// Largest bound on `|x|` for which the row form is used at all: below it, a row factor that
 /// underflows belongs to entries under `exp(-708 + 64)`, negligible in every sum.
 const CROSS_LIMIT: f64 = 64.0;
@@ -530,16 +547,67 @@ const CROSS_LIMIT: f64 = 64.0;
 /// `|x| <= CROSS_SHORT` the remainder is below 4e-17 relative, so no range reduction is
 /// needed.
 const CROSS_COEFFS: &[f64] = EXP_COEFFS.split_at(3).1;
+/// `exp(x / 2) = sum_k x^k / (2^k k!)` to degree 14, highest first: for `|x| <= 1` the
+/// remainder is below 4e-17 relative, and the square is `exp(x)` within about 2 ulp, as
+/// [`exp_lanes`], in 15 operations instead of 19.
+const HALF_COEFFS: [f64; 15] = {
+    let mut c = [0.0; 15];
+    let (mut k, mut term) = (0, 1.0);
+    while k < 15 {
+        c[14 - k] = term;
+        k += 1;
+        term /= 2.0 * k as f64;
+    }
+    c
+};
+
+/// How the row form evaluates `exp(x)` of its cross term, by the bound on `|x|` (the
+/// kernels take it as a `u8` const parameter).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[repr(u8)]
+pub enum RowExp {
+    /// [`CROSS_COEFFS`]' polynomial.
+    Short,
+    /// The square of [`HALF_COEFFS`]' polynomial.
+    HalfSquared,
+    /// Range-reduced ([`exp_lanes`]).
+    Reduced,
+}
 
 /// How [`psi2_packed`] forms a set of points' blocks.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Psi2Form {
-    /// Row form, `exp(x)` as the short polynomial.
-    ShortRows,
-    /// Row form, `exp(x)` range-reduced.
-    Rows,
+    /// Row form, with `exp(x)` as given.
+    Rows(RowExp),
     /// Flat tiles of pairs, the whole exponent through `exp`.
     Flat,
+}
+
+/// `exp` of a row form's lanes as `EXP` ([`RowExp`] as `u8`) says.
+#[inline(always)]
+fn row_exp<const EXP: u8, const NP: usize, const L: usize>(x: &[[f64; L]; NP]) -> [[f64; L]; NP] {
+    let horner = |coeffs: &[f64]| {
+        let mut h = [[coeffs[0]; L]; NP];
+        for c in &coeffs[1..] {
+            for (hj, xj) in h.iter_mut().zip(x) {
+                for l in 0..L {
+                    hj[l] = hj[l].mul_add(xj[l], *c);
+                }
+            }
+        }
+        h
+    };
+    if EXP == RowExp::Reduced as u8 {
+        let mut e = *x;
+        e.iter_mut().for_each(exp_lanes);
+        e
+    } else if EXP == RowExp::HalfSquared as u8 {
+        let mut h = horner(&HALF_COEFFS);
+        h.iter_mut().flatten().for_each(|v| *v *= *v);
+        h
+    } else {
+        horner(CROSS_COEFFS)
+    }
 }
 
 /// Each point's cross coefficients `c_q = S_q d_q / l_q^2` (`s`: k x Q) into `cross`, and
@@ -554,9 +622,11 @@ fn cross_terms(prep: &PsiPrep, s: &[f64], cross: &mut [f64]) -> Psi2Form {
         bound = bound.max(c_i.iter().zip(&prep.z_sq_max).map(|(c, z)| c * z).sum());
     }
     if bound <= CROSS_SHORT {
-        Psi2Form::ShortRows
+        Psi2Form::Rows(RowExp::Short)
+    } else if bound <= CROSS_SQUARED {
+        Psi2Form::Rows(RowExp::HalfSquared)
     } else if bound <= CROSS_LIMIT {
-        Psi2Form::Rows
+        Psi2Form::Rows(RowExp::Reduced)
     } else {
         Psi2Form::Flat
     }
@@ -572,7 +642,8 @@ fn cross_terms(prep: &PsiPrep, s: &[f64], cross: &mut [f64]) -> Psi2Form {
 /// factors `F`. `|x_ab| <= sum_q c_q max_a z_aq^2`; where that bound is at most
 /// [`CROSS_LIMIT`] for every point, an entry costs Q FMAs and `exp(x)`, row by row
 /// ([`psi2_rows`]), and where it is at most [`CROSS_SHORT`] (small variances against the
-/// lengthscales, as late in training) that `exp` is a short polynomial. Otherwise the
+/// lengthscales, as late in training) or [`CROSS_SQUARED`] that `exp` is a polynomial
+/// without range reduction ([`RowExp`]). Otherwise the
 /// exponent is `kz[p] + shift_n + sum_q zs_q[p] (beta_q + alpha_q zs_q[p])` (`shift_n`
 /// absorbing `-sum_q d_q mu_q^2`), tiled flat over pairs with a full `exp`.
 pub fn psi2_packed(
@@ -587,7 +658,7 @@ pub fn psi2_packed(
     let log_sf4 = 2.0 * prep.variance.ln();
     let points = mu.chunks_exact(q).zip(s.chunks_exact(q));
     let form = cross_terms(prep, s, &mut scratch.cross);
-    if form != Psi2Form::Flat {
+    if let Psi2Form::Rows(exp) = form {
         for (i, (mu_i, s_i)) in points.enumerate() {
             let half_log_c = 0.5 * log_sf4
                 - 0.25
@@ -598,7 +669,7 @@ pub fn psi2_packed(
             let cross = &scratch.cross[i * q..(i + 1) * q];
             row_factors(prep, (mu_i, s_i, cross), half_log_c, &mut factor[..prep.m]);
         }
-        return psi2_rows(prep, scratch, form == Psi2Form::Rows, out, sum);
+        return psi2_rows(prep, scratch, exp, out, sum);
     }
     let Psi2Scratch {
         alpha, beta, shift, ..
@@ -644,12 +715,12 @@ fn row_factors_impl(
     exp_in_place(out);
 }
 
-/// The row form of [`psi2_packed`], `exp(x)` range-reduced if `full_exp`: on AVX-512 eight
-/// points at a time ([`avx512::row_points`]), the rest by [`psi2_rows_from`].
+/// The row form of [`psi2_packed`], `exp(x)` as `exp` says: on AVX-512 eight points at a
+/// time ([`avx512::row_points`]), the rest by [`psi2_rows_from`].
 fn psi2_rows(
     prep: &PsiPrep,
     scratch: &mut Psi2Scratch,
-    full_exp: bool,
+    exp: RowExp,
     out: &mut [f64],
     mut sum: Option<&mut [f64]>,
 ) {
@@ -657,15 +728,15 @@ fn psi2_rows(
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx512f") {
         // SAFETY: the CPU supports AVX-512F.
-        first = unsafe { avx512::row_points(prep, scratch, full_exp, out, sum.as_deref_mut()) };
+        first = unsafe { avx512::row_points(prep, scratch, exp, out, sum.as_deref_mut()) };
     }
-    psi2_rows_from(prep, scratch, first, full_exp, out, sum)
+    psi2_rows_from(prep, scratch, first, exp, out, sum)
 }
 
 simd_dispatch! {
     /// The row form of [`psi2_packed`] for the points from `first`, four at a time.
     pub fn psi2_rows_from => psi2_rows_impl(
-        prep: &PsiPrep, scratch: &mut Psi2Scratch, first: usize, full_exp: bool,
+        prep: &PsiPrep, scratch: &mut Psi2Scratch, first: usize, exp: RowExp,
         out: &mut [f64], sum: Option<&mut [f64]>,
     )
 }
@@ -675,19 +746,22 @@ fn psi2_rows_impl(
     prep: &PsiPrep,
     scratch: &mut Psi2Scratch,
     first: usize,
-    full_exp: bool,
+    exp: RowExp,
     out: &mut [f64],
     sum: Option<&mut [f64]>,
 ) {
-    if full_exp {
-        psi2_row_groups::<true>(prep, scratch, first, out, sum)
-    } else {
-        psi2_row_groups::<false>(prep, scratch, first, out, sum)
+    const SHORT: u8 = RowExp::Short as u8;
+    const HALF_SQUARED: u8 = RowExp::HalfSquared as u8;
+    const REDUCED: u8 = RowExp::Reduced as u8;
+    match exp {
+        RowExp::Short => psi2_row_groups::<SHORT>(prep, scratch, first, out, sum),
+        RowExp::HalfSquared => psi2_row_groups::<HALF_SQUARED>(prep, scratch, first, out, sum),
+        RowExp::Reduced => psi2_row_groups::<REDUCED>(prep, scratch, first, out, sum),
     }
 }
 
 #[inline(always)]
-fn psi2_row_groups<const FULL_EXP: bool>(
+fn psi2_row_groups<const EXP: u8>(
     prep: &PsiPrep,
     scratch: &mut Psi2Scratch,
     first: usize,
@@ -697,11 +771,11 @@ fn psi2_row_groups<const FULL_EXP: bool>(
     let k = out.len() / prep.num_pairs();
     let mut start = first;
     while start + 4 <= k {
-        psi2_row_points::<4, FULL_EXP>(prep, scratch, start, out, sum.as_deref_mut());
+        psi2_row_points::<4, EXP>(prep, scratch, start, out, sum.as_deref_mut());
         start += 4;
     }
     while start < k {
-        psi2_row_points::<1, FULL_EXP>(prep, scratch, start, out, sum.as_deref_mut());
+        psi2_row_points::<1, EXP>(prep, scratch, start, out, sum.as_deref_mut());
         start += 1;
     }
 }
@@ -709,11 +783,11 @@ fn psi2_row_groups<const FULL_EXP: bool>(
 /// The row form for the `NP` points from `start`: row `a` of every point, eight entries
 /// `b..b + 8` at a time (the last block of a row reads into the zero padding and stores
 /// only the row's entries), each added into `sum` in point order. Per lane:
-/// `x = sum_q (c_q z_aq) z_bq` from `q = 0` up, `exp(x)` by [`exp_lanes`] (`FULL_EXP`) or
-/// Horner's rule over [`CROSS_COEFFS`], then `(F[a] F[b]) exp(x)`: [`avx512::row_points`]
+/// `x = sum_q (c_q z_aq) z_bq` from `q = 0` up, `exp(x)` by [`row_exp`], then
+/// `(F[a] F[b]) exp(x)`: [`avx512::row_points`]
 /// performs the same operations.
 #[inline(always)]
-fn psi2_row_points<const NP: usize, const FULL_EXP: bool>(
+fn psi2_row_points<const NP: usize, const EXP: u8>(
     prep: &PsiPrep,
     scratch: &mut Psi2Scratch,
     start: usize,
@@ -753,21 +827,7 @@ fn psi2_row_points<const NP: usize, const FULL_EXP: bool>(
                     }
                 }
             }
-            let mut p = if FULL_EXP {
-                let mut e = x;
-                e.iter_mut().for_each(exp_lanes);
-                e
-            } else {
-                let mut h = [[CROSS_COEFFS[0]; L]; NP];
-                for c in &CROSS_COEFFS[1..] {
-                    for (hj, xj) in h.iter_mut().zip(&x) {
-                        for l in 0..L {
-                            hj[l] = hj[l].mul_add(xj[l], *c);
-                        }
-                    }
-                }
-                h
-            };
+            let mut p = row_exp::<EXP, NP, L>(&x);
             let (off, len) = (row_start + b0 - a, (m - b0).min(L));
             for (j, pj) in p.iter_mut().enumerate() {
                 let (fa, fb) = (factor[j][a], &factor[j][b0..b0 + L]);
@@ -1185,7 +1245,7 @@ pub fn psi2_grads(
         });
         psi2_column_terms(prep, y, diag, zw, zt);
         let sums = BlockSums {
-            total: r.iter().sum(),
+            total: lane_sum(r),
             r,
             zw,
         };
@@ -1438,15 +1498,15 @@ mod tests {
                 .collect(),
         )
         .unwrap();
-        // Lengthscales six times longer put the cross term's bound at ~0.04, near the short
-        // polynomial's limit, where its every coefficient matters.
-        let short = if form == Psi2Form::ShortRows {
-            6.0
-        } else {
-            1.0
+        // Longer lengthscales put the cross term's bound near the polynomials' limits,
+        // where their every coefficient matters: ~0.04 (six times) and ~0.9 (LONGER).
+        let longer = match form {
+            Psi2Form::Rows(RowExp::Short) => 6.0,
+            Psi2Form::Rows(RowExp::HalfSquared) => LONGER,
+            _ => 1.0,
         };
         let lengthscale = [0.5, 1.0, 2.0, 4.0, 8.0, 16.0, 1e3, 1e15];
-        let kern = Rbf::new(0.6, lengthscale.iter().map(|l| l * short).collect()).unwrap();
+        let kern = Rbf::new(0.6, lengthscale.iter().map(|l| l * longer).collect()).unwrap();
         let prep = PsiPrep::new(&kern, &z);
         let (mu, s) = tile_points(k, q);
         let mut scratch = Psi2Scratch::new(k, m, q);
@@ -1470,7 +1530,13 @@ mod tests {
         (mu, s)
     }
 
-    const FORMS: [Psi2Form; 3] = [Psi2Form::ShortRows, Psi2Form::Rows, Psi2Form::Flat];
+    const LONGER: f64 = 2.4;
+    const FORMS: [Psi2Form; 4] = [
+        Psi2Form::Rows(RowExp::Short),
+        Psi2Form::Rows(RowExp::HalfSquared),
+        Psi2Form::Rows(RowExp::Reduced),
+        Psi2Form::Flat,
+    ];
 
     /// Every form against GPy's formula, entry by entry and summed: 19 points (groups of
     /// eight and four, and single points), 231 pairs (whole tiles and rows' partial blocks).
@@ -1535,7 +1601,7 @@ mod tests {
             let (out, sum) = (&mut portable, Some(&mut portable_sum[..]));
             match form {
                 Psi2Form::Flat => psi2_tiles_impl(&prep, &scratch, 0, out, sum),
-                rows => psi2_rows_impl(&prep, &mut scratch, 0, rows == Psi2Form::Rows, out, sum),
+                Psi2Form::Rows(exp) => psi2_rows_impl(&prep, &mut scratch, 0, exp, out, sum),
             }
             if form == Psi2Form::Flat {
                 let smallest = portable.iter().copied().fold(f64::INFINITY, f64::min);
@@ -1558,7 +1624,7 @@ mod tests {
             s,
             mut scratch,
             ..
-        } = form_case(Psi2Form::Rows);
+        } = form_case(Psi2Form::Rows(RowExp::Reduced));
         let (m, q, p_len) = (prep.m, prep.q, prep.num_pairs());
         assert!(
             prep.mp > m + 7,
@@ -1614,6 +1680,26 @@ mod tests {
             assert!(y[q * mp + m..q * mp + m.next_multiple_of(TILE)]
                 .iter()
                 .all(|&v| v == 0.0));
+        }
+    }
+
+    #[test]
+    fn row_polynomials_match_libm_on_their_ranges() {
+        for (exp, limit, tol) in [
+            (RowExp::Short, CROSS_SHORT, 3e-16),
+            (RowExp::HalfSquared, CROSS_SQUARED, 5e-16),
+        ] {
+            let worst = (0..=20_000)
+                .map(|k| limit * (k as f64 / 10_000.0 - 1.0))
+                .map(|x| {
+                    let y = match exp {
+                        RowExp::Short => row_exp::<{ RowExp::Short as u8 }, 1, 1>(&[[x]]),
+                        _ => row_exp::<{ RowExp::HalfSquared as u8 }, 1, 1>(&[[x]]),
+                    }[0][0];
+                    ((y - x.exp()) / x.exp()).abs()
+                })
+                .fold(0.0, f64::max);
+            assert!(worst < tol, "{exp:?}: worst relative error {worst}");
         }
     }
 

@@ -315,8 +315,24 @@ fn finite(f: f64, g: &[f64]) -> bool {
     f.is_finite() && g.iter().all(|v| v.is_finite())
 }
 
+/// `a' b` in eight interleaved sums: one running sum is a chain of dependent additions, and
+/// the two-loop recursion takes 2m + 2 of these products over all n variables per
+/// iteration (with n in the thousands, that chain was most of the optimiser's own time).
 fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
+    let (ac, bc) = (a.chunks_exact(8), b.chunks_exact(8));
+    let tail: f64 = ac
+        .remainder()
+        .iter()
+        .zip(bc.remainder())
+        .map(|(x, y)| x * y)
+        .sum();
+    let mut lanes = [0.0; 8];
+    for (x, y) in ac.zip(bc) {
+        for l in 0..8 {
+            lanes[l] += x[l] * y[l];
+        }
+    }
+    lanes.iter().sum::<f64>() + tail
 }
 
 fn norm(a: &[f64]) -> f64 {

@@ -12,8 +12,8 @@
 use std::arch::x86_64::*;
 
 use super::{
-    packed_row_start, FlatTables, Psi2Scratch, PsiPrep, TileSums, CROSS_COEFFS, EXP_COEFFS,
-    EXP_LAST, EXP_LN2_HI, EXP_LN2_LO, EXP_SHIFT, TILE,
+    packed_row_start, FlatTables, Psi2Scratch, PsiPrep, RowExp, TileSums, CROSS_COEFFS, EXP_COEFFS,
+    EXP_LAST, EXP_LN2_HI, EXP_LN2_LO, EXP_SHIFT, HALF_COEFFS, TILE,
 };
 
 /// How far ahead of its stores the row kernel prefetches a block, in entries.
@@ -52,6 +52,31 @@ unsafe fn exp_regs<const NP: usize>(x: &mut [__m512d; NP]) {
         // p 2^k in one instruction: exact, as the portable form's product with 2^k built
         // from the exponent bits.
         x[j] = _mm512_scalef_pd(p[j], k[j]);
+    }
+}
+
+/// [`super::row_exp`] of `NP` registers: the same operations lane by lane.
+#[inline]
+#[target_feature(enable = "avx512f")]
+unsafe fn row_exp<const EXP: u8, const NP: usize>(x: &[__m512d; NP]) -> [__m512d; NP] {
+    let horner = |coeffs: &[f64]| {
+        let mut h = [_mm512_set1_pd(coeffs[0]); NP];
+        for &c in &coeffs[1..] {
+            let c = _mm512_set1_pd(c);
+            for (hj, xj) in h.iter_mut().zip(x) {
+                *hj = _mm512_fmadd_pd(*hj, *xj, c);
+            }
+        }
+        h
+    };
+    if EXP == RowExp::Reduced as u8 {
+        let mut e = *x;
+        exp_regs(&mut e);
+        e
+    } else if EXP == RowExp::HalfSquared as u8 {
+        horner(&HALF_COEFFS).map(|h| _mm512_mul_pd(h, h))
+    } else {
+        horner(CROSS_COEFFS)
     }
 }
 
@@ -155,7 +180,7 @@ pub(super) unsafe fn pair_tiles(
 /// must hold them (as [`row_points`] asserts).
 #[inline]
 #[target_feature(enable = "avx512f")]
-unsafe fn row_group<const FULL_EXP: bool>(
+unsafe fn row_group<const EXP: u8>(
     prep: &PsiPrep,
     scratch: &mut Psi2Scratch,
     start: usize,
@@ -190,20 +215,7 @@ unsafe fn row_group<const FULL_EXP: bool>(
                     *xj = _mm512_fmadd_pd(_mm512_set1_pd(*c.add(j * q + d)), zd, *xj);
                 }
             }
-            let mut p = if FULL_EXP {
-                let mut e = x;
-                exp_regs(&mut e);
-                e
-            } else {
-                let mut h = [_mm512_set1_pd(CROSS_COEFFS[0]); POINTS];
-                for &cf in &CROSS_COEFFS[1..] {
-                    let cf = _mm512_set1_pd(cf);
-                    for (hj, xj) in h.iter_mut().zip(&x) {
-                        *hj = _mm512_fmadd_pd(*hj, *xj, cf);
-                    }
-                }
-                h
-            };
+            let mut p = row_exp::<EXP, POINTS>(&x);
             let (off, len) = (row_start + b0 - a, (m - b0).min(PAIRS));
             let mask: __mmask8 = (u16::MAX >> (16 - len)) as u8;
             for (j, pj) in p.iter_mut().enumerate() {
@@ -231,8 +243,8 @@ unsafe fn row_group<const FULL_EXP: bool>(
     }
 }
 
-/// [`super::psi2_rows`] for the points `0..k / 8 * 8`, eight at a time, `exp(x)`
-/// range-reduced if `full_exp`; returns where the remaining points start.
+/// [`super::psi2_rows`] for the points `0..k / 8 * 8`, eight at a time, `exp(x)` as `exp`
+/// says; returns where the remaining points start.
 ///
 /// # Safety
 /// The CPU must support AVX-512F.
@@ -240,7 +252,7 @@ unsafe fn row_group<const FULL_EXP: bool>(
 pub(super) unsafe fn row_points(
     prep: &PsiPrep,
     scratch: &mut Psi2Scratch,
-    full_exp: bool,
+    exp: RowExp,
     out: &mut [f64],
     mut sum: Option<&mut [f64]>,
 ) -> usize {
@@ -253,11 +265,15 @@ pub(super) unsafe fn row_points(
     assert!(scratch.row_coeffs.len() >= POINTS.min(k) * q);
     assert!(sum.as_deref().is_none_or(|s| s.len() == p_len));
     let full = k / POINTS * POINTS;
+    const SHORT: u8 = RowExp::Short as u8;
+    const HALF_SQUARED: u8 = RowExp::HalfSquared as u8;
+    const REDUCED: u8 = RowExp::Reduced as u8;
     for start in (0..full).step_by(POINTS) {
-        if full_exp {
-            row_group::<true>(prep, scratch, start, out, sum.as_deref_mut());
-        } else {
-            row_group::<false>(prep, scratch, start, out, sum.as_deref_mut());
+        let sum = sum.as_deref_mut();
+        match exp {
+            RowExp::Short => row_group::<SHORT>(prep, scratch, start, out, sum),
+            RowExp::HalfSquared => row_group::<HALF_SQUARED>(prep, scratch, start, out, sum),
+            RowExp::Reduced => row_group::<REDUCED>(prep, scratch, start, out, sum),
         }
     }
     full
