@@ -340,20 +340,17 @@ pub(super) unsafe fn tile_sums(prep: &PsiPrep, g: &[f64], block: &[f64], out: Ti
                     _mm512_loadu_pd(yd)
                 }
             };
-            for d in 0..8 {
-                let yd = yp.add(d * mp + b0);
-                let mut acc = start(yd);
-                for (i, row) in rows.iter().enumerate() {
-                    acc = _mm512_fmadd_pd(*row, _mm512_set1_pd(*zp.add((a0 + i) * 8 + d)), acc);
+            // The nine sums interleaved row by row, each in row order.
+            let mut down: [__m512d; 9] = std::array::from_fn(|d| start(yp.add(d * mp + b0)));
+            for (i, row) in rows.iter().enumerate() {
+                for (d, acc) in down[..8].iter_mut().enumerate() {
+                    *acc = _mm512_fmadd_pd(*row, _mm512_set1_pd(*zp.add((a0 + i) * 8 + d)), *acc);
                 }
-                _mm512_storeu_pd(yd, acc);
+                down[8] = _mm512_add_pd(down[8], *row);
             }
-            let yd = yp.add(8 * mp + b0);
-            let mut acc = start(yd);
-            for row in &rows {
-                acc = _mm512_add_pd(acc, *row);
+            for (d, acc) in down.iter().enumerate() {
+                _mm512_storeu_pd(yp.add(d * mp + b0), *acc);
             }
-            _mm512_storeu_pd(yd, acc);
             let cols = transpose(&rows);
             for (d, al) in along[..8].iter_mut().enumerate() {
                 for (l, col) in cols.iter().enumerate() {
