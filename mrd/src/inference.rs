@@ -17,8 +17,7 @@ use crate::matrix::Matrix;
 use crate::model::{logexp, Mrd};
 use crate::optimize::{minimize_with, Curvature, LbfgsbOptions, Objective};
 use crate::psi::{
-    pairs, psi1_row, psi1_row_grads, psi2_grads, psi2_packed, PointGrad, Psi2GradScratch,
-    Psi2Scratch, Psi2Weights, PsiPrep,
+    chain_rule, pairs, psi1_row, psi2_packed, Psi2GradScratch, Psi2Scratch, Psi2Weights, PsiPrep,
 };
 
 /// Predictive variances are clipped below at this (GPy `_raw_predict`).
@@ -309,7 +308,6 @@ impl NewPointInference {
             grad_scratch: Psi2GradScratch::new(m, q),
             block: vec![0.0; self.prep.num_pairs()],
             psi1: vec![0.0; m],
-            t1: vec![0.0; m],
             theta: vec![0.0; 2 * q],
         })
     }
@@ -375,7 +373,6 @@ struct PointObjective<'a> {
     /// psi2n, packed.
     block: Vec<f64>,
     psi1: Vec<f64>,
-    t1: Vec<f64>,
     theta: Vec<f64>,
 }
 
@@ -385,25 +382,11 @@ impl PointObjective<'_> {
         let inf = self.inf;
         psi1_row(&inf.prep, mu, s, &mut self.psi1);
         psi2_packed(&inf.prep, mu, s, &mut self.scratch, &mut self.block, None);
-        let mut out = PointGrad {
-            dmu,
-            ds,
-            shared: None,
-        };
-        psi1_row_grads(
-            &inf.prep,
-            mu,
-            s,
-            &self.psi1,
-            &self.dl_dpsi1,
-            &mut self.t1,
-            &mut out,
-        );
-        let PointGrad { dmu, ds, .. } = out;
-        // The psi2 term, sum dL_dpsi2 .* psi2n, comes with its chain rule.
-        let psi2_term = psi2_grads(
+        // The psi2 term, sum dL_dpsi2 .* psi2n, comes with the chain rule.
+        let psi2_term = chain_rule(
             &inf.prep,
             (mu, s),
+            (&self.psi1, &self.dl_dpsi1),
             &self.block,
             &inf.weights,
             &mut self.grad_scratch,

@@ -408,34 +408,6 @@ fn lane_sum(v: &[f64]) -> f64 {
     lanes.iter().sum::<f64>() + tail
 }
 
-/// `(sum_i t_i u_i, sum_i t_i u_i^2)` with `u = z - c`, in eight interleaved accumulators:
-/// a single running sum would be one serial chain of dependent additions.
-#[inline(always)]
-fn moments(t: &[f64], z: &[f64], c: f64) -> (f64, f64) {
-    let (mut s1, mut s2) = ([0.0; 8], [0.0; 8]);
-    let (tc, zc) = (t.chunks_exact(8), z.chunks_exact(8));
-    let (mut a1, mut a2) = (0.0, 0.0);
-    for (&tv, &zv) in tc.remainder().iter().zip(zc.remainder()) {
-        let w = tv * (zv - c);
-        a1 += w;
-        a2 += w * (zv - c);
-    }
-    // The two sums in separate passes: in one loop LLVM pairs s1[l] with s2[l] in a 2-lane
-    // register instead of running eight lanes of each.
-    for (tv, zv) in tc.clone().zip(zc.clone()) {
-        for l in 0..8 {
-            s1[l] += tv[l] * (zv[l] - c);
-        }
-    }
-    for (tv, zv) in tc.zip(zc) {
-        for l in 0..8 {
-            let u = zv[l] - c;
-            s2[l] += tv[l] * u * u;
-        }
-    }
-    (s1.iter().sum::<f64>() + a1, s2.iter().sum::<f64>() + a2)
-}
-
 simd_dispatch! {
     /// One point's psi1 row: `out[m] = psi1[n, m]`.
     pub fn psi1_row => psi1_row_impl(prep: &PsiPrep, mu: &[f64], s: &[f64], out: &mut [f64])
@@ -455,52 +427,6 @@ fn psi1_row_impl(prep: &PsiPrep, mu: &[f64], s: &[f64], out: &mut [f64]) {
         }
     }
     exp_in_place(out);
-}
-
-simd_dispatch! {
-    /// Chain rule of `dL_dpsi1[n, :]` through one point's psi1 row (`_psi1compDer`); `t1` is
-    /// scratch of length M.
-    pub fn psi1_row_grads => psi1_row_grads_impl(
-        prep: &PsiPrep, mu: &[f64], s: &[f64], psi1: &[f64], dl_dpsi1: &[f64], t1: &mut [f64],
-        out: &mut PointGrad<'_>,
-    )
-}
-
-#[inline(always)]
-fn psi1_row_grads_impl(
-    prep: &PsiPrep,
-    mu: &[f64],
-    s: &[f64],
-    psi1: &[f64],
-    dl_dpsi1: &[f64],
-    t1: &mut [f64],
-    out: &mut PointGrad<'_>,
-) {
-    let m = prep.m;
-    for ((t, p), g) in t1.iter_mut().zip(psi1).zip(dl_dpsi1) {
-        *t = p * g;
-    }
-    let s1 = lane_sum(t1);
-    for d in 0..prep.q {
-        let den = s[d] + prep.l2[d];
-        let zt = &prep.zt[d * m..(d + 1) * m];
-        let (a1, a2) = moments(t1, zt, mu[d]);
-        out.dmu[d] += a1 / den;
-        out.ds[d] += 0.5 * (a2 / den - s1) / den;
-        if let Some(sh) = out.shared.as_deref_mut() {
-            sh.kern.lengthscale[d] +=
-                (a2 / den + s[d] * prep.inv_l2[d] * s1) * prep.lengthscale[d] / den;
-            // One division per dim, not per inducing point: the loop is otherwise a few
-            // FMAs per entry and the divisions dominated it.
-            let inv_den = 1.0 / den;
-            for ((g, &t), &zv) in sh.zt[d * m..(d + 1) * m].iter_mut().zip(&*t1).zip(zt) {
-                *g -= t * (zv - mu[d]) * inv_den;
-            }
-        }
-    }
-    if let Some(sh) = out.shared.as_deref_mut() {
-        sh.kern.variance += s1 / prep.variance;
-    }
 }
 
 /// Scratch of [`psi2_packed`] for up to `rows` points: each point's coefficients of the
@@ -958,16 +884,6 @@ fn psi2_tile<const TW: usize, const W: usize>(
     }
 }
 
-/// Contractions of one point's block with `dL_dpsi2` (full symmetric sums).
-pub struct BlockSums<'a> {
-    /// `sum T`.
-    total: f64,
-    /// `r[a] = sum_b T[a, b]`.
-    r: &'a [f64],
-    /// `z_q' T z_q`.
-    zw: &'a [f64],
-}
-
 /// Where the tile pass of the psi2 chain rule writes one point's sums of `T = g .* block`.
 pub struct TileSums<'a> {
     /// The diagonal of `T` (M).
@@ -1069,192 +985,209 @@ fn psi2_tile_sums_impl(prep: &PsiPrep, g: &[f64], block: &[f64], out: TileSums<'
     }
 }
 
+/// One point's inputs to [`point_terms`]: psi1's and psi2's chain rule reduced to M-vectors,
+/// each zero-padded to mp entries.
+pub struct PointSums<'a> {
+    /// `t1 = psi1 .* dL_dpsi1` and its sum.
+    t1: &'a [f64],
+    s1: f64,
+    /// `T = dL_dpsi2 .* psi2n`: its row sums and their sum, its diagonal, and the tile
+    /// pass's `y` ((Q + 1) x mp, [`TileSums`]).
+    r: &'a [f64],
+    total: f64,
+    diag: &'a [f64],
+    y: &'a [f64],
+}
+
 simd_dispatch! {
-    /// One point's `zw_q = z_q' T z_q = z_q' (y_q + T_aa z_aq)` (Q) from the tile
-    /// sums and the diagonal, and in training (`zt`: the chunk's Z sums, Q x M) Z's `T Z`
-    /// term, `cw_q (y_q[a] + T_aa z_aq)`.
-    pub fn psi2_column_terms => psi2_column_terms_impl(
-        prep: &PsiPrep, y: &[f64], diag: &[f64], zw: &mut [f64],
-        zt: Option<(&[f64], &mut [f64])>,
+    /// One point's chain rule through psi1 and psi2 into mu, S and (training) the kernel
+    /// and Z (GPy's `_psi1compDer` and `_psi2compDer` for one point), one pass over the
+    /// inducing points per dim for the sums and, in training, one for Z. With `t = mu -
+    /// zbar`: `sum T t = mu sum T - r'z`, `sum T t^2 = mu^2 sum T - 2 mu r'z + (r'z^2 +
+    /// z'Tz) / 2`, `sum T dz^2 = 2 (r'z^2 - z'Tz)`, where `z_q' T z_q = z_q' (T Z)_q` and
+    /// `(T Z)_a = y_a + T_aa z_a`; Z gets `r_a (2 d mu - (1 / l^2 + d) z_a) + cw (T Z)_a`
+    /// with `cw = 1 / l^2 - d` from psi2 and `-t1_a (z_a - mu) / (S + l^2)` from psi1.
+    pub fn point_terms => point_terms_impl(
+        prep: &PsiPrep, point: (&[f64], &[f64]), sums: &PointSums<'_>, out: &mut PointGrad<'_>,
     )
 }
 
-#[inline(always)]
-fn psi2_column_terms_impl(
-    prep: &PsiPrep,
-    y: &[f64],
-    diag: &[f64],
-    zw: &mut [f64],
-    mut zt: Option<(&[f64], &mut [f64])>,
-) {
-    let (m, mp) = (prep.m, prep.mp);
-    for (d, zw_d) in zw.iter_mut().enumerate() {
-        let (z, y) = (&prep.zt[d * m..(d + 1) * m], &y[d * mp..d * mp + m]);
-        let mut acc = [0.0; 8];
-        // `(T Z)_a = y_a + T_aa z_a`, formed off the sum's dependency chain.
-        let lane = |acc: &mut f64, (z, y, t): (f64, f64, f64)| {
-            *acc = t.mul_add(z, y).mul_add(z, *acc);
-        };
-        let (zc, yc, tc) = (z.chunks_exact(8), y.chunks_exact(8), diag.chunks_exact(8));
-        let tail = zc
-            .remainder()
-            .iter()
-            .zip(yc.remainder())
-            .zip(tc.remainder());
-        for (acc, ((&zv, &yv), &tv)) in acc.iter_mut().zip(tail) {
-            lane(acc, (zv, yv, tv));
-        }
-        for ((zv, yv), tv) in zc.zip(yc).zip(tc) {
-            for l in 0..8 {
-                lane(&mut acc[l], (zv[l], yv[l], tv[l]));
-            }
-        }
-        *zw_d = acc.iter().sum();
-        if let Some((cw, sums)) = zt.as_mut() {
-            for (((g, &yv), &tv), &zv) in
-                sums[d * m..(d + 1) * m].iter_mut().zip(y).zip(diag).zip(z)
-            {
-                *g = cw[d].mul_add(tv.mul_add(zv, yv), *g);
-            }
+/// [`point_terms`]' five sums for one dim, eight lanes each: `sum t1 w`, `sum t1 w^2`
+/// (`w = z - mu`), `r'z`, `r'z^2` and `z'(T Z)`, from `inputs` = z, t1, r, the diagonal
+/// and y, zero-padded past M (where every lane adds an exact zero), over blocks of eight
+/// inducing points. On AVX-512 in registers ([`avx512::point_sums`]), else
+/// [`point_sums_portable`], which performs the same operations lane by lane.
+fn point_sums(inputs: [&[f64]; 5], m: usize, mu: f64) -> [[f64; 8]; 5] {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f") {
+        // SAFETY: the CPU supports AVX-512F.
+        return unsafe { avx512::point_sums(inputs, m, mu) };
+    }
+    point_sums_portable(inputs, m, mu)
+}
+
+/// [`point_sums`] lane by lane.
+fn point_sums_portable(inputs: [&[f64]; 5], m: usize, mu: f64) -> [[f64; 8]; 5] {
+    let mut acc = [[0.0; 8]; 5];
+    for a0 in (0..m).step_by(8) {
+        let [z, t, r, dg, y] = inputs.map(|v| &v[a0..a0 + 8]);
+        for l in 0..8 {
+            let w = z[l] - mu;
+            acc[0][l] = t[l].mul_add(w, acc[0][l]);
+            acc[1][l] = (t[l] * w).mul_add(w, acc[1][l]);
+            acc[2][l] = r[l].mul_add(z[l], acc[2][l]);
+            acc[3][l] = (r[l] * z[l]).mul_add(z[l], acc[3][l]);
+            acc[4][l] = dg[l].mul_add(z[l], y[l]).mul_add(z[l], acc[4][l]);
         }
     }
-}
-
-simd_dispatch! {
-    /// One point's psi2 chain rule into mu, S and (training) the kernel and Z (`_psi2compDer`
-    /// for one point). With `t = mu - zbar`: `sum T t = mu sum T - r'z`, `sum T t^2 =
-    /// mu^2 sum T - 2 mu r'z + (r'z^2 + z'Tz) / 2`, `sum T dz^2 = 2 (r'z^2 - z'Tz)`. Z gets
-    /// only its `r` part here; [`psi2_grads`] adds the `T Z` part.
-    pub fn psi2_point_grads => psi2_point_grads_impl(
-        prep: &PsiPrep, mu: &[f64], s: &[f64], sums: &BlockSums<'_>, out: &mut PointGrad<'_>,
-    )
+    acc
 }
 
 #[inline(always)]
-fn psi2_point_grads_impl(
+fn point_terms_impl(
     prep: &PsiPrep,
-    mu: &[f64],
-    s: &[f64],
-    sums: &BlockSums<'_>,
+    (mu, s): (&[f64], &[f64]),
+    sums: &PointSums<'_>,
     out: &mut PointGrad<'_>,
 ) {
-    let (m, q) = (prep.m, prep.q);
-    let total = sums.total;
-    for d in 0..q {
-        let dd = prep.precision(s, d);
-        let zt = &prep.zt[d * m..(d + 1) * m];
-        let (rz, rz2) = moments(sums.r, zt, 0.0);
-        let zw = sums.zw[d];
-        let st = mu[d] * total - rz;
-        let st2 = mu[d] * mu[d] * total - 2.0 * mu[d] * rz + 0.5 * (rz2 + zw);
+    let (m, mp) = (prep.m, prep.mp);
+    let PointSums {
+        t1,
+        s1,
+        r,
+        total,
+        diag,
+        y,
+    } = *sums;
+    for d in 0..prep.q {
+        let (den, dd, mu_d) = (s[d] + prep.l2[d], prep.precision(s, d), mu[d]);
+        let z = &prep.zt[d * m..(d + 1) * m];
+        let zd = &prep.zt_pad()[d * mp..(d + 1) * mp];
+        let inputs = [zd, t1, r, diag, &y[d * mp..(d + 1) * mp]];
+        let [a1, a2, rz, rz2, zw] = point_sums(inputs, m, mu_d).map(|v| v.iter().sum::<f64>());
+        // psi1.
+        out.dmu[d] += a1 / den;
+        out.ds[d] += 0.5 * (a2 / den - s1) / den;
+        // psi2.
+        let st = mu_d * total - rz;
+        let st2 = mu_d * mu_d * total - 2.0 * mu_d * rz + 0.5 * (rz2 + zw);
         out.dmu[d] += -2.0 * dd * st;
         out.ds[d] += 2.0 * dd * dd * st2 - dd * total;
         if let Some(sh) = out.shared.as_deref_mut() {
             let l = prep.lengthscale[d];
+            sh.kern.lengthscale[d] += (a2 / den + s[d] * prep.inv_l2[d] * s1) * l / den;
             let sdz2 = 2.0 * rz2 - 2.0 * zw;
             sh.kern.lengthscale[d] += total * 2.0 * s[d] * dd / l
                 + sdz2 * 0.5 * prep.inv_l2[d] / l
                 + 2.0 * l * dd * dd * st2;
-            let (cr, cz) = (2.0 * dd * mu[d], prep.inv_l2[d] + dd);
-            for ((g, &rv), &zv) in sh.zt[d * m..(d + 1) * m].iter_mut().zip(sums.r).zip(zt) {
-                *g += rv * (cr - zv * cz);
+            let (inv_den, cr, cz, cw) = (
+                1.0 / den,
+                2.0 * dd * mu_d,
+                prep.inv_l2[d] + dd,
+                prep.inv_l2[d] - dd,
+            );
+            let terms = z.iter().zip(r).zip(diag).zip(&y[d * mp..]).zip(t1);
+            for (g, ((((&zv, &rv), &dv), &yv), &t)) in
+                sh.zt[d * m..(d + 1) * m].iter_mut().zip(terms)
+            {
+                let psi2 = rv.mul_add(zv.mul_add(-cz, cr), cw * dv.mul_add(zv, yv));
+                *g += psi2 - t * (zv - mu_d) * inv_den;
             }
         }
     }
     if let Some(sh) = out.shared.as_deref_mut() {
-        sh.kern.variance += 2.0 * total / prep.variance;
+        sh.kern.variance += (s1 + 2.0 * total) / prep.variance;
     }
 }
 
 /// One point's buffers of the psi2 chain rule.
 #[derive(Clone, Debug, Default)]
 pub struct Psi2GradScratch {
-    /// Row sums of `T` (M).
+    /// Row sums of `T` (mp, zero past M).
     r: Vec<f64>,
-    /// The diagonal of `T` (M).
+    /// The diagonal of `T` (mp, zero past M).
     diag: Vec<f64>,
     /// The tile pass's sums ((Q + 1) x mp, see [`TileSums`]).
     y: Vec<f64>,
     /// A row group's sums along its rows ((Q + 1) x 8).
     along: Vec<f64>,
-    /// `z_q' T z_q` (Q).
-    zw: Vec<f64>,
-    /// `1 / l_q^2 - d_q` of the point (Q).
-    cw: Vec<f64>,
+    /// `psi1 .* dL_dpsi1` of the point (mp, zero past M).
+    t1: Vec<f64>,
 }
 
 impl Psi2GradScratch {
     pub fn new(m: usize, q: usize) -> Self {
+        let mp = padded_len(m);
         Self {
-            r: vec![0.0; m],
-            diag: vec![0.0; m],
-            y: vec![0.0; (q + 1) * padded_len(m)],
+            r: vec![0.0; mp],
+            diag: vec![0.0; mp],
+            y: vec![0.0; (q + 1) * mp],
             along: vec![0.0; (q + 1) * TILE],
-            zw: vec![0.0; q],
-            cw: vec![0.0; q],
+            t1: vec![0.0; mp],
         }
     }
 }
 
-/// psi2's chain rule for `k` points whose packed blocks are `blocks` (k x P), point by
-/// point into `dmu`, `ds` (k x Q, added to) and `shared` (training). Per point, with
-/// `T = dL_dpsi2 .* psi2n`: `T Z` and the row sums `r` ([`psi2_tile_sums`]), then `zw`
-/// and, in training, Z's `T Z` term `sum_n cw_n T_n Z` with `cw = 1 / l^2 - d_n`
-/// ([`psi2_column_terms`]). Returns `sum_n sum T_n`, the points' share of
-/// `sum dL_dpsi2 .* psi2`.
-pub fn psi2_grads(
+/// The psi chain rule for `k` points whose psi1 rows and `dL_dpsi1` rows are `psi1` (k x
+/// M each) and whose packed blocks are `blocks` (k x P), point by point into `dmu`, `ds`
+/// (k x Q, added to) and `shared` (training): per point `T = dL_dpsi2 .* psi2n` is reduced
+/// to `T Z`, its row sums and diagonal ([`psi2_tile_sums`]), and [`point_terms`] does the
+/// rest. Returns `sum_n sum T_n`, the points' share of `sum dL_dpsi2 .* psi2`.
+#[allow(clippy::too_many_arguments)]
+pub fn chain_rule(
     prep: &PsiPrep,
     (mu, s): (&[f64], &[f64]),
+    (psi1, dl_dpsi1): (&[f64], &[f64]),
     blocks: &[f64],
     weights: &Psi2Weights,
     scratch: &mut Psi2GradScratch,
     (dmu, ds): (&mut [f64], &mut [f64]),
     mut shared: Option<&mut SharedSums>,
 ) -> f64 {
-    let (q, mp, p_len) = (prep.q, prep.mp, prep.num_pairs());
+    let (m, q, mp, p_len) = (prep.m, prep.q, prep.mp, prep.num_pairs());
     let Psi2GradScratch {
         r,
         diag,
         y,
         along,
-        zw,
-        cw,
+        t1,
     } = scratch;
     let mut sum = 0.0;
-    for (i, (block, (dmu_i, ds_i))) in blocks
+    let rows = psi1.chunks_exact(m).zip(dl_dpsi1.chunks_exact(m));
+    for (i, ((block, (dmu_i, ds_i)), (psi1_i, dl_i))) in blocks
         .chunks_exact(p_len)
         .zip(dmu.chunks_exact_mut(q).zip(ds.chunks_exact_mut(q)))
+        .zip(rows)
         .enumerate()
     {
         let span = i * q..(i + 1) * q;
-        let (mu_i, s_i) = (&mu[span.clone()], &s[span]);
+        let point = (&mu[span.clone()], &s[span]);
+        for ((t, p), g) in t1.iter_mut().zip(psi1_i).zip(dl_i) {
+            *t = p * g;
+        }
         let tiles = TileSums {
-            diag: &mut diag[..],
+            diag: &mut diag[..m],
             y: &mut y[..],
             along: &mut along[..],
         };
         psi2_tile_sums(prep, &weights.g, block, tiles);
-        for ((rv, &dv), &yv) in r.iter_mut().zip(diag.iter()).zip(&y[q * mp..]) {
+        for ((rv, &dv), &yv) in r[..m].iter_mut().zip(diag.iter()).zip(&y[q * mp..]) {
             *rv = dv + yv;
         }
-        let zt = shared.as_deref_mut().map(|sh| {
-            for (d, c) in cw.iter_mut().enumerate() {
-                *c = prep.inv_l2[d] - prep.precision(s_i, d);
-            }
-            (&cw[..], &mut sh.zt[..])
-        });
-        psi2_column_terms(prep, y, diag, zw, zt);
-        let sums = BlockSums {
-            total: lane_sum(r),
+        let sums = PointSums {
+            t1,
+            s1: lane_sum(&t1[..m]),
             r,
-            zw,
+            total: lane_sum(&r[..m]),
+            diag,
+            y,
         };
         let mut out = PointGrad {
             dmu: dmu_i,
             ds: ds_i,
             shared: shared.as_deref_mut(),
         };
-        psi2_point_grads(prep, mu_i, s_i, &sums, &mut out);
+        point_terms(prep, point, &sums, &mut out);
         sum += sums.total;
     }
     sum
@@ -1268,7 +1201,6 @@ struct Chunk {
     /// Partial packed psi2 over the chunk's points (P).
     psi2: Vec<f64>,
     shared: SharedSums,
-    t1: Vec<f64>,
 }
 
 /// Reusable buffers for the psi passes of one view, and the forward pass's blocks that the
@@ -1298,7 +1230,6 @@ impl PsiWorkspace {
                     grad_scratch: Psi2GradScratch::new(m, q),
                     psi2: vec![0.0; p_len],
                     shared: SharedSums::zeros(m, q),
-                    t1: vec![0.0; m],
                 })
                 .collect();
             self.blocks = vec![0.0; n * p_len];
@@ -1412,39 +1343,17 @@ pub fn psi_gradients(
             let Chunk {
                 grad_scratch,
                 shared,
-                t1,
                 ..
             } = chunk;
             shared.reset();
             dmu_rows.fill(0.0);
             ds_rows.fill(0.0);
             let rows = c * CHUNK_POINTS..c * CHUNK_POINTS + dmu_rows.len() / q;
-            for (j, (dmu_i, ds_i)) in dmu_rows
-                .chunks_exact_mut(q)
-                .zip(ds_rows.chunks_exact_mut(q))
-                .enumerate()
-            {
-                let i = rows.start + j;
-                let span = i * m..(i + 1) * m;
-                let mut out = PointGrad {
-                    dmu: dmu_i,
-                    ds: ds_i,
-                    shared: Some(&mut *shared),
-                };
-                psi1_row_grads(
-                    prep,
-                    mu.row(i),
-                    s.row(i),
-                    &psi1[span.clone()],
-                    &dl_dpsi1[span],
-                    t1,
-                    &mut out,
-                );
-            }
-            let span = rows.start * q..rows.end * q;
-            psi2_grads(
+            let (span, span_m) = (rows.start * q..rows.end * q, rows.start * m..rows.end * m);
+            chain_rule(
                 prep,
                 (&mu.data()[span.clone()], &s.data()[span]),
+                (&psi1[span_m.clone()], &dl_dpsi1[span_m]),
                 blocks,
                 &weights,
                 grad_scratch,
@@ -1642,7 +1551,7 @@ mod tests {
                 let mut sc = Psi2GradScratch::new(m, q);
                 sc.y.fill(0.5);
                 let out = TileSums {
-                    diag: &mut sc.diag,
+                    diag: &mut sc.diag[..m],
                     y: &mut sc.y,
                     along: &mut sc.along,
                 };
@@ -1651,7 +1560,7 @@ mod tests {
                 } else {
                     psi2_tile_sums_impl(&prep, &g, block, out);
                 }
-                (sc.diag, sc.y)
+                (sc.diag[..m].to_vec(), sc.y)
             };
             let (diag, y) = run(true);
             assert_eq!((bits(&diag), bits(&y)), {
@@ -1681,6 +1590,32 @@ mod tests {
                 .iter()
                 .all(|&v| v == 0.0));
         }
+    }
+
+    #[test]
+    fn every_tier_gives_the_same_point_sums() {
+        let (m, mp) = (21, padded_len(21));
+        let inputs: Vec<Vec<f64>> = (0..5)
+            .map(|k| {
+                (0..mp)
+                    .map(|a| {
+                        if a < m {
+                            ((a * 7 + k * 13) as f64 * 0.31).sin()
+                        } else {
+                            0.0
+                        }
+                    })
+                    .collect()
+            })
+            .collect();
+        let inputs: [&[f64]; 5] = std::array::from_fn(|k| &inputs[k][..]);
+        let bits = |v: [[f64; 8]; 5]| v.map(|l| l.map(f64::to_bits));
+        let fast = point_sums(inputs, m, 0.3);
+        assert_eq!(bits(fast), bits(point_sums_portable(inputs, m, 0.3)));
+        // The padding adds exact zeros: the sums are those of the M entries.
+        let want: f64 = (0..m).map(|a| inputs[2][a] * inputs[0][a]).sum();
+        let got: f64 = fast[2].iter().sum();
+        assert!((got - want).abs() < 1e-14, "{got} {want}");
     }
 
     #[test]

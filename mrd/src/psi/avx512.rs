@@ -405,3 +405,28 @@ unsafe fn transpose(r: &[__m512d; TILE]) -> [__m512d; TILE] {
         }
     })
 }
+
+/// [`super::point_sums`] in five registers.
+///
+/// # Safety
+/// The CPU must support AVX-512F.
+#[target_feature(enable = "avx512f")]
+pub(super) unsafe fn point_sums(inputs: [&[f64]; 5], m: usize, mu: f64) -> [[f64; 8]; 5] {
+    assert!(inputs.iter().all(|v| v.len() >= m.next_multiple_of(8)));
+    let mut acc = [_mm512_setzero_pd(); 5];
+    let mu = _mm512_set1_pd(mu);
+    for a0 in (0..m).step_by(8) {
+        let [z, t, r, dg, y] = inputs.map(|v| _mm512_loadu_pd(v.as_ptr().add(a0)));
+        let w = _mm512_sub_pd(z, mu);
+        acc[0] = _mm512_fmadd_pd(t, w, acc[0]);
+        acc[1] = _mm512_fmadd_pd(_mm512_mul_pd(t, w), w, acc[1]);
+        acc[2] = _mm512_fmadd_pd(r, z, acc[2]);
+        acc[3] = _mm512_fmadd_pd(_mm512_mul_pd(r, z), z, acc[3]);
+        acc[4] = _mm512_fmadd_pd(_mm512_fmadd_pd(dg, z, y), z, acc[4]);
+    }
+    acc.map(|v| {
+        let mut lanes = [0.0; 8];
+        _mm512_storeu_pd(lanes.as_mut_ptr(), v);
+        lanes
+    })
+}
