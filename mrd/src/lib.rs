@@ -7,6 +7,9 @@
 //! `optimize` (L-BFGS-B as scipy runs it), `init` (GPy's initialisation), `train` (the
 //! phased recipe), `file` (the model file).
 
+#[macro_use]
+mod simd;
+
 pub mod data;
 pub mod error;
 pub mod file;

@@ -459,12 +459,15 @@ impl Mrd {
             let dst = self.values_mut(p);
             let src = &x[offset..offset + dst.len()];
             offset += dst.len();
-            for (d, &s) in dst.iter_mut().zip(src) {
-                *d = if p.is_positive() {
-                    logexp::forward(s)
-                } else {
-                    s
-                };
+            if p.is_positive() {
+                // The latent variances' transform (N x Q log1p/exp pairs) is the largest
+                // serial step between evaluations: split over the threads.
+                dst.par_iter_mut()
+                    .zip(src)
+                    .with_min_len(512)
+                    .for_each(|(d, &s)| *d = logexp::forward(s));
+            } else {
+                dst.copy_from_slice(src);
             }
         }
         debug_assert!(self.params.validate().is_ok());

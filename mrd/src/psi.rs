@@ -284,38 +284,6 @@ impl SharedSums {
     }
 }
 
-/// Defines `$name`, which runs `$imp` compiled for AVX-512 (else AVX2 + FMA) when the CPU has
-/// it, so that the lane-blocked loops and `exp` vectorise with fused multiply-adds, else
-/// portably. Every tier performs the same IEEE operations lane by lane (the lane-blocked code
-/// fixes the order of every sum), so the tiers agree bit for bit.
-macro_rules! simd_dispatch {
-    ($(#[$meta:meta])* pub fn $name:ident => $imp:ident($($arg:ident: $ty:ty),* $(,)?)) => {
-        $(#[$meta])*
-        pub fn $name($($arg: $ty),*) {
-            #[cfg(target_arch = "x86_64")]
-            {
-                #[target_feature(enable = "avx512f,avx2,fma")]
-                unsafe fn wide($($arg: $ty),*) {
-                    $imp($($arg),*)
-                }
-                #[target_feature(enable = "avx2,fma")]
-                unsafe fn fast($($arg: $ty),*) {
-                    $imp($($arg),*)
-                }
-                if std::arch::is_x86_feature_detected!("avx512f") {
-                    // SAFETY: the CPU supports AVX-512F (which implies AVX2 and FMA).
-                    return unsafe { wide($($arg),*) };
-                }
-                if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
-                    // SAFETY: the CPU supports AVX2 and FMA, checked on the line above.
-                    return unsafe { fast($($arg),*) };
-                }
-            }
-            $imp($($arg),*)
-        }
-    };
-}
-
 /// 1.5 * 2^52: adding it rounds to an integer.
 const EXP_SHIFT: f64 = 6_755_399_441_055_744.0;
 /// ln 2 split as fdlibm does; the high part has zero low bits, so `k * EXP_LN2_HI` is exact.

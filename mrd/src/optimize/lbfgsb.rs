@@ -315,10 +315,15 @@ fn finite(f: f64, g: &[f64]) -> bool {
     f.is_finite() && g.iter().all(|v| v.is_finite())
 }
 
-/// `a' b` in eight interleaved sums: one running sum is a chain of dependent additions, and
-/// the two-loop recursion takes 2m + 2 of these products over all n variables per
-/// iteration (with n in the thousands, that chain was most of the optimiser's own time).
-fn dot(a: &[f64], b: &[f64]) -> f64 {
+simd_dispatch! {
+    /// `a' b` in eight interleaved sums: one running sum is a chain of dependent additions,
+    /// and the two-loop recursion takes 2m + 2 of these products over all n variables per
+    /// iteration (with n in the thousands, that chain was most of the optimiser's own time).
+    fn dot => dot_impl(a: &[f64], b: &[f64]) -> f64
+}
+
+#[inline(always)]
+fn dot_impl(a: &[f64], b: &[f64]) -> f64 {
     let (ac, bc) = (a.chunks_exact(8), b.chunks_exact(8));
     let tail: f64 = ac
         .remainder()
@@ -343,7 +348,13 @@ fn inf_norm(a: &[f64]) -> f64 {
     a.iter().fold(0.0, |m, v| m.max(v.abs()))
 }
 
-fn axpy(a: f64, x: &[f64], y: &mut [f64]) {
+simd_dispatch! {
+    /// `y += a x`, vectorised.
+    fn axpy => axpy_impl(a: f64, x: &[f64], y: &mut [f64])
+}
+
+#[inline(always)]
+fn axpy_impl(a: f64, x: &[f64], y: &mut [f64]) {
     for (yi, xi) in y.iter_mut().zip(x) {
         *yi += a * xi;
     }
