@@ -101,7 +101,7 @@ pub struct PsiPrep {
     lengthscale: Vec<f64>,
     l2: Vec<f64>,
     inv_l2: Vec<f64>,
-    /// Z (M x Q) row-major.
+    /// Z (mp x Q row-major), zero past M: the tile pass reads whole tiles' rows of it.
     z: Vec<f64>,
     /// Z transposed (Q x M), so loops over m are contiguous.
     zt: Vec<f64>,
@@ -116,8 +116,6 @@ pub struct PsiPrep {
     zt_pad: Aligned,
     /// `max_a z_aq^2` per latent dim: bounds the cross term of the row form.
     z_sq_max: Vec<f64>,
-    /// Z (mp x Q row-major), zero past M: the tile pass reads whole tiles' rows of it.
-    z_pad: Vec<f64>,
 }
 
 impl PsiPrep {
@@ -154,14 +152,13 @@ impl PsiPrep {
             lengthscale: kern.lengthscale.clone(),
             l2,
             inv_l2,
-            z: z.data().to_vec(),
+            z: z_pad,
             zt,
             p_len,
             flat: OnceLock::new(),
             mp,
             zt_pad,
             z_sq_max,
-            z_pad,
         }
     }
 
@@ -900,7 +897,7 @@ simd_dispatch! {
 fn psi2_tile_sums_impl(prep: &PsiPrep, g: &[f64], block: &[f64], out: TileSums<'_>) {
     let (m, q, mp) = (prep.m, prep.q, prep.mp);
     let TileSums { diag, y, along } = out;
-    let z = &prep.z_pad;
+    let z = &prep.z;
     for a0 in (0..m).step_by(TILE) {
         along.fill(0.0);
         for b0 in (a0..m).step_by(TILE) {
@@ -1029,8 +1026,8 @@ fn point_terms_impl(
     } = *sums;
     for d in 0..prep.q {
         let (den, dd, mu_d) = (s[d] + prep.l2[d], prep.precision(s, d), mu[d]);
-        let z = &prep.zt[d * m..(d + 1) * m];
         let zd = &prep.zt_pad()[d * mp..(d + 1) * mp];
+        let z = &zd[..m];
         let inputs = [zd, t1, r, diag, &y[d * mp..(d + 1) * mp]];
         let [a1, a2, rz, rz2, zw] = point_sums(inputs, m, mu_d).map(|v| v.iter().sum::<f64>());
         // psi1.
@@ -1068,7 +1065,7 @@ fn point_terms_impl(
     }
 }
 
-/// One point's buffers of the psi2 chain rule.
+/// One point's buffers of the psi chain rule ([`chain_rule`]).
 #[derive(Clone, Debug, Default)]
 pub struct Psi2GradScratch {
     /// Row sums of `T` (mp, zero past M).

@@ -260,7 +260,7 @@ pub(super) unsafe fn row_points(
     let k = out.len() / p_len;
     // What the unchecked row kernel relies on.
     assert!(out.len() == k * p_len && q >= 1 && mp >= m + PAIRS - 1);
-    assert!(prep.z.len() == m * q && prep.zt_pad().len() == q * mp);
+    assert!(prep.z.len() == mp * q && prep.zt_pad().len() == q * mp);
     assert!(scratch.factor.len() >= k * mp && scratch.cross.len() >= k * q);
     assert!(scratch.row_coeffs.len() >= POINTS.min(k) * q);
     assert!(sum.as_deref().is_none_or(|s| s.len() == p_len));
@@ -293,15 +293,10 @@ pub(super) unsafe fn tile_sums(prep: &PsiPrep, g: &[f64], block: &[f64], out: Ti
     let (m, mp) = (prep.m, prep.mp);
     let TileSums { diag, y, .. } = out;
     // What the unchecked loops rely on.
-    assert!(prep.q == 8 && mp >= m + TILE - 1 && prep.z_pad.len() == mp * 8);
+    assert!(prep.q == 8 && mp >= m + TILE - 1 && prep.z.len() == mp * 8);
     assert!(g.len() == m * (m + 1) / 2 && block.len() == g.len());
     assert!(diag.len() == m && y.len() == 9 * mp);
-    let (gp, bp, zp, yp) = (
-        g.as_ptr(),
-        block.as_ptr(),
-        prep.z_pad.as_ptr(),
-        y.as_mut_ptr(),
-    );
+    let (gp, bp, zp, yp) = (g.as_ptr(), block.as_ptr(), prep.z.as_ptr(), y.as_mut_ptr());
     // The next point's block follows this one: fetched a few lines per tile, it is in the
     // cache when its tile pass starts (past the last block the addresses are outside the
     // buffer: prefetches do not fault, and `wrapping_add` keeps the arithmetic defined).
