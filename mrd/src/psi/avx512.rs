@@ -194,10 +194,15 @@ unsafe fn row_group<const EXP: u8>(
     let out = out.as_mut_ptr().add(start * p_len);
     let sum = sum.map(|s| s.as_mut_ptr());
     let mut row_start = 0;
+    let z = prep.z.as_ptr();
     for a in 0..m {
-        for j in 0..POINTS {
-            for d in 0..q {
-                *coeffs.add(j * q + d) = *cross.add(j * q + d) * *prep.z.get_unchecked(a * q + d);
+        // The row's coefficients, eight dims per register (each product as the scalar one).
+        for d0 in (0..q).step_by(8) {
+            let lanes: __mmask8 = (u16::MAX >> (16 - (q - d0).min(8))) as u8;
+            let za = _mm512_maskz_loadu_pd(lanes, z.add(a * q + d0));
+            for j in 0..POINTS {
+                let c = _mm512_maskz_loadu_pd(lanes, cross.add(j * q + d0));
+                _mm512_mask_storeu_pd(coeffs.add(j * q + d0), lanes, _mm512_mul_pd(c, za));
             }
         }
         let mut b0 = a;
