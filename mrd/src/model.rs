@@ -5,6 +5,11 @@
 //! Parameters are kept in natural form in [`MrdParams`] (plain data, serde). The optimiser sees
 //! them as paramz does: in GPy's order (spec 3.2), positive ones through Logexp (spec 5.2),
 //! fixed ones left out, and the objective is the negative bound.
+//!
+//! How a view whose kernel and noise are all fixed is evaluated is a choice ([`FixedViews`]):
+//! paramz never re-evaluates such a view of GPy's MRD, and the published recipe was trained so.
+use std::borrow::Cow;
+
 use faer::MatRef;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -232,13 +237,29 @@ pub struct MrdGradient {
     pub views: Vec<ViewGradient>,
 }
 
+/// How an evaluation treats a view whose own parameters (kernel variance, lengthscales,
+/// noise) are all fixed.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FixedViews {
+    /// Every view at every evaluation: the exact bound and gradient.
+    #[default]
+    Refreshed,
+    /// As paramz updates GPy's MRD (`_trigger_params_changed` skips a child whose parameters
+    /// are all fixed; each view carries 1/V of the KL): such a view is evaluated once and its
+    /// share of the objective (its F_v minus KL/V) and of the q(X) and Z gradients is held
+    /// while q(X) and Z move, until one of its parameters is freed or set. A phase then
+    /// optimises the other views against a constant and a constant gradient, at their cost.
+    Frozen,
+}
+
 /// The bound and everything computed with it at the current parameters.
 #[derive(Clone, Debug)]
 pub struct Evaluation {
-    /// sum_v F_v - KL.
+    /// sum_v F_v - KL, with a frozen view's share as it was last computed.
     pub bound: f64,
     pub kl: f64,
-    /// F_v of each view (its VarDTC bound, no KL).
+    /// F_v of each view (its VarDTC bound, no KL; a frozen view's as last computed).
     pub view_bounds: Vec<f64>,
     pub gradient: MrdGradient,
     /// Each view's posterior (for prediction).
@@ -251,9 +272,22 @@ pub struct Mrd {
     params: MrdParams,
     fixed: Vec<Param>,
     #[serde(skip)]
+    fixed_views: FixedViews,
+    /// Per view, its held share while it is frozen ([`FixedViews::Frozen`]).
+    #[serde(skip)]
+    frozen: Vec<Option<FrozenView>>,
+    #[serde(skip)]
     cache: Option<Evaluation>,
     #[serde(skip)]
     workspaces: Vec<ViewWorkspace>,
+}
+
+/// A frozen view's outcome as last computed, its 1/V of the KL folded into the q(X)
+/// gradient, and its share of the bound (F_v - KL / V).
+#[derive(Clone, Debug)]
+struct FrozenView {
+    outcome: ViewOutcome,
+    share: f64,
 }
 
 /// One view's buffers, kept between evaluations so that an evaluation allocates little.
@@ -272,9 +306,36 @@ impl Mrd {
         Ok(Self {
             params,
             fixed: Vec::new(),
+            fixed_views: FixedViews::default(),
+            frozen: Vec::new(),
             cache: None,
             workspaces: Vec::new(),
         })
+    }
+
+    pub fn fixed_views(&self) -> FixedViews {
+        self.fixed_views
+    }
+
+    /// Chooses how views whose parameters are all fixed are evaluated; held shares are
+    /// dropped.
+    pub fn set_fixed_views(&mut self, mode: FixedViews) {
+        self.fixed_views = mode;
+        self.frozen.clear();
+        self.cache = None;
+    }
+
+    /// Whether view `v` is evaluated once and held ([`FixedViews::Frozen`]).
+    fn is_frozen(&self, v: usize) -> bool {
+        self.fixed_views == FixedViews::Frozen && own_params(v).iter().all(|&p| self.is_fixed(p))
+    }
+
+    /// View `v` is evaluated afresh next time (paramz refreshes a view whose parameter is set).
+    fn thaw(&mut self, v: usize) {
+        if let Some(held) = self.frozen.get_mut(v) {
+            *held = None;
+        }
+        self.cache = None;
     }
 
     pub fn params(&self) -> &MrdParams {
@@ -289,6 +350,7 @@ impl Mrd {
                 .retain(|p| view_of(*p).is_none_or(|v| v < params.views.len()));
         }
         self.params = params;
+        self.frozen.clear();
         self.cache = None;
         Ok(())
     }
@@ -301,11 +363,7 @@ impl Mrd {
     pub fn blocks(&self) -> Vec<Param> {
         let mut out = vec![Param::LatentMean, Param::LatentVariance, Param::Inducing];
         for v in 0..self.num_views() {
-            out.extend([
-                Param::KernelVariance(v),
-                Param::Lengthscale(v),
-                Param::NoiseVariance(v),
-            ]);
+            out.extend(own_params(v));
         }
         out
     }
@@ -319,6 +377,9 @@ impl Mrd {
         if fixed {
             self.fixed.push(p);
         }
+        if let Some(v) = view_of(p) {
+            self.thaw(v);
+        }
         Ok(())
     }
 
@@ -328,11 +389,7 @@ impl Mrd {
 
     /// Fixes or frees the kernel variance, lengthscales and noise of view `v` together.
     pub fn set_view_fixed(&mut self, v: usize, fixed: bool) -> Result<()> {
-        for p in [
-            Param::KernelVariance(v),
-            Param::Lengthscale(v),
-            Param::NoiseVariance(v),
-        ] {
+        for p in own_params(v) {
             self.set_fixed(p, fixed)?;
         }
         Ok(())
@@ -354,7 +411,7 @@ impl Mrd {
         self.check_view(v)?;
         positive(|| "kernel variance", value)?;
         self.params.views[v].kernel.variance = value;
-        self.cache = None;
+        self.thaw(v);
         Ok(())
     }
 
@@ -374,7 +431,7 @@ impl Mrd {
             });
         }
         self.params.views[v].kernel = kernel;
-        self.cache = None;
+        self.thaw(v);
         Ok(())
     }
 
@@ -383,7 +440,7 @@ impl Mrd {
         self.check_view(v)?;
         positive(|| "noise variance", value)?;
         self.params.views[v].noise_variance = value;
-        self.cache = None;
+        self.thaw(v);
         Ok(())
     }
 
@@ -502,28 +559,64 @@ impl Mrd {
     }
 
     fn compute(&mut self) -> Result<Evaluation> {
-        let prm = &self.params;
+        let frozen_now: Vec<bool> = (0..self.num_views()).map(|v| self.is_frozen(v)).collect();
+        let Self {
+            params: prm,
+            frozen,
+            workspaces,
+            ..
+        } = self;
         let (n, q, m) = (prm.num_data(), prm.input_dim(), prm.num_inducing());
-        self.workspaces
-            .resize_with(prm.views.len(), ViewWorkspace::default);
-        let per_view: Vec<Result<ViewOutcome>> = prm
+        let views_count = prm.views.len();
+        workspaces.resize_with(views_count, ViewWorkspace::default);
+        frozen.resize(views_count, None);
+        let per_view: Vec<Option<Result<ViewOutcome>>> = prm
             .views
             .par_iter()
-            .zip(self.workspaces.par_iter_mut())
-            .map(|(view, ws)| view_outcome(prm, view, ws))
+            .zip(workspaces.par_iter_mut())
+            .zip(frozen.par_iter())
+            .map(|((view, ws), held)| held.is_none().then(|| view_outcome(prm, view, ws)))
             .collect();
 
         let mut dmu = Matrix::zeros(n, q);
         let mut ds = Matrix::zeros(n, q);
         let mut dz = Matrix::zeros(m, q);
-        let mut views = Vec::with_capacity(prm.views.len());
-        let mut view_bounds = Vec::with_capacity(prm.views.len());
-        let mut posteriors = Vec::with_capacity(prm.views.len());
-        for out in per_view {
-            let out = out?;
+        let mut bound = 0.0;
+        let mut fresh = 0;
+        let mut views = Vec::with_capacity(views_count);
+        let mut view_bounds = Vec::with_capacity(views_count);
+        let mut posteriors = Vec::with_capacity(views_count);
+        for (v, out) in per_view.into_iter().enumerate() {
+            let out = match out.transpose()? {
+                Some(mut out) if frozen_now[v] => {
+                    // Held from now on with its share of the KL, as GPy's sub-model has it.
+                    let part = 1.0 / views_count as f64;
+                    let kl = add_kl_gradient(prm, part, &mut out.dmu, &mut out.ds);
+                    let share = out.bound - part * kl;
+                    frozen[v] = Some(FrozenView {
+                        outcome: out,
+                        share,
+                    });
+                    None
+                }
+                out => out,
+            };
+            let (out, share) = match out {
+                Some(out) => {
+                    fresh += 1;
+                    let share = out.bound;
+                    (Cow::Owned(out), share)
+                }
+                None => {
+                    let held = frozen[v].as_ref().expect("held or just computed");
+                    (Cow::Borrowed(&held.outcome), held.share)
+                }
+            };
             add_into(dmu.data_mut(), &out.dmu);
             add_into(ds.data_mut(), &out.ds);
             add_into(dz.data_mut(), &out.dz);
+            bound += share;
+            let out = out.into_owned();
             view_bounds.push(out.bound);
             views.push(ViewGradient {
                 kernel: out.kernel,
@@ -531,19 +624,10 @@ impl Mrd {
             });
             posteriors.push(out.posterior);
         }
-        // KL(q(X) || N(0, I)) once, and its gradient (NormalPrior.update_gradients_KL).
-        let mut kl = -0.5 * (n * q) as f64;
-        for ((g_mu, g_s), (&mu, &s)) in dmu
-            .data_mut()
-            .iter_mut()
-            .zip(ds.data_mut())
-            .zip(prm.mu.data().iter().zip(prm.s.data()))
-        {
-            kl += 0.5 * mu * mu + 0.5 * (s - s.ln());
-            *g_mu -= mu;
-            *g_s -= 0.5 * (1.0 - 1.0 / s);
-        }
-        let bound = view_bounds.iter().sum::<f64>() - kl;
+        // KL(q(X) || N(0, I)) once, less the frozen views' shares, which they hold.
+        let part = fresh as f64 / views_count as f64;
+        let kl = add_kl_gradient(prm, part, dmu.data_mut(), ds.data_mut());
+        let bound = bound - part * kl;
         let gradient = MrdGradient {
             mu: dmu,
             s: ds,
@@ -565,6 +649,32 @@ impl Mrd {
             posteriors,
         })
     }
+}
+
+/// Adds `part` times the gradient of -KL(q(X) || N(0, I)) (NormalPrior's
+/// `update_gradients_KL`) to `dmu` and `ds`, and returns the KL. `part` = 1 is exact: the
+/// products with it change no bit.
+fn add_kl_gradient(prm: &MrdParams, part: f64, dmu: &mut [f64], ds: &mut [f64]) -> f64 {
+    let mut kl = -0.5 * (prm.num_data() * prm.input_dim()) as f64;
+    for ((g_mu, g_s), (&mu, &s)) in dmu
+        .iter_mut()
+        .zip(ds)
+        .zip(prm.mu.data().iter().zip(prm.s.data()))
+    {
+        kl += 0.5 * mu * mu + 0.5 * (s - s.ln());
+        *g_mu -= part * mu;
+        *g_s -= part * (0.5 * (1.0 - 1.0 / s));
+    }
+    kl
+}
+
+/// A view's own parameters, in GPy's order.
+fn own_params(v: usize) -> [Param; 3] {
+    [
+        Param::KernelVariance(v),
+        Param::Lengthscale(v),
+        Param::NoiseVariance(v),
+    ]
 }
 
 fn view_of(p: Param) -> Option<usize> {
@@ -597,6 +707,7 @@ fn grad_values(g: &MrdGradient, p: Param) -> &[f64] {
 }
 
 /// One view's share of the bound and gradient.
+#[derive(Clone, Debug)]
 struct ViewOutcome {
     bound: f64,
     dmu: Vec<f64>,

@@ -20,7 +20,7 @@ use crate::error::{Error, Result};
 use crate::init::Initialisation;
 use crate::kern::Rbf;
 use crate::matrix::Matrix;
-use crate::model::{Mrd, MrdParams, Param, ViewParams};
+use crate::model::{FixedViews, Mrd, MrdParams, Param, ViewParams};
 use crate::optimize::{minimize, LbfgsbOptions, Objective};
 
 /// A view's kernel or noise parameter that a phase can hold fixed.
@@ -71,6 +71,11 @@ pub struct TrainConfig {
     /// Standard deviation of the noise added to each WHILL copy.
     pub whill_noise_std: f64,
     pub phases: Vec<Phase>,
+    /// How a phase evaluates a view whose kernel and noise it fixes: `refreshed` (the
+    /// default) at every evaluation, so every phase optimises the exact bound; `frozen` as
+    /// GPy's paramz does, once at the phase's start and then held while q(X) and Z move
+    /// ([`FixedViews::Frozen`]), to retrace GPy's training of the recipe.
+    pub fixed_views: FixedViews,
     /// How recordings become training rows (`dressflow train REC.mcap`).
     pub preprocess: Preprocess,
 }
@@ -157,6 +162,7 @@ impl Default for TrainConfig {
                 ),
                 phase("free", 200, vec![]),
             ],
+            fixed_views: FixedViews::Refreshed,
             preprocess: Preprocess::default(),
         }
     }
@@ -267,6 +273,7 @@ pub struct PhaseReport {
     pub evaluations: usize,
     pub iterations: usize,
     pub stop: crate::optimize::StopReason,
+    /// The bound the phase ended at, as it optimised it (a frozen view counts as held).
     pub bound_after: f64,
     pub seconds: f64,
 }
@@ -328,6 +335,8 @@ pub fn train(
     progress: &mut dyn FnMut(&Progress),
 ) -> Result<Trained> {
     let mut reports = Vec::with_capacity(config.phases.len());
+    let mode = model.fixed_views();
+    model.set_fixed_views(config.fixed_views);
     for (k, phase) in config.phases.iter().enumerate() {
         for v in 0..model.num_views() {
             model.set_view_fixed(v, false)?;
@@ -381,6 +390,7 @@ pub fn train(
     for v in 0..model.num_views() {
         model.set_view_fixed(v, false)?;
     }
+    model.set_fixed_views(mode);
     let bound = model.evaluation()?.bound;
     Ok(Trained {
         model,

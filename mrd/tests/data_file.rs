@@ -8,7 +8,7 @@ use mrd::data::{load_demonstration, DataError};
 use mrd::file::{self, Header, ModelFileError};
 use mrd::kern::Rbf;
 use mrd::matrix::Matrix;
-use mrd::model::{MrdParams, ViewParams};
+use mrd::model::{FixedViews, MrdParams, ViewParams};
 use mrd::train::TrainConfig;
 
 /// A fresh directory for one test.
@@ -269,8 +269,20 @@ fn config_with_an_unknown_key_is_refused() {
     std::fs::write(&path, "inducing: 50\nphases:\n  - name: a\n    max_evaluations: 3\n    fixed: [{view: 0, params: [noise], extra: 1}]\n").unwrap();
     let msg = TrainConfig::from_yaml_file(&path).unwrap_err().to_string();
     assert!(msg.contains("unknown field `extra`"), "{msg}");
+    std::fs::write(&path, "fixed_views: stale\n").unwrap();
+    let msg = TrainConfig::from_yaml_file(&path).unwrap_err().to_string();
+    assert!(
+        msg.contains("unknown variant `stale`")
+            && msg.contains("refreshed")
+            && msg.contains("frozen"),
+        "{msg}"
+    );
     std::fs::write(&path, "inducing: 50\n").unwrap();
     let c = TrainConfig::from_yaml_file(&path).unwrap();
     assert_eq!(c.inducing, 50);
     assert_eq!(c.phases, TrainConfig::default().phases);
+    assert_eq!(c.fixed_views, FixedViews::Refreshed);
+    std::fs::write(&path, "fixed_views: frozen\n").unwrap();
+    let c = TrainConfig::from_yaml_file(&path).unwrap();
+    assert_eq!(c.fixed_views, FixedViews::Frozen);
 }

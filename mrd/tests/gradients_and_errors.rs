@@ -4,7 +4,7 @@
 mod support;
 
 use mrd::kern::Rbf;
-use mrd::model::Param;
+use mrd::model::{FixedViews, Param};
 use mrd::optimize::Objective;
 use mrd::{Error, Matrix, Mrd, MrdParams, ViewParams};
 use rand::{Rng, SeedableRng};
@@ -109,6 +109,106 @@ fn finite_differences_with_fixed_parameters() {
     model.set_fixed(Param::Inducing, false).unwrap();
     assert_eq!(model.num_free(), free + 5 * 2);
     check_gradient(&mut model);
+}
+
+/// `FixedViews::Frozen` as paramz updates GPy's MRD: with view 1's kernel and noise all
+/// fixed, view 1 is evaluated once (at x0) and then held, KL share included, while q(X) and
+/// Z move. Checked against single-view models, which are exact BayesianGPLVMs (each bound
+/// carries the whole KL; a view of the MRD carries half of it).
+#[test]
+fn frozen_view_holds_its_share_as_paramz_does() {
+    let mut model = Mrd::new(random_params(6, 40, 3, 6, &[4, 2])).unwrap();
+    model.set_fixed_views(FixedViews::Frozen);
+    model.set_view_fixed(1, true).unwrap();
+    let x0 = model.optimizer_array();
+    // q(X) and Z moved, as an optimiser step moves them.
+    let x1: Vec<f64> = x0
+        .iter()
+        .enumerate()
+        .map(|(k, v)| v + 0.1 * (k as f64).sin())
+        .collect();
+    // The parameters at x0 and x1 (through Logexp, as the model sees them).
+    let at = |x: &[f64]| {
+        let mut m = model.clone();
+        m.set_optimizer_array(x).unwrap();
+        m.params().clone()
+    };
+    let (p0, p1) = (at(&x0), at(&x1));
+    // One view alone at one point: its bound (F_v - KL), KL, and gradient.
+    let alone = |p: &MrdParams, v: usize| {
+        let mut one = p.clone();
+        one.views = vec![p.views[v].clone()];
+        Mrd::new(one).unwrap().evaluation().unwrap().clone()
+    };
+    let (a1, b0) = (alone(&p1, 0), alone(&p0, 1));
+    // d(-KL)/dmu = -mu and d(-KL)/dS = -(1 - 1/S) / 2: half of each goes back per view.
+    let half_kl_mu = |p: &MrdParams| p.mu.data().iter().map(|m| 0.5 * m).collect::<Vec<_>>();
+    let half_kl_s = |p: &MrdParams| {
+        p.s.data()
+            .iter()
+            .map(|s| 0.25 * (1.0 - 1.0 / s))
+            .collect::<Vec<_>>()
+    };
+    let sum = |parts: &[&[f64]]| -> Vec<f64> {
+        (0..parts[0].len())
+            .map(|i| parts.iter().map(|p| p[i]).sum())
+            .collect()
+    };
+    let want_bound = a1.bound + 0.5 * a1.kl + b0.bound + 0.5 * b0.kl;
+    let want_mu = sum(&[
+        a1.gradient.mu.data(),
+        b0.gradient.mu.data(),
+        &half_kl_mu(&p1),
+        &half_kl_mu(&p0),
+    ]);
+    let want_s = sum(&[
+        a1.gradient.s.data(),
+        b0.gradient.s.data(),
+        &half_kl_s(&p1),
+        &half_kl_s(&p0),
+    ]);
+    let want_z = sum(&[a1.gradient.z.data(), b0.gradient.z.data()]);
+
+    let mut grad = vec![0.0; x0.len()];
+    model.evaluate(&x0, &mut grad).unwrap();
+    let f1 = model.evaluate(&x1, &mut grad).unwrap();
+    let ev = model.evaluation().unwrap().clone();
+    let close = |got: f64, want: f64, tol: f64| (got - want).abs() <= tol * want.abs().max(1.0);
+    assert!(
+        close(-f1, want_bound, 1e-12),
+        "bound {} vs {want_bound}",
+        -f1
+    );
+    assert!(close(ev.view_bounds[1], b0.bound + b0.kl, 1e-12));
+    for (what, got, want) in [
+        ("mu", ev.gradient.mu.data(), &want_mu),
+        ("S", ev.gradient.s.data(), &want_s),
+        ("Z", ev.gradient.z.data(), &want_z),
+    ] {
+        for (g, w) in got.iter().zip(want.iter()) {
+            assert!(close(*g, *w, 1e-10), "{what}: {g} vs {w}");
+        }
+    }
+    assert_eq!(ev.gradient.views[0], a1.gradient.views[0]);
+
+    // Freeing one of its parameters, or setting one, evaluates the view afresh: then the
+    // evaluation is the exact one, bit for bit.
+    let exact = |p: &MrdParams| Mrd::new(p.clone()).unwrap().evaluation().unwrap().bound;
+    let bits = |m: &mut Mrd| m.evaluation().unwrap().bound.to_bits();
+    model.set_fixed(Param::Lengthscale(1), false).unwrap();
+    assert_eq!(bits(&mut model), exact(&p1).to_bits());
+    model.set_fixed(Param::Lengthscale(1), true).unwrap();
+    model.evaluate(&x0, &mut grad).unwrap();
+    model.evaluate(&x1, &mut grad).unwrap();
+    model
+        .set_noise_variance(1, p0.views[1].noise_variance)
+        .unwrap();
+    assert_eq!(bits(&mut model), exact(&p1).to_bits());
+    // Refreshed (the default), the same fixed set changes nothing.
+    model.set_fixed_views(FixedViews::Refreshed);
+    model.evaluate(&x0, &mut grad).unwrap();
+    let f = model.evaluate(&x1, &mut grad).unwrap();
+    assert_eq!((-f).to_bits(), exact(&p1).to_bits());
 }
 
 #[test]

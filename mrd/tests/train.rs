@@ -5,6 +5,7 @@ use mrd::file;
 use mrd::inference::factorize_space;
 use mrd::init::{initialise, Initialisation};
 use mrd::matrix::Matrix;
+use mrd::model::FixedViews;
 use mrd::train::{initial_model, train, TrainConfig, Trained};
 
 /// GPy's final bound for this recipe (`trained.bound` of the golden file).
@@ -73,6 +74,48 @@ fn recipe_from_gpys_start_reaches_gpys_bound() {
         t.bound
     );
     assert_paper_split(split(&mut t), "GPy start");
+}
+
+/// With `fixed_views: frozen` the trainer evaluates the recipe as GPy does (paramz holds a
+/// view whose kernel and noise are all fixed), so its phases end where GPy's did: the first
+/// (both views free) to GPy's bound, the second, where GPy holds the WHILL view, within
+/// 0.2 % of it. Refreshed, the second phase ends at a bound some 16 times GPy's. The later
+/// phases follow other paths (GPy's own runs differ there: 198 or 113 evaluations in the
+/// third), so they are reported.
+#[test]
+fn frozen_views_retrace_gpys_phases() {
+    let g = common::golden();
+    let views = common::golden_views(&g);
+    let init = Initialisation::from_gpy_json(&g.to_string()).unwrap();
+    let config = TrainConfig {
+        fixed_views: FixedViews::Frozen,
+        ..TrainConfig::default()
+    };
+    let t = run(&config, &views, &init);
+    let gpy = g["phases"].as_array().unwrap();
+    for (p, q) in t.phases.iter().zip(gpy) {
+        eprintln!(
+            "phase {}: {} evaluations, bound {:.3} (GPy {} evaluations, {:.3}), {:?}",
+            p.name,
+            p.evaluations,
+            p.bound_after,
+            q["evaluations"],
+            q["bound_after"].as_f64().unwrap(),
+            p.stop
+        );
+    }
+    eprintln!(
+        "frozen views from GPy's start: bound {:.3} (GPy {GPY_BOUND:.3})",
+        t.bound
+    );
+    for (k, tol) in [(0, 1e-6), (1, 2e-3)] {
+        let want = gpy[k]["bound_after"].as_f64().unwrap();
+        let got = t.phases[k].bound_after;
+        assert!(
+            (got - want).abs() <= tol * want.abs(),
+            "phase {k}: bound {got} against GPy's {want}"
+        );
+    }
 }
 
 #[test]

@@ -16,7 +16,7 @@ use mrd::file::{self, Header};
 use mrd::inference::{factorize_space, CrossView, PaperStream};
 use mrd::init::{initialise, Initialisation};
 use mrd::matrix::Matrix;
-use mrd::model::Mrd;
+use mrd::model::{FixedViews, Mrd};
 use mrd::optimize::Objective;
 use mrd::train::{initial_model, train as run_recipe, Progress, TrainConfig, Trained};
 
@@ -397,6 +397,17 @@ struct BenchFigures {
     /// (measured here only).
     #[serde(default)]
     paper_warm: Option<(f64, f64)>,
+    /// The recipe trained with `fixed_views: frozen`, GPy's update semantics (ours only).
+    #[serde(default)]
+    frozen: Option<FrozenRun>,
+}
+
+/// Training with views held as paramz holds them: the same work per evaluation as GPy's run.
+#[derive(serde::Deserialize)]
+struct FrozenRun {
+    seconds: f64,
+    evaluations: usize,
+    bound: f64,
 }
 
 fn bench_ours(golden: &serde_json::Value, demo1: &Path) -> Result<BenchFigures> {
@@ -406,15 +417,26 @@ fn bench_ours(golden: &serde_json::Value, demo1: &Path) -> Result<BenchFigures> 
     };
     let views = [rows("Y0")?, rows("Y1")?];
     let init = Initialisation::from_gpy_json(&golden.to_string())?;
-    let config = TrainConfig::default();
-    let started = Instant::now();
-    let mut progress = ProgressLine::new();
-    let mut trained = run_recipe(&config, initial_model(&config, &views, &init)?, &mut |p| {
-        progress.update(p)
+    let timed = |config: &TrainConfig| -> Result<(Trained, f64, usize)> {
+        let started = Instant::now();
+        let mut progress = ProgressLine::new();
+        let trained = run_recipe(config, initial_model(config, &views, &init)?, &mut |p| {
+            progress.update(p)
+        })?;
+        progress.finish();
+        let evaluations = trained.phases.iter().map(|p| p.evaluations).sum();
+        Ok((trained, started.elapsed().as_secs_f64(), evaluations))
+    };
+    let (mut trained, train_seconds, evaluations) = timed(&TrainConfig::default())?;
+    let (held, seconds, held_evaluations) = timed(&TrainConfig {
+        fixed_views: FixedViews::Frozen,
+        ..TrainConfig::default()
     })?;
-    progress.finish();
-    let train_seconds = started.elapsed().as_secs_f64();
-    let evaluations = trained.phases.iter().map(|p| p.evaluations).sum();
+    let frozen = FrozenRun {
+        seconds,
+        evaluations: held_evaluations,
+        bound: held.bound,
+    };
 
     let model = &mut trained.model;
     let mut x = model.optimizer_array();
@@ -457,6 +479,7 @@ fn bench_ours(golden: &serde_json::Value, demo1: &Path) -> Result<BenchFigures> 
             percentile(&mut paper_warm, 0.5),
             percentile(&mut paper_warm, 0.99),
         )),
+        frozen: Some(frozen),
     })
 }
 
@@ -524,7 +547,19 @@ fn print_bench(ours: &BenchFigures, gpy: Option<&BenchFigures>) {
         ),
         ("final bound", ours.bound, gpy.map(|g| g.bound), 3),
     ];
-    for (name, a, b, digits) in counts {
+    // GPy holds a view whose kernel and noise a phase fixes (paramz), so its phases 2 and 3
+    // evaluate one view: the frozen run does the same work per evaluation.
+    let frozen = ours.frozen.as_ref();
+    let frozen_counts = frozen.map(|f| {
+        [
+            ("evaluations, frozen views", f.evaluations as f64, None, 0),
+            ("final bound, frozen views", f.bound, None, 3),
+        ]
+    });
+    for (name, a, b, digits) in counts
+        .into_iter()
+        .chain(frozen_counts.into_iter().flatten())
+    {
         let b = b.map_or(String::new(), |b| format!("{b:.digits$}"));
         println!("{name:<34} {a:>14.digits$} {b:>14}");
     }
@@ -534,6 +569,13 @@ fn print_bench(ours: &BenchFigures, gpy: Option<&BenchFigures>) {
         (
             "training (4 phases)",
             ours.train_seconds,
+            gpy.map(|g| g.train_seconds),
+            "s",
+            1.0,
+        ),
+        (
+            "training, frozen views (as GPy)",
+            frozen.map_or(f64::NAN, |f| f.seconds),
             gpy.map(|g| g.train_seconds),
             "s",
             1.0,
