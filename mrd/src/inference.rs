@@ -17,7 +17,8 @@ use crate::matrix::Matrix;
 use crate::model::{logexp, Mrd};
 use crate::optimize::{minimize_with, Curvature, LbfgsbOptions, Objective};
 use crate::psi::{
-    chain_rule, pairs, psi1_row, psi2_packed, Psi2GradScratch, Psi2Scratch, Psi2Weights, PsiPrep,
+    chain_rule, pairs, psi1_row, psi2_packed, FlushSubnormals, Psi2GradScratch, Psi2Scratch,
+    Psi2Weights, PsiPrep,
 };
 
 /// Predictive variances are clipped below at this (GPy `_raw_predict`).
@@ -190,6 +191,7 @@ impl Posterior {
         let mut psi2_wv = vec![0.0; d];
         let mut mean = Matrix::zeros(mu.rows(), d);
         let mut variance = Matrix::zeros(mu.rows(), d);
+        let _flush = FlushSubnormals::new();
         for i in 0..mu.rows() {
             let (mu_i, s_i) = (mu.row(i), s.row(i));
             self.check_point(mu_i)?;
@@ -380,6 +382,7 @@ impl PointObjective<'_> {
     /// The objective (to maximise); its gradient w.r.t. mu and S is added into `dmu`, `ds`.
     fn value_and_grad(&mut self, mu: &[f64], s: &[f64], dmu: &mut [f64], ds: &mut [f64]) -> f64 {
         let inf = self.inf;
+        let _flush = FlushSubnormals::new();
         psi1_row(&inf.prep, mu, s, &mut self.psi1);
         psi2_packed(&inf.prep, mu, s, &mut self.scratch, &mut self.block, None);
         // The psi2 term, sum dL_dpsi2 .* psi2n, comes with the chain rule.

@@ -19,7 +19,9 @@ use crate::inference::Posterior;
 use crate::kern::{Rbf, RbfGradient};
 use crate::matrix::Matrix;
 use crate::optimize::Objective;
-use crate::psi::{add_into, psi_gradients, psi_statistics, PsiPartials, PsiPrep, PsiWorkspace};
+use crate::psi::{
+    add_into, psi_gradients, psi_statistics, FlushSubnormals, PsiPartials, PsiPrep, PsiWorkspace,
+};
 use crate::vardtc::{var_dtc, VarDtcInput, VarDtcWorkspace};
 
 /// paramz's Logexp transform `theta = log(1 + e^x)`, the identity above 36.
@@ -721,6 +723,8 @@ struct ViewOutcome {
 /// psi statistics, VarDTC and the chain rule for one view (GPy's sub-model
 /// `parameters_changed` without the KL share).
 fn view_outcome(prm: &MrdParams, view: &ViewParams, ws: &mut ViewWorkspace) -> Result<ViewOutcome> {
+    // psi2's tiny entries reach VarDTC's products too (the chunks flush on their own threads).
+    let _flush = FlushSubnormals::new();
     let (n, q, m) = (prm.num_data(), prm.input_dim(), prm.num_inducing());
     let kern = &view.kernel;
     let prep = PsiPrep::new(kern, &prm.z);

@@ -37,6 +37,59 @@ use crate::matrix::Matrix;
 #[cfg(target_arch = "x86_64")]
 mod avx512;
 
+/// While alive, this thread's SSE/AVX arithmetic flushes subnormal results to zero and reads
+/// subnormal inputs as zero (MXCSR's FTZ and DAZ bits), as the psi passes run. Their terms
+/// are products of exponentials; at a line-search trial far from the data many fall below
+/// 2^-1022, and each operation on such a number takes a microcode assist: one evaluation
+/// took 20-60 ms instead of 3, and the recipe's training lost ~5 % to them. Below 2^-1022
+/// against sums of order one they are far under the sums' rounding, so no result moves.
+pub(crate) struct FlushSubnormals {
+    #[cfg(target_arch = "x86_64")]
+    saved: u32,
+}
+
+#[cfg(target_arch = "x86_64")]
+mod mxcsr {
+    /// Flush-to-zero and denormals-are-zero.
+    pub const FTZ_DAZ: u32 = 0x8040;
+
+    pub fn get() -> u32 {
+        let mut v = 0u32;
+        // SAFETY: STMXCSR stores the 32-bit register to the given address, which is `v`.
+        unsafe {
+            std::arch::asm!("stmxcsr [{}]", in(reg) &mut v, options(nostack, preserves_flags))
+        };
+        v
+    }
+
+    pub fn set(v: u32) {
+        // SAFETY: LDMXCSR loads the register from `v`; the bits set are defined control bits.
+        unsafe {
+            std::arch::asm!("ldmxcsr [{}]", in(reg) &v, options(nostack, preserves_flags, readonly))
+        };
+    }
+}
+
+impl FlushSubnormals {
+    pub(crate) fn new() -> Self {
+        #[cfg(target_arch = "x86_64")]
+        {
+            let saved = mxcsr::get();
+            mxcsr::set(saved | mxcsr::FTZ_DAZ);
+            Self { saved }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        Self {}
+    }
+}
+
+impl Drop for FlushSubnormals {
+    fn drop(&mut self) {
+        #[cfg(target_arch = "x86_64")]
+        mxcsr::set(self.saved);
+    }
+}
+
 /// Points per chunk of the psi passes: two of the forward kernel's eight-point groups, and
 /// small enough that N = 200 makes 13 tasks per view to balance over the cores. Fixed, so
 /// the chunking (and every sum's order) depends on N only.
@@ -1220,6 +1273,7 @@ pub fn psi_statistics(
         .zip(psi1.par_chunks_mut(CHUNK_POINTS * m))
         .enumerate()
         .for_each(|(c, ((chunk, blocks), psi1_rows))| {
+            let _flush = FlushSubnormals::new();
             let rows = c * CHUNK_POINTS..c * CHUNK_POINTS + psi1_rows.len() / m;
             let (mu_c, s_c) = (
                 &mu.data()[rows.start * q..rows.end * q],
@@ -1305,6 +1359,7 @@ pub fn psi_gradients(
         .zip(ds.par_chunks_mut(CHUNK_POINTS * q))
         .enumerate()
         .for_each(|(c, (((chunk, blocks), dmu_rows), ds_rows))| {
+            let _flush = FlushSubnormals::new();
             let Chunk {
                 grad_scratch,
                 shared,
@@ -1336,6 +1391,20 @@ pub fn psi_gradients(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    #[cfg(target_arch = "x86_64")]
+    fn subnormals_are_flushed_inside_the_guard_only() {
+        let tiny = || std::hint::black_box(1e-300) * std::hint::black_box(1e-10);
+        assert!(tiny() > 0.0, "gradual underflow outside");
+        {
+            let _flush = FlushSubnormals::new();
+            assert_eq!(tiny(), 0.0);
+            // A subnormal input reads as zero.
+            assert_eq!(std::hint::black_box(f64::MIN_POSITIVE / 4.0) * 4.0, 0.0);
+        }
+        assert!(tiny() > 0.0, "the guard restores the thread's mode");
+    }
 
     /// psi2n[a, b] straight from GPy's formula, in log space.
     fn psi2_direct(kern: &Rbf, z: &Matrix, mu: &[f64], s: &[f64], a: usize, b: usize) -> f64 {
