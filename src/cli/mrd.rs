@@ -400,6 +400,7 @@ struct BenchFigures {
     /// The recipe trained with `fixed_views: frozen`, GPy's update semantics (ours only).
     #[serde(default)]
     frozen: Option<FrozenRun>,
+    phases: Vec<PhaseFigures>,
 }
 
 /// Training with views held as paramz holds them: the same work per evaluation as GPy's run.
@@ -408,6 +409,29 @@ struct FrozenRun {
     seconds: f64,
     evaluations: usize,
     bound: f64,
+    phases: Vec<PhaseFigures>,
+}
+
+/// One phase's evaluations and seconds (the GPy script names it `phase`).
+#[derive(serde::Deserialize)]
+struct PhaseFigures {
+    #[serde(alias = "phase")]
+    name: String,
+    evaluations: usize,
+    seconds: f64,
+}
+
+impl PhaseFigures {
+    fn of(t: &Trained) -> Vec<Self> {
+        t.phases
+            .iter()
+            .map(|p| Self {
+                name: p.name.clone(),
+                evaluations: p.evaluations,
+                seconds: p.seconds,
+            })
+            .collect()
+    }
 }
 
 fn bench_ours(golden: &serde_json::Value, demo1: &Path) -> Result<BenchFigures> {
@@ -436,7 +460,9 @@ fn bench_ours(golden: &serde_json::Value, demo1: &Path) -> Result<BenchFigures> 
         seconds,
         evaluations: held_evaluations,
         bound: held.bound,
+        phases: PhaseFigures::of(&held),
     };
+    let phases = PhaseFigures::of(&trained);
 
     let model = &mut trained.model;
     let mut x = model.optimizer_array();
@@ -480,6 +506,7 @@ fn bench_ours(golden: &serde_json::Value, demo1: &Path) -> Result<BenchFigures> 
             percentile(&mut paper_warm, 0.99),
         )),
         frozen: Some(frozen),
+        phases,
     })
 }
 
@@ -636,5 +663,29 @@ fn print_bench(ours: &BenchFigures, gpy: Option<&BenchFigures>) {
             Some(b) => println!("{name:<34} {:>14} {:>14} {:>9.1}x", cell(a), cell(b), b / a),
             None => println!("{name:<34} {:>14}", cell(a)),
         }
+    }
+    // Where GPy holds a view its evaluations cost about half: the per-phase view of that.
+    println!("per phase: evaluations, ms per evaluation");
+    let runs = [
+        Some(&ours.phases),
+        frozen.map(|f| &f.phases),
+        gpy.map(|g| &g.phases),
+    ];
+    println!(
+        "{:<14} {:>20} {:>20} {:>20}",
+        "", "dressflow", "frozen views", "GPy 1.13.2"
+    );
+    for (k, p) in ours.phases.iter().enumerate() {
+        let cell = |run: Option<&Vec<PhaseFigures>>| {
+            run.and_then(|r| r.get(k)).map_or(String::new(), |q| {
+                format!(
+                    "{} {:.2}",
+                    q.evaluations,
+                    1e3 * q.seconds / q.evaluations as f64
+                )
+            })
+        };
+        let [a, b, c] = runs.map(cell);
+        println!("{:<14} {a:>20} {b:>20} {c:>20}", p.name);
     }
 }
