@@ -134,7 +134,7 @@ fn model_show_json_has_the_documented_keys() {
 fn the_model_file_starts_with_a_readable_header() {
     let bytes = std::fs::read(model()).unwrap();
     let head = String::from_utf8_lossy(&bytes[..400]);
-    assert!(head.starts_with("DRESSFLOW-MRD format=1"), "{head}");
+    assert!(head.starts_with("DRESSFLOW-MRD format=2"), "{head}");
     assert!(
         head.contains("\"bound\"") && head.contains("\"ard\""),
         "{head}"
@@ -154,7 +154,7 @@ fn damaged_model_files_are_refused() {
         (
             "newer.mrd",
             String::from_utf8_lossy(&good)
-                .replacen("format=1", "format=2", 1)
+                .replacen("format=2", "format=3", 1)
                 .into_bytes(),
             "upgrade",
         ),

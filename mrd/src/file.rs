@@ -2,7 +2,7 @@
 //!
 //! Layout:
 //! ```text
-//! DRESSFLOW-MRD format=1 header_bytes=<H>\n
+//! DRESSFLOW-MRD format=2 header_bytes=<H>\n
 //! <H bytes of pretty JSON: Header>\n
 //! <body_bytes bytes of postcard: MrdParams>
 //! ```
@@ -21,8 +21,9 @@ use crate::model::MrdParams;
 use crate::train::{PhaseReport, TrainConfig};
 
 const MAGIC: &str = "DRESSFLOW-MRD";
-/// The format this build writes and the newest it reads.
-pub const FORMAT_VERSION: u32 = 1;
+/// The format this build writes and the newest it reads. Format 2 added the recipe's
+/// `fixed_views`; a format-1 header has none and reads as `refreshed`, how it was trained.
+pub const FORMAT_VERSION: u32 = 2;
 
 /// Why a model file cannot be used.
 #[derive(Debug, Error)]

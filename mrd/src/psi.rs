@@ -38,11 +38,12 @@ use crate::matrix::Matrix;
 mod avx512;
 
 /// While alive, this thread's SSE/AVX arithmetic flushes subnormal results to zero and reads
-/// subnormal inputs as zero (MXCSR's FTZ and DAZ bits), as the psi passes run. Their terms
-/// are products of exponentials; at a line-search trial far from the data many fall below
-/// 2^-1022, and each operation on such a number takes a microcode assist: one evaluation
-/// took 20-60 ms instead of 3, and the recipe's training lost ~5 % to them. Below 2^-1022
-/// against sums of order one they are far under the sums' rounding, so no result moves.
+/// subnormal inputs as zero (MXCSR's FTZ and DAZ bits), as the psi passes run (and so does
+/// any rayon job the thread takes up while it waits). Their terms are products of
+/// exponentials; at a line-search trial far from the data many fall below 2^-1022, where
+/// each operation takes a microcode assist: single evaluations took 20-60 ms instead of 3.
+/// Against sums of order one such values are far under the rounding: the recipe trains to
+/// the same bits with and without the flush.
 pub(crate) struct FlushSubnormals {
     #[cfg(target_arch = "x86_64")]
     saved: u32,

@@ -197,10 +197,46 @@ fn model_file_round_trips_and_its_header_is_text_at_the_top() {
     let text = std::fs::read(&path).unwrap();
     let head = String::from_utf8_lossy(&text[..200]);
     assert!(
-        head.starts_with("DRESSFLOW-MRD format=1 header_bytes="),
+        head.starts_with("DRESSFLOW-MRD format=2 header_bytes="),
         "{head}"
     );
     assert!(head.contains("\"format\": \"dressflow-mrd\""), "{head}");
+}
+
+/// A format-1 file (before the recipe had `fixed_views`) still reads, as trained: refreshed.
+#[test]
+fn format_1_model_files_read_as_refreshed() {
+    let dir = scratch("format1");
+    let (path, _, body) = sample_model(&dir);
+    let text = std::fs::read(&path).unwrap();
+    let first = text.iter().position(|&b| b == b'\n').unwrap();
+    let header_end = first
+        + 1
+        + String::from_utf8_lossy(&text[..first])
+            .split("header_bytes=")
+            .nth(1)
+            .unwrap()
+            .parse::<usize>()
+            .unwrap();
+    let mut json: serde_json::Value = serde_json::from_slice(&text[first + 1..header_end]).unwrap();
+    json["format_version"] = 1.into();
+    json["config"]
+        .as_object_mut()
+        .unwrap()
+        .remove("fixed_views")
+        .unwrap();
+    let json = serde_json::to_string_pretty(&json).unwrap();
+    let mut old =
+        format!("DRESSFLOW-MRD format=1 header_bytes={}\n{json}", json.len()).into_bytes();
+    old.extend_from_slice(&text[header_end..]);
+    let old_path = dir.join("format1.mrd");
+    std::fs::write(&old_path, old).unwrap();
+    let (h, b) = file::read(&old_path).unwrap();
+    assert_eq!(
+        (h.format_version, h.config.fixed_views),
+        (1, FixedViews::Refreshed)
+    );
+    assert_eq!(b, body);
 }
 
 #[test]
@@ -238,10 +274,10 @@ fn damaged_model_files_are_refused_clearly() {
         check(&flipped, "corrupt"),
         ModelFileError::Corrupt { .. }
     ));
-    let newer = String::from_utf8_lossy(&good).replacen("format=1", "format=7", 1);
+    let newer = String::from_utf8_lossy(&good).replacen("format=2", "format=7", 1);
     let err = check(
         newer.as_bytes(),
-        "format 7, newer than the 1 this dressflow reads; upgrade dressflow",
+        "format 7, newer than the 2 this dressflow reads; upgrade dressflow",
     );
     assert!(matches!(err, ModelFileError::NewerVersion { found: 7, .. }));
 }
