@@ -125,7 +125,36 @@ fn model_show_json_has_the_documented_keys() {
     let text = run(bin().args(["model", "show"]).arg(model()));
     let text = String::from_utf8_lossy(&text.stdout);
     assert!(
-        text.contains("bound") && text.contains("shared dims"),
+        text.contains("bound")
+            && text.contains("shared dims")
+            && text.contains("fixed views  refreshed"),
+        "{text}"
+    );
+}
+
+#[test]
+fn train_with_frozen_views_records_it_in_the_model() {
+    let dir = scratch("frozen");
+    let config = dir.join("frozen.yaml");
+    std::fs::write(
+        &config,
+        "inducing: 20\nfixed_views: frozen\nphases:\n  - name: view0_only\n    max_evaluations: 4\n    fixed: [{view: 1, params: [variance, lengthscale, noise]}]\n",
+    )
+    .unwrap();
+    let out = dir.join("m.mrd");
+    run(bin()
+        .args(["train", "--joints"])
+        .arg(shared("hsi2020/joint_angles_3.csv"))
+        .arg("--whill")
+        .arg(shared("hsi2020/whill_movement_3.csv"))
+        .arg("-o")
+        .arg(&out)
+        .arg("--config")
+        .arg(&config));
+    let o = run(bin().args(["model", "show"]).arg(&out));
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        text.contains("fixed views  frozen as GPy holds them"),
         "{text}"
     );
 }

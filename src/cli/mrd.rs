@@ -345,6 +345,13 @@ pub fn model(args: ModelArgs) -> Result<()> {
     println!("bound        {:.3}", header.bound);
     println!("data         {} rows, {}", header.rows, header.data_hash);
     println!("started from {}", header.init);
+    // How the phases evaluated a view whose kernel and noise they fixed (and so what their
+    // bounds below mean).
+    let views = match header.config.fixed_views {
+        FixedViews::Refreshed => "refreshed at every evaluation",
+        FixedViews::Frozen => "frozen as GPy holds them",
+    };
+    println!("fixed views  {views}");
     for p in &header.phases {
         println!(
             "phase        {:<12} {:>4} evaluations  bound {:>12.3}  {:?}",
