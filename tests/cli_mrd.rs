@@ -47,6 +47,20 @@ phases:
     max_evaluations: 10
 ";
 
+/// `dressflow train` on demonstration 3's CSV pair with the recipe in `config`, into `out`.
+fn train_demo3(out: &Path, config: &Path) -> Command {
+    let mut cmd = bin();
+    cmd.args(["train", "--joints"])
+        .arg(shared("hsi2020/joint_angles_3.csv"))
+        .arg("--whill")
+        .arg(shared("hsi2020/whill_movement_3.csv"))
+        .arg("-o")
+        .arg(out)
+        .arg("--config")
+        .arg(config);
+    cmd
+}
+
 /// One model trained on demonstration 3, shared by the tests.
 fn model() -> &'static Path {
     static MODEL: OnceLock<PathBuf> = OnceLock::new();
@@ -55,15 +69,7 @@ fn model() -> &'static Path {
         let config = dir.join("quick.yaml");
         std::fs::write(&config, QUICK).unwrap();
         let out = dir.join("demo3.mrd");
-        let o = run(bin()
-            .args(["train", "--joints"])
-            .arg(shared("hsi2020/joint_angles_3.csv"))
-            .arg("--whill")
-            .arg(shared("hsi2020/whill_movement_3.csv"))
-            .arg("-o")
-            .arg(&out)
-            .args(["--seed", "3", "--config"])
-            .arg(&config));
+        let o = run(train_demo3(&out, &config).args(["--seed", "3"]));
         let stdout = String::from_utf8_lossy(&o.stdout);
         assert!(
             stdout.contains("wrote") && stdout.contains("bound"),
@@ -142,15 +148,7 @@ fn train_with_frozen_views_records_it_in_the_model() {
     )
     .unwrap();
     let out = dir.join("m.mrd");
-    run(bin()
-        .args(["train", "--joints"])
-        .arg(shared("hsi2020/joint_angles_3.csv"))
-        .arg("--whill")
-        .arg(shared("hsi2020/whill_movement_3.csv"))
-        .arg("-o")
-        .arg(&out)
-        .arg("--config")
-        .arg(&config));
+    run(&mut train_demo3(&out, &config));
     let o = run(bin().args(["model", "show"]).arg(&out));
     let text = String::from_utf8_lossy(&o.stdout);
     assert!(
@@ -329,15 +327,7 @@ fn train_can_start_from_gpys_exported_initialisation() {
     let config = dir.join("quick.yaml");
     std::fs::write(&config, "phases:\n  - name: free\n    max_evaluations: 2\n").unwrap();
     let out = dir.join("m.mrd");
-    run(bin()
-        .args(["train", "--joints"])
-        .arg(shared("hsi2020/joint_angles_3.csv"))
-        .arg("--whill")
-        .arg(shared("hsi2020/whill_movement_3.csv"))
-        .arg("-o")
-        .arg(&out)
-        .arg("--config")
-        .arg(&config)
+    run(train_demo3(&out, &config)
         .arg("--init-from")
         .arg(shared("gpy-golden/hsi2020-demo3.json")));
     let o = run(bin().args(["model", "show"]).arg(&out));
