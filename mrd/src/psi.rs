@@ -157,8 +157,6 @@ pub struct PsiPrep {
     inv_l2: Vec<f64>,
     /// Z (mp x Q row-major), zero past M: the tile pass reads whole tiles' rows of it.
     z: Vec<f64>,
-    /// Z transposed (Q x M), so loops over m are contiguous.
-    zt: Vec<f64>,
     /// Packed block length P.
     p_len: usize,
     /// The flat form's per-pair tables, built on its first use: the row form, which
@@ -178,24 +176,17 @@ impl PsiPrep {
         let p_len = packed_len(m);
         let l2: Vec<f64> = kern.lengthscale.iter().map(|l| l * l).collect();
         let inv_l2 = kern.inv_l2();
-        let mut zt = vec![0.0; q * m];
-        for i in 0..m {
-            for d in 0..q {
-                zt[d * m + i] = z.get(i, d);
-            }
-        }
         let mp = padded_len(m);
         let mut zt_pad = Aligned::zeros(q * mp);
-        for (row, col) in zt_pad
-            .as_mut_slice()
-            .chunks_exact_mut(mp)
-            .zip(zt.chunks_exact(m))
-        {
-            row[..m].copy_from_slice(col);
+        for (d, row) in zt_pad.as_mut_slice().chunks_exact_mut(mp).enumerate() {
+            for (i, v) in row[..m].iter_mut().enumerate() {
+                *v = z.get(i, d);
+            }
         }
-        let z_sq_max = zt
-            .chunks_exact(m)
-            .map(|col| col.iter().map(|v| v * v).fold(0.0, f64::max))
+        let z_sq_max = zt_pad
+            .as_slice()
+            .chunks_exact(mp)
+            .map(|col| col[..m].iter().map(|v| v * v).fold(0.0, f64::max))
             .collect();
         let mut z_pad = vec![0.0; mp * q];
         z_pad[..m * q].copy_from_slice(z.data());
@@ -207,7 +198,6 @@ impl PsiPrep {
             l2,
             inv_l2,
             z: z_pad,
-            zt,
             p_len,
             flat: OnceLock::new(),
             mp,
@@ -249,6 +239,11 @@ impl PsiPrep {
     /// Z transposed and padded (Q x mp, rows 64-byte aligned).
     fn zt_pad(&self) -> &[f64] {
         self.zt_pad.as_slice()
+    }
+
+    /// Latent dim `d` of the M inducing points (Z's column, contiguous).
+    fn z_col(&self, d: usize) -> &[f64] {
+        &self.zt_pad()[d * self.mp..][..self.m]
     }
 
     /// `d_q = 1 / (2 S_q + l_q^2)` of one point.
@@ -434,13 +429,11 @@ simd_dispatch! {
 
 #[inline(always)]
 fn psi1_row_impl(prep: &PsiPrep, mu: &[f64], s: &[f64], out: &mut [f64]) {
-    let m = prep.m;
     let log_det: f64 = (0..prep.q).map(|d| (s[d] * prep.inv_l2[d]).ln_1p()).sum();
     out.fill(prep.variance.ln() - 0.5 * log_det);
     for d in 0..prep.q {
         let half_inv_den = 0.5 / (s[d] + prep.l2[d]);
-        let zt = &prep.zt[d * m..(d + 1) * m];
-        for (o, &zv) in out.iter_mut().zip(zt) {
+        for (o, &zv) in out.iter_mut().zip(prep.z_col(d)) {
             let diff = mu[d] - zv;
             *o -= diff * diff * half_inv_den;
         }
@@ -647,12 +640,11 @@ fn row_factors_impl(
     half_log_c: f64,
     out: &mut [f64],
 ) {
-    let m = prep.m;
     out.fill(half_log_c);
     for d in 0..prep.q {
         let dd = prep.precision(s, d);
         let (half_d, half_c) = (0.5 * dd, 0.5 * cross[d]);
-        for (o, &zv) in out.iter_mut().zip(&prep.zt[d * m..(d + 1) * m]) {
+        for (o, &zv) in out.iter_mut().zip(prep.z_col(d)) {
             let u = mu[d] - zv;
             *o -= half_d * u * u + half_c * zv * zv;
         }
