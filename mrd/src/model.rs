@@ -292,6 +292,16 @@ struct FrozenView {
     share: f64,
 }
 
+impl FrozenView {
+    /// Holds `outcome` with its 1/V of the KL at `prm`, as GPy's sub-model has it.
+    fn hold(prm: &MrdParams, mut outcome: ViewOutcome) -> Self {
+        let part = 1.0 / prm.views.len() as f64;
+        let kl = add_kl_gradient(prm, part, &mut outcome.dmu, &mut outcome.ds);
+        let share = outcome.bound - part * kl;
+        Self { outcome, share }
+    }
+}
+
 /// One view's buffers, kept between evaluations so that an evaluation allocates little.
 #[derive(Clone, Debug, Default)]
 struct ViewWorkspace {
@@ -590,15 +600,8 @@ impl Mrd {
         let mut posteriors = Vec::with_capacity(views_count);
         for (v, out) in per_view.into_iter().enumerate() {
             let out = match out.transpose()? {
-                Some(mut out) if frozen_now[v] => {
-                    // Held from now on with its share of the KL, as GPy's sub-model has it.
-                    let part = 1.0 / views_count as f64;
-                    let kl = add_kl_gradient(prm, part, &mut out.dmu, &mut out.ds);
-                    let share = out.bound - part * kl;
-                    frozen[v] = Some(FrozenView {
-                        outcome: out,
-                        share,
-                    });
+                Some(out) if frozen_now[v] => {
+                    frozen[v] = Some(FrozenView::hold(prm, out));
                     None
                 }
                 out => out,
