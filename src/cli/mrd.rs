@@ -414,7 +414,6 @@ struct BenchFigures {
 #[derive(serde::Deserialize)]
 struct FrozenRun {
     seconds: f64,
-    evaluations: usize,
     bound: f64,
     phases: Vec<PhaseFigures>,
 }
@@ -439,6 +438,10 @@ impl PhaseFigures {
             })
             .collect()
     }
+
+    fn evaluations(phases: &[Self]) -> usize {
+        phases.iter().map(|p| p.evaluations).sum()
+    }
 }
 
 fn bench_ours(golden: &serde_json::Value, demo1: &Path) -> Result<BenchFigures> {
@@ -448,28 +451,27 @@ fn bench_ours(golden: &serde_json::Value, demo1: &Path) -> Result<BenchFigures> 
     };
     let views = [rows("Y0")?, rows("Y1")?];
     let init = Initialisation::from_gpy_json(&golden.to_string())?;
-    let timed = |config: &TrainConfig| -> Result<(Trained, f64, usize)> {
+    let timed = |config: &TrainConfig| -> Result<(Trained, f64)> {
         let started = Instant::now();
         let mut progress = ProgressLine::new();
         let trained = run_recipe(config, initial_model(config, &views, &init)?, &mut |p| {
             progress.update(p)
         })?;
         progress.finish();
-        let evaluations = trained.phases.iter().map(|p| p.evaluations).sum();
-        Ok((trained, started.elapsed().as_secs_f64(), evaluations))
+        Ok((trained, started.elapsed().as_secs_f64()))
     };
-    let (mut trained, train_seconds, evaluations) = timed(&TrainConfig::default())?;
-    let (held, seconds, held_evaluations) = timed(&TrainConfig {
+    let (mut trained, train_seconds) = timed(&TrainConfig::default())?;
+    let (held, seconds) = timed(&TrainConfig {
         fixed_views: FixedViews::Frozen,
         ..TrainConfig::default()
     })?;
     let frozen = FrozenRun {
         seconds,
-        evaluations: held_evaluations,
         bound: held.bound,
         phases: PhaseFigures::of(&held),
     };
     let phases = PhaseFigures::of(&trained);
+    let evaluations = PhaseFigures::evaluations(&phases);
 
     let model = &mut trained.model;
     let mut x = model.optimizer_array();
@@ -586,7 +588,12 @@ fn print_bench(ours: &BenchFigures, gpy: Option<&BenchFigures>) {
     let frozen = ours.frozen.as_ref();
     let frozen_counts = frozen.map(|f| {
         [
-            ("evaluations, frozen views", f.evaluations as f64, None, 0),
+            (
+                "evaluations, frozen views",
+                PhaseFigures::evaluations(&f.phases) as f64,
+                None,
+                0,
+            ),
             ("final bound, frozen views", f.bound, None, 3),
         ]
     });
