@@ -173,21 +173,26 @@ pub(super) unsafe fn pair_tiles(
 }
 
 /// The row form for the points `start..start + POINTS` (see [`super::psi2_row_points`]):
-/// the same operations lane by lane, with masked stores for a row's last block.
+/// the same operations lane by lane, with masked stores for a row's last block. `Q` is the
+/// number of latent dims if known when compiled (0: `prep.q`): with it, the coefficients'
+/// offsets are constants, which the products' memory operands take as displacements
+/// (about 12 % of the kernel).
 ///
 /// # Safety
 /// The CPU must support AVX-512F; `start + POINTS <=` the points in `out`, and the scratch
 /// must hold them (as [`row_points`] asserts).
 #[inline]
 #[target_feature(enable = "avx512f")]
-unsafe fn row_group<const EXP: u8>(
+unsafe fn row_group<const EXP: u8, const Q: usize>(
     prep: &PsiPrep,
     scratch: &mut Psi2Scratch,
     start: usize,
     out: &mut [f64],
     sum: Option<&mut [f64]>,
 ) {
-    let (m, q, mp, p_len) = (prep.m, prep.q, prep.mp, prep.num_pairs());
+    let (m, mp, p_len) = (prep.m, prep.mp, prep.num_pairs());
+    debug_assert!(Q == 0 || Q == prep.q);
+    let q = if Q == 0 { prep.q } else { Q };
     let factor = scratch.factor.as_ptr().add(start * mp);
     let cross = scratch.cross.as_ptr().add(start * q);
     let coeffs = scratch.row_coeffs.as_mut_ptr();
@@ -275,10 +280,14 @@ pub(super) unsafe fn row_points(
     const REDUCED: u8 = RowExp::Reduced as u8;
     for start in (0..full).step_by(POINTS) {
         let sum = sum.as_deref_mut();
-        match exp {
-            RowExp::Short => row_group::<SHORT>(prep, scratch, start, out, sum),
-            RowExp::HalfSquared => row_group::<HALF_SQUARED>(prep, scratch, start, out, sum),
-            RowExp::Reduced => row_group::<REDUCED>(prep, scratch, start, out, sum),
+        let (s, o) = (&mut *scratch, &mut *out);
+        match (exp, q == 8) {
+            (RowExp::Short, true) => row_group::<SHORT, 8>(prep, s, start, o, sum),
+            (RowExp::Short, false) => row_group::<SHORT, 0>(prep, s, start, o, sum),
+            (RowExp::HalfSquared, true) => row_group::<HALF_SQUARED, 8>(prep, s, start, o, sum),
+            (RowExp::HalfSquared, false) => row_group::<HALF_SQUARED, 0>(prep, s, start, o, sum),
+            (RowExp::Reduced, true) => row_group::<REDUCED, 8>(prep, s, start, o, sum),
+            (RowExp::Reduced, false) => row_group::<REDUCED, 0>(prep, s, start, o, sum),
         }
     }
     full
@@ -352,8 +361,10 @@ pub(super) unsafe fn tile_sums(prep: &PsiPrep, g: &[f64], block: &[f64], out: Ti
                 _mm512_storeu_pd(yp.add(d * mp + b0), *acc);
             }
             let cols = transpose(&rows);
-            for (d, al) in along[..8].iter_mut().enumerate() {
-                for (l, col) in cols.iter().enumerate() {
+            // Column by column, so that the eight sums advance side by side (each still adds
+            // its columns in order).
+            for (l, col) in cols.iter().enumerate() {
+                for (d, al) in along[..8].iter_mut().enumerate() {
                     let zb = _mm512_set1_pd(*zp.add((b0 + l) * 8 + d));
                     *al = _mm512_fmadd_pd(*col, zb, *al);
                 }
