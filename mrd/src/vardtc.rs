@@ -74,6 +74,38 @@ pub struct VarDtcWorkspace {
     wv: Mat<f64>,
     dl_dpsi1: Vec<f64>,
     dl_dpsi2: Vec<f64>,
+    cholesky: CholeskyScratch,
+}
+
+/// faer's scratch for the M x M Cholesky factorisations, allocated once per workspace.
+struct CholeskyScratch {
+    m: usize,
+    buf: MemBuffer,
+}
+
+impl CholeskyScratch {
+    fn new(m: usize) -> Self {
+        let buf = MemBuffer::new(cholesky_in_place_scratch::<f64>(
+            m,
+            Par::Seq,
+            Default::default(),
+        ));
+        Self { m, buf }
+    }
+}
+
+impl Clone for CholeskyScratch {
+    fn clone(&self) -> Self {
+        Self::new(self.m)
+    }
+}
+
+impl std::fmt::Debug for CholeskyScratch {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("CholeskyScratch")
+            .field("m", &self.m)
+            .finish()
+    }
 }
 
 impl Default for VarDtcWorkspace {
@@ -113,14 +145,20 @@ impl VarDtcWorkspace {
             wv: Mat::zeros(m, d),
             dl_dpsi1: vec![0.0; n * m],
             dl_dpsi2: vec![0.0; m * m],
+            cholesky: CholeskyScratch::new(m),
         }
     }
 }
 
 /// Lower Cholesky factor of `a` into `l` as GPy's `jitchol(A, maxtries=5)`: plain first; on
 /// failure add `mean(diag A) * 1e-6 * 10^k` (k = 0..4) to the diagonal, and give up after that.
-pub fn jitchol(l: &mut Mat<f64>, a: MatRef<'_, f64>, what: &'static str) -> Result<()> {
-    if cholesky(l, a, 0.0) {
+fn jitchol(
+    l: &mut Mat<f64>,
+    a: MatRef<'_, f64>,
+    scratch: &mut CholeskyScratch,
+    what: &'static str,
+) -> Result<()> {
+    if cholesky(l, a, 0.0, scratch) {
         return Ok(());
     }
     let n = a.nrows();
@@ -130,7 +168,7 @@ pub fn jitchol(l: &mut Mat<f64>, a: MatRef<'_, f64>, what: &'static str) -> Resu
     }
     let mut jitter = diag.iter().sum::<f64>() / n as f64 * 1e-6;
     for _ in 0..5 {
-        if cholesky(l, a, jitter) {
+        if cholesky(l, a, jitter, scratch) {
             tracing::warn!(
                 what,
                 jitter,
@@ -145,27 +183,23 @@ pub fn jitchol(l: &mut Mat<f64>, a: MatRef<'_, f64>, what: &'static str) -> Resu
 
 /// Lower Cholesky of `a + jitter I` into `l` (upper triangle zeroed); false if not positive
 /// definite.
-fn cholesky(l: &mut Mat<f64>, a: MatRef<'_, f64>, jitter: f64) -> bool {
+fn cholesky(
+    l: &mut Mat<f64>,
+    a: MatRef<'_, f64>,
+    jitter: f64,
+    scratch: &mut CholeskyScratch,
+) -> bool {
     let n = a.nrows();
+    l.copy_from_triangular_lower(a);
     for j in 0..n {
-        for i in 0..n {
-            l[(i, j)] = match i.cmp(&j) {
-                std::cmp::Ordering::Less => 0.0,
-                std::cmp::Ordering::Equal => a[(i, i)] + jitter,
-                std::cmp::Ordering::Greater => a[(i, j)],
-            };
-        }
+        l.col_as_slice_mut(j)[..j].fill(0.0);
+        l[(j, j)] += jitter;
     }
-    let mut buf = MemBuffer::new(cholesky_in_place_scratch::<f64>(
-        n,
-        Par::Seq,
-        Default::default(),
-    ));
     let ok = cholesky_in_place(
         l.as_mut(),
         Default::default(),
         Par::Seq,
-        MemStack::new(&mut buf),
+        MemStack::new(&mut scratch.buf),
         Default::default(),
     )
     .is_ok();
@@ -233,9 +267,9 @@ fn mirror_lower(x: &mut Mat<f64>) {
 }
 
 /// `x *= s`.
-fn scale(x: MatMut<'_, f64>, s: f64) {
-    for v in x.col_iter_mut().flat_map(|c| c.iter_mut()) {
-        *v *= s;
+fn scale(x: &mut Mat<f64>, s: f64) {
+    for j in 0..x.ncols() {
+        x.col_as_slice_mut(j).iter_mut().for_each(|v| *v *= s);
     }
 }
 
@@ -267,23 +301,23 @@ pub fn var_dtc<'w>(inp: &VarDtcInput<'_>, ws: &'w mut VarDtcWorkspace) -> Result
     for i in 0..m {
         ws.kmm[(i, i)] += KMM_JITTER;
     }
-    jitchol(&mut ws.lm, ws.kmm.as_ref(), "Kmm")?;
+    jitchol(&mut ws.lm, ws.kmm.as_ref(), &mut ws.cholesky, "Kmm")?;
     invert_lower_triangular(ws.lm_inv.as_mut(), ws.lm.as_ref(), Par::Seq);
     let lm_inv = ws.lm_inv.as_ref();
 
     // A = inv(Lm) (beta psi2) inv(Lm)', B = I + A.
     let lm_inv_t = (lm_inv.transpose(), BlockStructure::TriangularUpper);
     sandwich(&mut ws.a, &mut ws.tmp, lm_inv_t, inp.psi2);
-    scale(ws.a.as_mut(), beta);
+    scale(&mut ws.a, beta);
     ws.b.copy_from(&ws.a);
     for i in 0..m {
         ws.b[(i, i)] += 1.0;
     }
-    jitchol(&mut ws.lb, ws.b.as_ref(), "B")?;
+    jitchol(&mut ws.lb, ws.b.as_ref(), &mut ws.cholesky, "B")?;
 
     // E = inv(LB) inv(Lm) psi1' beta Y; wv = inv(Lm') inv(LB') E.
     mul(&mut ws.e, inp.psi1.transpose(), inp.y);
-    scale(ws.e.as_mut(), beta);
+    scale(&mut ws.e, beta);
     solve_lower_triangular_in_place(ws.lm.as_ref(), ws.e.as_mut(), Par::Seq);
     solve_lower_triangular_in_place(ws.lb.as_ref(), ws.e.as_mut(), Par::Seq);
     ws.f.copy_from(&ws.e);
@@ -303,8 +337,9 @@ pub fn var_dtc<'w>(inp: &VarDtcInput<'_>, ws: &'w mut VarDtcWorkspace) -> Result
     mirror_lower(&mut ws.b_inv);
     mul(&mut ws.p, ws.f.as_ref(), ws.f.transpose());
     for j in 0..m {
-        for i in 0..m {
-            ws.p[(i, j)] += d * ws.b_inv[(i, j)];
+        let b_inv = ws.b_inv.col_as_slice(j);
+        for (p, &bi) in ws.p.col_as_slice_mut(j).iter_mut().zip(b_inv) {
+            *p += d * bi;
         }
     }
 
@@ -320,8 +355,9 @@ pub fn var_dtc<'w>(inp: &VarDtcInput<'_>, ws: &'w mut VarDtcWorkspace) -> Result
 
     // Winv = inv(Lm') (I - inv(B)) inv(Lm).
     for j in 0..m {
-        for i in 0..m {
-            ws.i_minus_binv[(i, j)] = -ws.b_inv[(i, j)];
+        let b_inv = ws.b_inv.col_as_slice(j);
+        for (x, &bi) in ws.i_minus_binv.col_as_slice_mut(j).iter_mut().zip(b_inv) {
+            *x = -bi;
         }
         ws.i_minus_binv[(j, j)] += 1.0;
     }
@@ -339,19 +375,29 @@ pub fn var_dtc<'w>(inp: &VarDtcInput<'_>, ws: &'w mut VarDtcWorkspace) -> Result
         (lm_inv, BlockStructure::TriangularLower),
         a,
     );
-    // Column by column: faer's matrices are column-major.
+    // Column by column: faer's matrices are column-major. dL_dpsi2 is stored row-major, and
+    // it is symmetric (Winv mirrored, wv wv' formed by the same sums either side), so its
+    // row j is column j.
     for j in 0..m {
+        let (wi, wvwv, kak) = (
+            ws.woodbury_inv.col_as_slice(j),
+            ws.wvwv.col_as_slice(j),
+            ws.kak.col_as_slice(j),
+        );
+        let dl_dkmm = ws.dl_dkmm.col_as_slice_mut(j);
+        let dl_dpsi2 = &mut ws.dl_dpsi2[j * m..(j + 1) * m];
         for i in 0..m {
-            let wi = ws.woodbury_inv[(i, j)];
-            let wvwv = ws.wvwv[(i, j)];
-            ws.dl_dkmm[(i, j)] = 0.5 * d * wi - 0.5 * wvwv - 0.5 * d * ws.kak[(i, j)];
-            ws.dl_dpsi2[i * m + j] = 0.5 * beta * (d * wi - wvwv);
+            dl_dkmm[i] = 0.5 * d * wi[i] - 0.5 * wvwv[i] - 0.5 * d * kak[i];
+            dl_dpsi2[i] = 0.5 * beta * (d * wi[i] - wvwv[i]);
         }
     }
 
     let p = ws.p.as_ref();
     let sum_ap: f64 = (0..m)
-        .map(|j| (0..m).map(|i| a[(i, j)] * p[(i, j)]).sum::<f64>())
+        .map(|j| {
+            let (a, p) = (a.col(j), p.col(j));
+            (0..m).map(|i| a[i] * p[i]).sum::<f64>()
+        })
         .sum();
     let dl_dnoise = -0.5 * nd * beta
         + 0.5 * inp.tr_yyt * beta * beta
