@@ -1023,22 +1023,43 @@ simd_dispatch! {
     )
 }
 
+/// What [`point_sums`] adds to one dim of Z's gradient (`zt`, M) in the same pass, in
+/// training: `zt_a += r_a (cr - cz z_a) + cw (T_aa z_a + y_a) - t1_a (z_a - mu) inv_den`.
+pub(crate) struct ZUpdate<'a> {
+    pub cr: f64,
+    pub cz: f64,
+    pub cw: f64,
+    pub inv_den: f64,
+    pub zt: &'a mut [f64],
+}
+
 /// [`point_terms`]' five sums for one dim, eight lanes each: `sum t1 w`, `sum t1 w^2`
 /// (`w = z - mu`), `r'z`, `r'z^2` and `z'(T Z)`, from `inputs` = z, t1, r, the diagonal
 /// and y, zero-padded past M (where every lane adds an exact zero), over blocks of eight
-/// inducing points. On AVX-512 in registers ([`avx512::point_sums`]), else
-/// [`point_sums_portable`], which performs the same operations lane by lane.
-fn point_sums(inputs: [&[f64]; 5], m: usize, mu: f64) -> [[f64; 8]; 5] {
+/// inducing points, and Z's terms of the same entries if `update` is given. On AVX-512 in
+/// registers ([`avx512::point_sums`]), else [`point_sums_portable`], which performs the
+/// same operations lane by lane.
+fn point_sums(
+    inputs: [&[f64]; 5],
+    m: usize,
+    mu: f64,
+    update: Option<ZUpdate<'_>>,
+) -> [[f64; 8]; 5] {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx512f") {
         // SAFETY: the CPU supports AVX-512F.
-        return unsafe { avx512::point_sums(inputs, m, mu) };
+        return unsafe { avx512::point_sums(inputs, m, mu, update) };
     }
-    point_sums_portable(inputs, m, mu)
+    point_sums_portable(inputs, m, mu, update)
 }
 
 /// [`point_sums`] lane by lane.
-fn point_sums_portable(inputs: [&[f64]; 5], m: usize, mu: f64) -> [[f64; 8]; 5] {
+fn point_sums_portable(
+    inputs: [&[f64]; 5],
+    m: usize,
+    mu: f64,
+    mut update: Option<ZUpdate<'_>>,
+) -> [[f64; 8]; 5] {
     let mut acc = [[0.0; 8]; 5];
     for a0 in (0..m).step_by(8) {
         let [z, t, r, dg, y] = inputs.map(|v| &v[a0..a0 + 8]);
@@ -1049,6 +1070,11 @@ fn point_sums_portable(inputs: [&[f64]; 5], m: usize, mu: f64) -> [[f64; 8]; 5] 
             acc[2][l] = r[l].mul_add(z[l], acc[2][l]);
             acc[3][l] = (r[l] * z[l]).mul_add(z[l], acc[3][l]);
             acc[4][l] = dg[l].mul_add(z[l], y[l]).mul_add(z[l], acc[4][l]);
+            if let Some(u) = update.as_mut().filter(|_| a0 + l < m) {
+                let psi2 =
+                    r[l].mul_add(z[l].mul_add(-u.cz, u.cr), u.cw * dg[l].mul_add(z[l], y[l]));
+                u.zt[a0 + l] += psi2 - t[l] * w * u.inv_den;
+            }
         }
     }
     acc
@@ -1073,9 +1099,16 @@ fn point_terms_impl(
     for d in 0..prep.q {
         let (den, dd, mu_d) = (s[d] + prep.l2[d], prep.precision(s, d), mu[d]);
         let zd = &prep.zt_pad()[d * mp..(d + 1) * mp];
-        let z = &zd[..m];
         let inputs = [zd, t1, r, diag, &y[d * mp..(d + 1) * mp]];
-        let [a1, a2, rz, rz2, zw] = point_sums(inputs, m, mu_d).map(|v| v.iter().sum::<f64>());
+        let update = out.shared.as_deref_mut().map(|sh| ZUpdate {
+            cr: 2.0 * dd * mu_d,
+            cz: prep.inv_l2[d] + dd,
+            cw: prep.inv_l2[d] - dd,
+            inv_den: 1.0 / den,
+            zt: &mut sh.zt[d * m..(d + 1) * m],
+        });
+        let [a1, a2, rz, rz2, zw] =
+            point_sums(inputs, m, mu_d, update).map(|v| v.iter().sum::<f64>());
         // psi1.
         out.dmu[d] += a1 / den;
         out.ds[d] += 0.5 * (a2 / den - s1) / den;
@@ -1091,19 +1124,6 @@ fn point_terms_impl(
             sh.kern.lengthscale[d] += total * 2.0 * s[d] * dd / l
                 + sdz2 * 0.5 * prep.inv_l2[d] / l
                 + 2.0 * l * dd * dd * st2;
-            let (inv_den, cr, cz, cw) = (
-                1.0 / den,
-                2.0 * dd * mu_d,
-                prep.inv_l2[d] + dd,
-                prep.inv_l2[d] - dd,
-            );
-            let terms = z.iter().zip(r).zip(diag).zip(&y[d * mp..]).zip(t1);
-            for (g, ((((&zv, &rv), &dv), &yv), &t)) in
-                sh.zt[d * m..(d + 1) * m].iter_mut().zip(terms)
-            {
-                let psi2 = rv.mul_add(zv.mul_add(-cz, cr), cw * dv.mul_add(zv, yv));
-                *g += psi2 - t * (zv - mu_d) * inv_den;
-            }
         }
     }
     if let Some(sh) = out.shared.as_deref_mut() {
@@ -1637,8 +1657,35 @@ mod tests {
             .collect();
         let inputs: [&[f64]; 5] = std::array::from_fn(|k| &inputs[k][..]);
         let bits = |v: [[f64; 8]; 5]| v.map(|l| l.map(f64::to_bits));
-        let fast = point_sums(inputs, m, 0.3);
-        assert_eq!(bits(fast), bits(point_sums_portable(inputs, m, 0.3)));
+        let start: Vec<f64> = (0..m).map(|a| (a as f64 * 0.7).cos()).collect();
+        let (mut zt_fast, mut zt_portable) = (start.clone(), start.clone());
+        fn update(zt: &mut [f64]) -> ZUpdate<'_> {
+            let (cr, cz, cw, inv_den) = (0.4, 1.3, -0.6, 2.1);
+            ZUpdate {
+                cr,
+                cz,
+                cw,
+                inv_den,
+                zt,
+            }
+        }
+        let fast = point_sums(inputs, m, 0.3, Some(update(&mut zt_fast)));
+        let portable = point_sums_portable(inputs, m, 0.3, Some(update(&mut zt_portable)));
+        assert_eq!(bits(fast), bits(portable));
+        assert_eq!(bits(fast), bits(point_sums(inputs, m, 0.3, None)));
+        let zt_bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(zt_bits(&zt_fast), zt_bits(&zt_portable));
+        // Z's terms, entry by entry as the update's doc says.
+        let [z, t1, r, dg, y] = inputs;
+        for a in 0..m {
+            let psi2 = r[a] * (0.4 - 1.3 * z[a]) - 0.6 * (dg[a] * z[a] + y[a]);
+            let want = start[a] + psi2 - t1[a] * (z[a] - 0.3) * 2.1;
+            assert!(
+                (zt_fast[a] - want).abs() < 1e-12,
+                "{a}: {} {want}",
+                zt_fast[a]
+            );
+        }
         // The padding adds exact zeros: the sums are those of the M entries.
         let want: f64 = (0..m).map(|a| inputs[2][a] * inputs[0][a]).sum();
         let got: f64 = fast[2].iter().sum();

@@ -12,8 +12,8 @@
 use std::arch::x86_64::*;
 
 use super::{
-    packed_row_start, FlatTables, Psi2Scratch, PsiPrep, RowExp, TileSums, CROSS_COEFFS, EXP_COEFFS,
-    EXP_LAST, EXP_LN2_HI, EXP_LN2_LO, EXP_SHIFT, HALF_COEFFS, TILE,
+    packed_row_start, FlatTables, Psi2Scratch, PsiPrep, RowExp, TileSums, ZUpdate, CROSS_COEFFS,
+    EXP_COEFFS, EXP_LAST, EXP_LN2_HI, EXP_LN2_LO, EXP_SHIFT, HALF_COEFFS, TILE,
 };
 
 /// How far ahead of its stores the row kernel prefetches a block, in entries.
@@ -417,15 +417,25 @@ unsafe fn transpose(r: &[__m512d; TILE]) -> [__m512d; TILE] {
     })
 }
 
-/// [`super::point_sums`] in five registers.
+/// [`super::point_sums`] in five registers, Z's terms (if any) stored with a mask past M.
 ///
 /// # Safety
 /// The CPU must support AVX-512F.
 #[target_feature(enable = "avx512f")]
-pub(super) unsafe fn point_sums(inputs: [&[f64]; 5], m: usize, mu: f64) -> [[f64; 8]; 5] {
+pub(super) unsafe fn point_sums(
+    inputs: [&[f64]; 5],
+    m: usize,
+    mu: f64,
+    update: Option<ZUpdate<'_>>,
+) -> [[f64; 8]; 5] {
     assert!(inputs.iter().all(|v| v.len() >= m.next_multiple_of(8)));
+    assert!(update.as_ref().is_none_or(|u| u.zt.len() == m));
     let mut acc = [_mm512_setzero_pd(); 5];
     let mu = _mm512_set1_pd(mu);
+    let coeffs = update
+        .as_ref()
+        .map(|u| [-u.cz, u.cr, u.cw, u.inv_den].map(|c| _mm512_set1_pd(c)));
+    let zt = update.map(|u| u.zt.as_mut_ptr());
     for a0 in (0..m).step_by(8) {
         let [z, t, r, dg, y] = inputs.map(|v| _mm512_loadu_pd(v.as_ptr().add(a0)));
         let w = _mm512_sub_pd(z, mu);
@@ -433,7 +443,19 @@ pub(super) unsafe fn point_sums(inputs: [&[f64]; 5], m: usize, mu: f64) -> [[f64
         acc[1] = _mm512_fmadd_pd(_mm512_mul_pd(t, w), w, acc[1]);
         acc[2] = _mm512_fmadd_pd(r, z, acc[2]);
         acc[3] = _mm512_fmadd_pd(_mm512_mul_pd(r, z), z, acc[3]);
-        acc[4] = _mm512_fmadd_pd(_mm512_fmadd_pd(dg, z, y), z, acc[4]);
+        let tz = _mm512_fmadd_pd(dg, z, y);
+        acc[4] = _mm512_fmadd_pd(tz, z, acc[4]);
+        if let (Some([neg_cz, cr, cw, inv_den]), Some(zt)) = (coeffs, zt) {
+            let lanes: __mmask8 = (u16::MAX >> (16 - (m - a0).min(8))) as u8;
+            let psi2 = _mm512_fmadd_pd(r, _mm512_fmadd_pd(z, neg_cz, cr), _mm512_mul_pd(cw, tz));
+            let psi1 = _mm512_mul_pd(_mm512_mul_pd(t, w), inv_den);
+            let g = _mm512_maskz_loadu_pd(lanes, zt.add(a0));
+            _mm512_mask_storeu_pd(
+                zt.add(a0),
+                lanes,
+                _mm512_add_pd(g, _mm512_sub_pd(psi2, psi1)),
+            );
+        }
     }
     acc.map(|v| {
         let mut lanes = [0.0; 8];
