@@ -106,6 +106,10 @@ pub struct BenchMrdArgs {
     /// Measure only this implementation.
     #[arg(long)]
     skip_gpy: bool,
+    /// Also train the recipe in both modes from K starts that differ from GPy's in one
+    /// latent mean, moved by 1e-12 of itself, and print the spread of the final bounds.
+    #[arg(long, value_name = "K", default_value_t = 0)]
+    spread: usize,
 }
 
 pub fn train(args: TrainArgs) -> Result<()> {
@@ -385,7 +389,77 @@ pub fn bench(args: BenchMrdArgs) -> Result<()> {
         Some(bench_gpy(&args, &golden_path, &demo1)?)
     };
     print_bench(&ours, gpy.as_ref());
+    if args.spread > 0 {
+        let gpy_bound = golden["trained"]["bound"]
+            .as_f64()
+            .context("hsi2020-demo3.json has no trained.bound")?;
+        print_spread(&bound_spread(&golden, args.spread)?, gpy_bound);
+    }
     Ok(())
+}
+
+/// GPy's training arrays of the two views (`train.Y0`, `train.Y1`).
+fn training_views(golden: &serde_json::Value) -> Result<[Matrix; 2]> {
+    let rows = |key: &str| -> Result<Matrix> {
+        let v: Vec<Vec<f64>> = serde_json::from_value(golden["train"][key].clone())?;
+        Ok(Matrix::from_rows(&v)?)
+    };
+    Ok([rows("Y0")?, rows("Y1")?])
+}
+
+/// The final bounds of the recipe, default mode then frozen, from `starts` copies of GPy's
+/// start, the k-th with latent mean entry 7k moved by 1e-12 of itself: how far the
+/// outcome of 606 evaluations depends on where they begin.
+fn bound_spread(golden: &serde_json::Value, starts: usize) -> Result<[Vec<f64>; 2]> {
+    let views = training_views(golden)?;
+    let init = Initialisation::from_gpy_json(&golden.to_string())?;
+    let mut bounds = [Vec::new(), Vec::new()];
+    for k in 1..=starts {
+        let mut start = init.clone();
+        let mu = start.mu.data_mut();
+        let i = 7 * k % mu.len();
+        mu[i] *= 1.0 + 1e-12;
+        for (mode, out) in [FixedViews::Refreshed, FixedViews::Frozen]
+            .into_iter()
+            .zip(&mut bounds)
+        {
+            let config = TrainConfig {
+                fixed_views: mode,
+                ..TrainConfig::default()
+            };
+            tracing::info!(start = k, ?mode, "training from a perturbed start");
+            let trained = run_recipe(
+                &config,
+                initial_model(&config, &views, &start)?,
+                &mut |_| {},
+            )?;
+            out.push(trained.bound);
+        }
+    }
+    Ok(bounds)
+}
+
+fn print_spread(bounds: &[Vec<f64>; 2], gpy_bound: f64) {
+    let floor = gpy_bound - 0.01 * gpy_bound.abs();
+    println!(
+        "final bound from {} starts 1e-12 from GPy's (GPy's run: {gpy_bound:.1}; minus 1 %: {floor:.1})",
+        bounds[0].len()
+    );
+    println!(
+        "{:<22} {:>10} {:>10} {:>10} {:>12}",
+        "", "min", "median", "max", ">= GPy - 1 %"
+    );
+    for (name, b) in ["default (refreshed)", "frozen views"].iter().zip(bounds) {
+        let mut sorted = b.clone();
+        let median = percentile(&mut sorted, 0.5);
+        let passing = b.iter().filter(|&&v| v >= floor).count();
+        println!(
+            "{name:<22} {:>10.1} {median:>10.1} {:>10.1} {:>12}",
+            sorted[0],
+            sorted[sorted.len() - 1],
+            format!("{passing} of {}", b.len())
+        );
+    }
 }
 
 /// The figures both sides report (seconds).
@@ -445,11 +519,7 @@ impl PhaseFigures {
 }
 
 fn bench_ours(golden: &serde_json::Value, demo1: &Path) -> Result<BenchFigures> {
-    let rows = |key: &str| -> Result<Matrix> {
-        let v: Vec<Vec<f64>> = serde_json::from_value(golden["train"][key].clone())?;
-        Ok(Matrix::from_rows(&v)?)
-    };
-    let views = [rows("Y0")?, rows("Y1")?];
+    let views = training_views(golden)?;
     let init = Initialisation::from_gpy_json(&golden.to_string())?;
     let timed = |config: &TrainConfig| -> Result<(Trained, f64)> {
         let started = Instant::now();
