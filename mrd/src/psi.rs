@@ -1013,7 +1013,7 @@ pub struct PointSums<'a> {
 simd_dispatch! {
     /// One point's chain rule through psi1 and psi2 into mu, S and (training) the kernel
     /// and Z (GPy's `_psi1compDer` and `_psi2compDer` for one point), one pass over the
-    /// inducing points per dim for the sums and, in training, one for Z. With `t = mu -
+    /// inducing points per dim for the sums and, in training, Z's terms. With `t = mu -
     /// zbar`: `sum T t = mu sum T - r'z`, `sum T t^2 = mu^2 sum T - 2 mu r'z + (r'z^2 +
     /// z'Tz) / 2`, `sum T dz^2 = 2 (r'z^2 - z'Tz)`, where `z_q' T z_q = z_q' (T Z)_q` and
     /// `(T Z)_a = y_a + T_aa z_a`; Z gets `r_a (2 d mu - (1 / l^2 + d) z_a) + cw (T Z)_a`
