@@ -5,8 +5,10 @@ both sides start from the same point), runs the four phases, times one bound+gra
 evaluation at the trained point, and the per-sample latency of the `nn` and `paper`
 cross-view predictions on demonstration 1. Prints one JSON object on stdout.
 
-Usage: python gpy_mrd.py GOLDEN_JSON DEMO1_JOINTS_CSV [--trace]
-(--trace adds the bound at every evaluation of every phase, to compare optimiser paths.)
+Usage: python gpy_mrd.py GOLDEN_JSON DEMO1_JOINTS_CSV [--trace] [--perturb K]
+(--trace adds the bound at every evaluation of every phase, to compare optimiser paths;
+--perturb K starts from GPy's initialisation with latent mean entry 7K, row-major, moved by
+1e-12 of itself, and reports the training only: `dressflow bench mrd --spread`.)
 """
 import json
 import sys
@@ -130,15 +132,30 @@ def predictions(m, y0, joints):
             "samples": len(joints)}
 
 
+def perturb(golden, k):
+    """Latent mean entry 7k (row-major) of the initialisation times 1 + 1e-12."""
+    mu = golden["init"]["mu"]
+    row, col = divmod(7 * k % (len(mu) * len(mu[0])), len(mu[0]))
+    mu[row][col] *= 1.0 + 1e-12
+
+
 def main():
     golden = json.load(open(sys.argv[1]))
     joints = np.loadtxt(sys.argv[2], delimiter=",", skiprows=1)[:, 1:]
     trace = "--trace" in sys.argv
+    start = int(sys.argv[sys.argv.index("--perturb") + 1]) if "--perturb" in sys.argv else None
+    if start is not None:
+        perturb(golden, start)
     np.random.seed(0)
     m, (y0, _) = build(golden)
     t0 = time.perf_counter()
     report = train(m, trace)
     total = time.perf_counter() - t0
+    if start is not None:
+        json.dump({"train_seconds": total, "bound": float(m.log_likelihood()),
+                   "evaluations": sum(p["evaluations"] for p in report)}, sys.stdout)
+        print()
+        return
     out = {"gpy": GPy.__version__, "phases": report, "train_seconds": total,
            "evaluations": sum(p["evaluations"] for p in report),
            "bound": float(m.log_likelihood()), "eval_seconds": eval_seconds(m)}

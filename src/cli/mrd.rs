@@ -106,8 +106,9 @@ pub struct BenchMrdArgs {
     /// Measure only this implementation.
     #[arg(long)]
     skip_gpy: bool,
-    /// Also train the recipe in both modes from K starts that differ from GPy's in one
-    /// latent mean, moved by 1e-12 of itself, and print the spread of the final bounds.
+    /// Also train the recipe from K starts that differ from GPy's in one latent mean, moved
+    /// by 1e-12 of itself, in both modes and with GPy, and print the spread of the final
+    /// bounds and training times (GPy's take about 35 s per start).
     #[arg(long, value_name = "K", default_value_t = 0)]
     spread: usize,
 }
@@ -386,16 +387,36 @@ pub fn bench(args: BenchMrdArgs) -> Result<()> {
     let gpy = if args.skip_gpy {
         None
     } else {
-        Some(bench_gpy(&args, &golden_path, &demo1)?)
+        tracing::info!("running GPy on the same data (about two minutes)");
+        Some(run_gpy(&args, &golden_path, &demo1, &[])?)
     };
     print_bench(&ours, gpy.as_ref());
     if args.spread > 0 {
-        let gpy_bound = golden["trained"]["bound"]
+        let golden_bound = golden["trained"]["bound"]
             .as_f64()
             .context("hsi2020-demo3.json has no trained.bound")?;
-        print_spread(&bound_spread(&golden, args.spread)?, gpy_bound);
+        let [refreshed, frozen] = spread_runs(&golden, args.spread)?;
+        let mut rows = vec![("default (refreshed)", refreshed), ("frozen views", frozen)];
+        if !args.skip_gpy {
+            let mut runs = Vec::with_capacity(args.spread);
+            for k in 1..=args.spread {
+                tracing::info!(start = k, "GPy from a perturbed start");
+                let extra = ["--perturb".to_string(), k.to_string()];
+                let run: SpreadRun = run_gpy(&args, &golden_path, &demo1, &extra)?;
+                runs.push(run);
+            }
+            rows.push(("GPy 1.13.2", runs));
+        }
+        print_spread(&rows, golden_bound);
     }
     Ok(())
+}
+
+/// One training from a perturbed start: the GPy script's `--perturb` output, or ours.
+#[derive(serde::Deserialize)]
+struct SpreadRun {
+    bound: f64,
+    train_seconds: f64,
 }
 
 /// GPy's training arrays of the two views (`train.Y0`, `train.Y1`).
@@ -407,13 +428,13 @@ fn training_views(golden: &serde_json::Value) -> Result<[Matrix; 2]> {
     Ok([rows("Y0")?, rows("Y1")?])
 }
 
-/// The final bounds of the recipe, default mode then frozen, from `starts` copies of GPy's
-/// start, the k-th with latent mean entry 7k moved by 1e-12 of itself: how far the
-/// outcome of 606 evaluations depends on where they begin.
-fn bound_spread(golden: &serde_json::Value, starts: usize) -> Result<[Vec<f64>; 2]> {
+/// The recipe, default mode then frozen, from `starts` copies of GPy's start, the k-th
+/// with latent mean entry 7k moved by 1e-12 of itself (as the GPy script's `--perturb k`):
+/// how far the outcome of 606 evaluations, and GPy's time, depend on where they begin.
+fn spread_runs(golden: &serde_json::Value, starts: usize) -> Result<[Vec<SpreadRun>; 2]> {
     let views = training_views(golden)?;
     let init = Initialisation::from_gpy_json(&golden.to_string())?;
-    let mut bounds = [Vec::new(), Vec::new()];
+    let mut runs = [Vec::new(), Vec::new()];
     for k in 1..=starts {
         let mut start = init.clone();
         let mu = start.mu.data_mut();
@@ -421,43 +442,57 @@ fn bound_spread(golden: &serde_json::Value, starts: usize) -> Result<[Vec<f64>; 
         mu[i] *= 1.0 + 1e-12;
         for (mode, out) in [FixedViews::Refreshed, FixedViews::Frozen]
             .into_iter()
-            .zip(&mut bounds)
+            .zip(&mut runs)
         {
             let config = TrainConfig {
                 fixed_views: mode,
                 ..TrainConfig::default()
             };
             tracing::info!(start = k, ?mode, "training from a perturbed start");
-            let trained = run_recipe(
-                &config,
-                initial_model(&config, &views, &start)?,
-                &mut |_| {},
-            )?;
-            out.push(trained.bound);
+            let started = Instant::now();
+            let model = initial_model(&config, &views, &start)?;
+            let trained = run_recipe(&config, model, &mut |_| {})?;
+            out.push(SpreadRun {
+                bound: trained.bound,
+                train_seconds: started.elapsed().as_secs_f64(),
+            });
         }
     }
-    Ok(bounds)
+    Ok(runs)
 }
 
-fn print_spread(bounds: &[Vec<f64>; 2], gpy_bound: f64) {
-    let floor = gpy_bound - 0.01 * gpy_bound.abs();
+/// Per implementation: the final bound's min / median / max and how many runs reach the
+/// golden run's bound minus 1 % (the test), the training time's, and GPy's median
+/// time over this one's.
+fn print_spread(rows: &[(&str, Vec<SpreadRun>)], golden_bound: f64) {
+    let floor = golden_bound - 0.01 * golden_bound.abs();
+    let starts = rows.first().map_or(0, |(_, r)| r.len());
     println!(
-        "final bound from {} starts 1e-12 from GPy's (GPy's run: {gpy_bound:.1}; minus 1 %: {floor:.1})",
-        bounds[0].len()
+        "from {starts} starts 1e-12 from GPy's (golden run's bound {golden_bound:.1}, minus 1 %: {floor:.1})"
     );
     println!(
-        "{:<22} {:>10} {:>10} {:>10} {:>12}",
-        "", "min", "median", "max", ">= GPy - 1 %"
+        "{:<22} {:>26} {:>9} {:>22} {:>9}",
+        "", "final bound min/med/max", ">= -1 %", "training s min/med/max", "GPy/ours"
     );
-    for (name, b) in ["default (refreshed)", "frozen views"].iter().zip(bounds) {
-        let mut sorted = b.clone();
-        let median = percentile(&mut sorted, 0.5);
-        let passing = b.iter().filter(|&&v| v >= floor).count();
+    let spread = |mut v: Vec<f64>| {
+        let median = percentile(&mut v, 0.5);
+        (v[0], median, v[v.len() - 1])
+    };
+    let seconds = |runs: &[SpreadRun]| spread(runs.iter().map(|r| r.train_seconds).collect());
+    let gpy = rows
+        .iter()
+        .find(|(name, _)| name.starts_with("GPy"))
+        .map(|(_, runs)| seconds(runs).1);
+    for (name, runs) in rows {
+        let (b_min, b_med, b_max) = spread(runs.iter().map(|r| r.bound).collect());
+        let (t_min, t_med, t_max) = seconds(runs);
+        let passing = runs.iter().filter(|r| r.bound >= floor).count();
+        let ratio = gpy.map_or(String::new(), |g| format!("{:.1}x", g / t_med));
         println!(
-            "{name:<22} {:>10.1} {median:>10.1} {:>10.1} {:>12}",
-            sorted[0],
-            sorted[sorted.len() - 1],
-            format!("{passing} of {}", b.len())
+            "{name:<22} {:>26} {:>9} {:>22} {ratio:>9}",
+            format!("{b_min:.1} / {b_med:.1} / {b_max:.1}"),
+            format!("{passing} of {}", runs.len()),
+            format!("{t_min:.2} / {t_med:.2} / {t_max:.2}"),
         );
     }
 }
@@ -589,8 +624,14 @@ fn bench_ours(golden: &serde_json::Value, demo1: &Path) -> Result<BenchFigures> 
     })
 }
 
-/// Runs the GPy script in a venv with GPy 1.13.2 (creating the venv when it is missing).
-fn bench_gpy(args: &BenchMrdArgs, golden: &Path, demo1: &Path) -> Result<BenchFigures> {
+/// Runs the GPy script (with `extra` arguments) in a venv with GPy 1.13.2, creating the
+/// venv when it is missing, and reads its JSON output.
+fn run_gpy<T: serde::de::DeserializeOwned>(
+    args: &BenchMrdArgs,
+    golden: &Path,
+    demo1: &Path,
+    extra: &[String],
+) -> Result<T> {
     let python = args.venv.join("bin/python");
     if !python.exists() {
         tracing::info!(venv = %args.venv.display(), "creating the GPy venv (one-off, a few minutes)");
@@ -611,11 +652,11 @@ fn bench_gpy(args: &BenchMrdArgs, golden: &Path, demo1: &Path) -> Result<BenchFi
             "matplotlib",
         ]))?;
     }
-    tracing::info!("running GPy on the same data (about two minutes)");
     let out = Command::new(&python)
         .arg(&args.script)
         .arg(golden)
         .arg(demo1)
+        .args(extra)
         .env(
             "OMP_NUM_THREADS",
             std::thread::available_parallelism()
