@@ -432,10 +432,11 @@ pub(super) unsafe fn point_sums(
     assert!(update.as_ref().is_none_or(|u| u.zt.len() == m));
     let mut acc = [_mm512_setzero_pd(); 5];
     let mu = _mm512_set1_pd(mu);
-    let coeffs = update
-        .as_ref()
-        .map(|u| [-u.cz, u.cr, u.cw, u.inv_den].map(|c| _mm512_set1_pd(c)));
-    let zt = update.map(|u| u.zt.as_mut_ptr());
+    // Z's coefficients (-cz, cr, cw, 1 / den) broadcast, and where its terms go.
+    let update = update.map(|u| {
+        let coeffs = [-u.cz, u.cr, u.cw, u.inv_den].map(|c| _mm512_set1_pd(c));
+        (coeffs, u.zt.as_mut_ptr())
+    });
     for a0 in (0..m).step_by(8) {
         let [z, t, r, dg, y] = inputs.map(|v| _mm512_loadu_pd(v.as_ptr().add(a0)));
         let w = _mm512_sub_pd(z, mu);
@@ -445,7 +446,7 @@ pub(super) unsafe fn point_sums(
         acc[3] = _mm512_fmadd_pd(_mm512_mul_pd(r, z), z, acc[3]);
         let tz = _mm512_fmadd_pd(dg, z, y);
         acc[4] = _mm512_fmadd_pd(tz, z, acc[4]);
-        if let (Some([neg_cz, cr, cw, inv_den]), Some(zt)) = (coeffs, zt) {
+        if let Some(([neg_cz, cr, cw, inv_den], zt)) = update {
             let lanes: __mmask8 = (u16::MAX >> (16 - (m - a0).min(8))) as u8;
             let psi2 = _mm512_fmadd_pd(r, _mm512_fmadd_pd(z, neg_cz, cr), _mm512_mul_pd(cw, tz));
             let psi1 = _mm512_mul_pd(_mm512_mul_pd(t, w), inv_den);
