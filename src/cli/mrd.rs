@@ -395,9 +395,10 @@ pub fn bench(args: BenchMrdArgs) -> Result<()> {
         let golden_bound = golden["trained"]["bound"]
             .as_f64()
             .context("hsi2020-demo3.json has no trained.bound")?;
-        let [refreshed, frozen] = spread_runs(&golden, args.spread)?;
-        let mut rows = vec![("default (refreshed)", refreshed), ("frozen views", frozen)];
-        if !args.skip_gpy {
+        let ours = spread_runs(&golden, args.spread)?;
+        let gpy = if args.skip_gpy {
+            None
+        } else {
             let mut runs = Vec::with_capacity(args.spread);
             for k in 1..=args.spread {
                 tracing::info!(start = k, "GPy from a perturbed start");
@@ -405,9 +406,9 @@ pub fn bench(args: BenchMrdArgs) -> Result<()> {
                 let run: SpreadRun = run_gpy(&args, &golden_path, &demo1, &extra)?;
                 runs.push(run);
             }
-            rows.push(("GPy 1.13.2", runs));
-        }
-        print_spread(&rows, golden_bound);
+            Some(runs)
+        };
+        print_spread(ours, gpy, golden_bound);
     }
     Ok(())
 }
@@ -417,6 +418,19 @@ pub fn bench(args: BenchMrdArgs) -> Result<()> {
 struct SpreadRun {
     bound: f64,
     train_seconds: f64,
+}
+
+/// The recipe trained from `init` on `views`, and the seconds it took (the model's set-up
+/// included).
+fn timed_recipe(
+    config: &TrainConfig,
+    views: &[Matrix; 2],
+    init: &Initialisation,
+    progress: &mut dyn FnMut(&Progress),
+) -> Result<(Trained, f64)> {
+    let started = Instant::now();
+    let trained = run_recipe(config, initial_model(config, views, init)?, progress)?;
+    Ok((trained, started.elapsed().as_secs_f64()))
 }
 
 /// GPy's training arrays of the two views (`train.Y0`, `train.Y1`).
@@ -449,24 +463,26 @@ fn spread_runs(golden: &serde_json::Value, starts: usize) -> Result<[Vec<SpreadR
                 ..TrainConfig::default()
             };
             tracing::info!(start = k, ?mode, "training from a perturbed start");
-            let started = Instant::now();
-            let model = initial_model(&config, &views, &start)?;
-            let trained = run_recipe(&config, model, &mut |_| {})?;
+            let (trained, train_seconds) = timed_recipe(&config, &views, &start, &mut |_| {})?;
             out.push(SpreadRun {
                 bound: trained.bound,
-                train_seconds: started.elapsed().as_secs_f64(),
+                train_seconds,
             });
         }
     }
     Ok(runs)
 }
 
-/// Per implementation: the final bound's min / median / max and how many runs reach the
-/// golden run's bound minus 1 % (the test), the training time's, and GPy's median
-/// time over this one's.
-fn print_spread(rows: &[(&str, Vec<SpreadRun>)], golden_bound: f64) {
+/// Per implementation (our two modes, then GPy if run): the final bound's min / median /
+/// max and how many runs reach the golden run's bound minus 1 % (the test), the
+/// training time's, and GPy's median time over this one's.
+fn print_spread(
+    [refreshed, frozen]: [Vec<SpreadRun>; 2],
+    gpy: Option<Vec<SpreadRun>>,
+    golden_bound: f64,
+) {
     let floor = golden_bound - 0.01 * golden_bound.abs();
-    let starts = rows.first().map_or(0, |(_, r)| r.len());
+    let starts = refreshed.len();
     println!(
         "from {starts} starts 1e-12 from GPy's (golden run's bound {golden_bound:.1}, minus 1 %: {floor:.1})"
     );
@@ -479,15 +495,15 @@ fn print_spread(rows: &[(&str, Vec<SpreadRun>)], golden_bound: f64) {
         (v[0], median, v[v.len() - 1])
     };
     let seconds = |runs: &[SpreadRun]| spread(runs.iter().map(|r| r.train_seconds).collect());
-    let gpy = rows
-        .iter()
-        .find(|(name, _)| name.starts_with("GPy"))
-        .map(|(_, runs)| seconds(runs).1);
+    let gpy_median = gpy.as_deref().map(|runs| seconds(runs).1);
+    let rows = [("default (refreshed)", refreshed), ("frozen views", frozen)]
+        .into_iter()
+        .chain(gpy.map(|runs| ("GPy 1.13.2", runs)));
     for (name, runs) in rows {
         let (b_min, b_med, b_max) = spread(runs.iter().map(|r| r.bound).collect());
-        let (t_min, t_med, t_max) = seconds(runs);
+        let (t_min, t_med, t_max) = seconds(&runs);
         let passing = runs.iter().filter(|r| r.bound >= floor).count();
-        let ratio = gpy.map_or(String::new(), |g| format!("{:.1}x", g / t_med));
+        let ratio = gpy_median.map_or(String::new(), |g| format!("{:.1}x", g / t_med));
         println!(
             "{name:<22} {:>26} {:>9} {:>22} {ratio:>9}",
             format!("{b_min:.1} / {b_med:.1} / {b_max:.1}"),
@@ -557,13 +573,10 @@ fn bench_ours(golden: &serde_json::Value, demo1: &Path) -> Result<BenchFigures> 
     let views = training_views(golden)?;
     let init = Initialisation::from_gpy_json(&golden.to_string())?;
     let timed = |config: &TrainConfig| -> Result<(Trained, f64)> {
-        let started = Instant::now();
         let mut progress = ProgressLine::new();
-        let trained = run_recipe(config, initial_model(config, &views, &init)?, &mut |p| {
-            progress.update(p)
-        })?;
+        let run = timed_recipe(config, &views, &init, &mut |p| progress.update(p));
         progress.finish();
-        Ok((trained, started.elapsed().as_secs_f64()))
+        run
     };
     let (mut trained, train_seconds) = timed(&TrainConfig::default())?;
     let (held, seconds) = timed(&TrainConfig {
