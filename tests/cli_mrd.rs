@@ -20,6 +20,13 @@ fn scratch(name: &str) -> PathBuf {
     dir
 }
 
+/// A training config `name` in `dir` with the YAML `text`.
+fn config_file(dir: &Path, name: &str, text: &str) -> PathBuf {
+    let path = dir.join(name);
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
 fn run(cmd: &mut Command) -> Output {
     let out = cmd.output().expect("run dressflow");
     assert!(
@@ -66,8 +73,7 @@ fn model() -> &'static Path {
     static MODEL: OnceLock<PathBuf> = OnceLock::new();
     MODEL.get_or_init(|| {
         let dir = scratch("model");
-        let config = dir.join("quick.yaml");
-        std::fs::write(&config, QUICK).unwrap();
+        let config = config_file(&dir, "quick.yaml", QUICK);
         let out = dir.join("demo3.mrd");
         let o = run(train_demo3(&out, &config).args(["--seed", "3"]));
         let stdout = String::from_utf8_lossy(&o.stdout);
@@ -141,12 +147,11 @@ fn model_show_json_has_the_documented_keys() {
 #[test]
 fn train_with_frozen_views_records_it_in_the_model() {
     let dir = scratch("frozen");
-    let config = dir.join("frozen.yaml");
-    std::fs::write(
-        &config,
+    let config = config_file(
+        &dir,
+        "frozen.yaml",
         "inducing: 20\nfixed_views: frozen\nphases:\n  - name: view0_only\n    max_evaluations: 4\n    fixed: [{view: 1, params: [variance, lengthscale, noise]}]\n",
-    )
-    .unwrap();
+    );
     let out = dir.join("m.mrd");
     run(&mut train_demo3(&out, &config));
     let o = run(bin().args(["model", "show"]).arg(&out));
@@ -262,8 +267,7 @@ fn bad_training_inputs_are_refused_clearly() {
     );
     let err = train(&joints(50, None), &whill(50), &[]);
     assert!(err.contains("fewer than the 100 inducing points"), "{err}");
-    let config = dir.join("typo.yaml");
-    std::fs::write(&config, "inducing: 20\nsnrr: [1, 2]\n").unwrap();
+    let config = config_file(&dir, "typo.yaml", "inducing: 20\nsnrr: [1, 2]\n");
     let err = train(
         &joints(50, None),
         &whill(50),
@@ -283,12 +287,11 @@ fn trains_from_a_recording_through_the_offline_preprocessor() {
     run(bin()
         .args(["synth-demo", "--duration", "20", "-o"])
         .arg(&rec));
-    let config = dir.join("quick.yaml");
-    std::fs::write(
-        &config,
+    let config = config_file(
+        &dir,
+        "quick.yaml",
         "inducing: 20\npreprocess:\n  samples: 60\nphases:\n  - name: free\n    max_evaluations: 30\n",
-    )
-    .unwrap();
+    );
     let out = dir.join("m.mrd");
     let _ = std::fs::remove_file(&out);
     run(bin()
@@ -324,8 +327,11 @@ fn trains_from_a_recording_through_the_offline_preprocessor() {
 #[test]
 fn train_can_start_from_gpys_exported_initialisation() {
     let dir = scratch("initfrom");
-    let config = dir.join("quick.yaml");
-    std::fs::write(&config, "phases:\n  - name: free\n    max_evaluations: 2\n").unwrap();
+    let config = config_file(
+        &dir,
+        "quick.yaml",
+        "phases:\n  - name: free\n    max_evaluations: 2\n",
+    );
     let out = dir.join("m.mrd");
     run(train_demo3(&out, &config)
         .arg("--init-from")
