@@ -27,6 +27,12 @@ fn config_file(dir: &Path, name: &str, text: &str) -> PathBuf {
     path
 }
 
+/// What `dressflow model show` prints for the model file `path`.
+fn model_show(path: &Path) -> String {
+    let o = run(bin().args(["model", "show"]).arg(path));
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
 fn run(cmd: &mut Command) -> Output {
     let out = cmd.output().expect("run dressflow");
     assert!(
@@ -134,8 +140,7 @@ fn model_show_json_has_the_documented_keys() {
     }
     assert!(v["shared_dims"].is_array());
     assert_eq!(v["private_dims"].as_array().unwrap().len(), 2);
-    let text = run(bin().args(["model", "show"]).arg(model()));
-    let text = String::from_utf8_lossy(&text.stdout);
+    let text = model_show(model());
     assert!(
         text.contains("bound")
             && text.contains("shared dims")
@@ -154,8 +159,7 @@ fn train_with_frozen_views_records_it_in_the_model() {
     );
     let out = dir.join("m.mrd");
     run(&mut train_demo3(&out, &config));
-    let o = run(bin().args(["model", "show"]).arg(&out));
-    let text = String::from_utf8_lossy(&o.stdout);
+    let text = model_show(&out);
     assert!(
         text.contains("fixed views  frozen as GPy holds them"),
         "{text}"
@@ -336,6 +340,5 @@ fn train_can_start_from_gpys_exported_initialisation() {
     run(train_demo3(&out, &config)
         .arg("--init-from")
         .arg(shared("gpy-golden/hsi2020-demo3.json")));
-    let o = run(bin().args(["model", "show"]).arg(&out));
-    assert!(String::from_utf8_lossy(&o.stdout).contains("gpy json"));
+    assert!(model_show(&out).contains("gpy json"));
 }
