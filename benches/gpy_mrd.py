@@ -5,10 +5,13 @@ both sides start from the same point), runs the four phases, times one bound+gra
 evaluation at the trained point, and the per-sample latency of the `nn` and `paper`
 cross-view predictions on demonstration 1. Prints one JSON object on stdout.
 
-Usage: python gpy_mrd.py GOLDEN_JSON DEMO1_JOINTS_CSV [--trace] [--perturb K]
+Usage: python gpy_mrd.py GOLDEN_JSON DEMO1_JOINTS_CSV [--trace] [--perturb K] [--refresh-fixed]
 (--trace adds the bound at every evaluation of every phase, to compare optimiser paths;
 --perturb K starts from GPy's initialisation with latent mean entry 7K, row-major, moved by
-1e-12 of itself, and reports the training only: `dressflow bench mrd --spread`.)
+1e-12 of itself, and reports the training only: `dressflow bench mrd --spread`;
+--refresh-fixed re-evaluates every view at every evaluation, the exact bound that
+dressflow's default trains, where stock GPy holds a view whose kernel and noise a phase
+fixes, and reports the training only.)
 """
 import json
 import sys
@@ -35,6 +38,22 @@ def build(golden):
         b.likelihood.variance = y.var() / snr
     m.optimizer_array = m.optimizer_array  # refresh every view (spec 3.6)
     return m, (y0, y1)
+
+
+def refresh_fixed(m):
+    """Makes paramz re-run every view's `parameters_changed` at every evaluation.
+
+    `_trigger_params_changed` skips a child whose `is_fixed` is true, i.e. an MRD sub-model
+    whose kernel and noise are all fixed (GPy unlinks X and Z from its sub-models): that
+    view's bound term, KL share and q(X), Z gradients are then held while q(X) and Z move.
+    Besides that skip, only the MRD's own `is_fixed` reads the sub-models' (and q(X) and Z
+    keep it false), so reporting it false changes only the skip: their fixed parameters
+    stay fixed and out of the optimiser.
+    """
+    for b in m.bgplvms:
+        cls = b.__class__
+        b.__class__ = type("Refreshed" + cls.__name__, (cls,),
+                           {"is_fixed": property(lambda self: False)})
 
 
 def fix_scale(b):
@@ -144,16 +163,20 @@ def main():
     joints = np.loadtxt(sys.argv[2], delimiter=",", skiprows=1)[:, 1:]
     trace = "--trace" in sys.argv
     start = int(sys.argv[sys.argv.index("--perturb") + 1]) if "--perturb" in sys.argv else None
+    refresh = "--refresh-fixed" in sys.argv
     if start is not None:
         perturb(golden, start)
     np.random.seed(0)
     m, (y0, _) = build(golden)
+    if refresh:
+        refresh_fixed(m)
     t0 = time.perf_counter()
     report = train(m, trace)
     total = time.perf_counter() - t0
-    if start is not None:
+    if start is not None or refresh:
         json.dump({"train_seconds": total, "bound": float(m.log_likelihood()),
-                   "evaluations": sum(p["evaluations"] for p in report)}, sys.stdout)
+                   "evaluations": sum(p["evaluations"] for p in report), "phases": report},
+                  sys.stdout)
         print()
         return
     out = {"gpy": GPy.__version__, "phases": report, "train_seconds": total,
