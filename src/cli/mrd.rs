@@ -108,7 +108,7 @@ pub struct BenchMrdArgs {
     skip_gpy: bool,
     /// Also train the recipe from K starts that differ from GPy's in one latent mean, moved
     /// by 1e-12 of itself, in both modes and with GPy, and print the spread of the final
-    /// bounds and training times (GPy's take about 35 s per start).
+    /// bounds and training times (GPy's two runs take about 90 s per start).
     #[arg(long, value_name = "K", default_value_t = 0)]
     spread: usize,
 }
@@ -388,7 +388,10 @@ pub fn bench(args: BenchMrdArgs) -> Result<()> {
         None
     } else {
         tracing::info!("running GPy on the same data (about two minutes)");
-        Some(run_gpy(&args, &golden_path, &demo1, &[])?)
+        let stock = run_gpy(&args, &golden_path, &demo1, &[])?;
+        tracing::info!("GPy again, every view refreshed at every evaluation (about a minute)");
+        let exact = run_gpy(&args, &golden_path, &demo1, &[REFRESH_FIXED.to_string()])?;
+        Some(GpyFigures { stock, exact })
     };
     print_bench(&ours, gpy.as_ref());
     if args.spread > 0 {
@@ -399,12 +402,15 @@ pub fn bench(args: BenchMrdArgs) -> Result<()> {
         let gpy = if args.skip_gpy {
             None
         } else {
-            let mut runs = Vec::with_capacity(args.spread);
+            // GPy's refreshed runs pair with our default, its own with our frozen mode.
+            let mut runs = [Vec::new(), Vec::new()];
             for k in 1..=args.spread {
-                tracing::info!(start = k, "GPy from a perturbed start");
-                let extra = ["--perturb".to_string(), k.to_string()];
-                let run: SpreadRun = run_gpy(&args, &golden_path, &demo1, &extra)?;
-                runs.push(run);
+                for (refresh, out) in [true, false].into_iter().zip(&mut runs) {
+                    tracing::info!(start = k, refresh, "GPy from a perturbed start");
+                    let mut extra = vec!["--perturb".to_string(), k.to_string()];
+                    extra.extend(refresh.then(|| REFRESH_FIXED.to_string()));
+                    out.push(run_gpy(&args, &golden_path, &demo1, &extra)?);
+                }
             }
             Some(runs)
         };
@@ -413,11 +419,27 @@ pub fn bench(args: BenchMrdArgs) -> Result<()> {
     Ok(())
 }
 
-/// One training from a perturbed start: the GPy script's `--perturb` output, or ours.
+/// The GPy script's flag for training with every view refreshed at every evaluation.
+const REFRESH_FIXED: &str = "--refresh-fixed";
+
+/// One training of the recipe: the GPy script's training-only output (`--perturb`,
+/// `--refresh-fixed`), or ours.
 #[derive(serde::Deserialize)]
-struct SpreadRun {
+struct TrainingRun {
     bound: f64,
     train_seconds: f64,
+    #[serde(default)]
+    phases: Vec<PhaseFigures>,
+}
+
+impl TrainingRun {
+    fn of(trained: &Trained, train_seconds: f64) -> Self {
+        Self {
+            bound: trained.bound,
+            train_seconds,
+            phases: PhaseFigures::of(trained),
+        }
+    }
 }
 
 /// The recipe trained from `init` on `views`, and the seconds it took (the model's set-up
@@ -445,7 +467,7 @@ fn training_views(golden: &serde_json::Value) -> Result<[Matrix; 2]> {
 /// The recipe, default mode then frozen, from `starts` copies of GPy's start, the k-th
 /// with latent mean entry 7k moved by 1e-12 of itself (as the GPy script's `--perturb k`):
 /// how far the outcome of 606 evaluations, and GPy's time, depend on where they begin.
-fn spread_runs(golden: &serde_json::Value, starts: usize) -> Result<[Vec<SpreadRun>; 2]> {
+fn spread_runs(golden: &serde_json::Value, starts: usize) -> Result<[Vec<TrainingRun>; 2]> {
     let views = training_views(golden)?;
     let init = Initialisation::from_gpy_json(&golden.to_string())?;
     let mut runs = [Vec::new(), Vec::new()];
@@ -464,21 +486,18 @@ fn spread_runs(golden: &serde_json::Value, starts: usize) -> Result<[Vec<SpreadR
             };
             tracing::info!(start = k, ?mode, "training from a perturbed start");
             let (trained, train_seconds) = timed_recipe(&config, &views, &start, &mut |_| {})?;
-            out.push(SpreadRun {
-                bound: trained.bound,
-                train_seconds,
-            });
+            out.push(TrainingRun::of(&trained, train_seconds));
         }
     }
     Ok(runs)
 }
 
-/// Per implementation (our two modes, then GPy if run): the final bound's min / median /
-/// max and how many runs reach the golden run's bound minus 1 % (the test), the
-/// training time's, and GPy's median time over this one's.
+/// Per run set (each of our modes, followed by GPy computing the same objective if run):
+/// the final bound's min / median / max and how many runs reach the golden run's bound
+/// minus 1 % (the test), the training time's, and GPy's median time over ours.
 fn print_spread(
-    [refreshed, frozen]: [Vec<SpreadRun>; 2],
-    gpy: Option<Vec<SpreadRun>>,
+    [refreshed, frozen]: [Vec<TrainingRun>; 2],
+    gpy: Option<[Vec<TrainingRun>; 2]>,
     golden_bound: f64,
 ) {
     let floor = golden_bound - 0.01 * golden_bound.abs();
@@ -487,28 +506,50 @@ fn print_spread(
         "from {starts} starts 1e-12 from GPy's (golden run's bound {golden_bound:.1}, minus 1 %: {floor:.1})"
     );
     println!(
-        "{:<22} {:>26} {:>9} {:>22} {:>9}",
+        "{:<32} {:>26} {:>9} {:>22} {:>9}",
         "", "final bound min/med/max", ">= -1 %", "training s min/med/max", "GPy/ours"
     );
     let spread = |mut v: Vec<f64>| {
         let median = percentile(&mut v, 0.5);
         (v[0], median, v[v.len() - 1])
     };
-    let seconds = |runs: &[SpreadRun]| spread(runs.iter().map(|r| r.train_seconds).collect());
-    let gpy_median = gpy.as_deref().map(|runs| seconds(runs).1);
-    let rows = [("default (refreshed)", refreshed), ("frozen views", frozen)]
-        .into_iter()
-        .chain(gpy.map(|runs| ("GPy 1.13.2", runs)));
-    for (name, runs) in rows {
+    let seconds = |runs: &[TrainingRun]| spread(runs.iter().map(|r| r.train_seconds).collect());
+    let row = |name: &str, runs: &[TrainingRun], ratio: String| {
         let (b_min, b_med, b_max) = spread(runs.iter().map(|r| r.bound).collect());
-        let (t_min, t_med, t_max) = seconds(&runs);
+        let (t_min, t_med, t_max) = seconds(runs);
         let passing = runs.iter().filter(|r| r.bound >= floor).count();
-        let ratio = gpy_median.map_or(String::new(), |g| format!("{:.1}x", g / t_med));
         println!(
-            "{name:<22} {:>26} {:>9} {:>22} {ratio:>9}",
+            "{name:<32} {:>26} {:>9} {:>22} {ratio:>9}",
             format!("{b_min:.1} / {b_med:.1} / {b_max:.1}"),
             format!("{passing} of {}", runs.len()),
             format!("{t_min:.2} / {t_med:.2} / {t_max:.2}"),
+        );
+    };
+    let [gpy_exact, gpy_stock] = gpy.map_or([None, None], |[e, s]| [Some(e), Some(s)]);
+    let ratio = |gpy: Option<&[TrainingRun]>, ours: &[TrainingRun]| {
+        gpy.map_or(String::new(), |g| {
+            format!("{:.1}x", seconds(g).1 / seconds(ours).1)
+        })
+    };
+    let pairs = [
+        (
+            "default (exact bound)",
+            &refreshed,
+            "GPy, every view refreshed",
+            &gpy_exact,
+        ),
+        ("frozen views", &frozen, "GPy 1.13.2 as shipped", &gpy_stock),
+    ];
+    for (name, ours, gpy_name, gpy) in pairs {
+        row(name, ours, ratio(gpy.as_deref(), ours));
+        if let Some(g) = gpy {
+            row(gpy_name, g, String::new());
+        }
+    }
+    if gpy_stock.is_some() {
+        println!(
+            "default against GPy as shipped, median over median: {}",
+            ratio(gpy_stock.as_deref(), &refreshed)
         );
     }
 }
@@ -516,9 +557,9 @@ fn print_spread(
 /// The figures both sides report (seconds).
 #[derive(serde::Deserialize)]
 struct BenchFigures {
-    train_seconds: f64,
-    evaluations: usize,
-    bound: f64,
+    /// The recipe trained in the default mode (GPy: as shipped).
+    #[serde(flatten)]
+    training: TrainingRun,
     eval_seconds: f64,
     nn_p50: f64,
     nn_p99: f64,
@@ -531,16 +572,14 @@ struct BenchFigures {
     paper_warm: Option<(f64, f64)>,
     /// The recipe trained with `fixed_views: frozen`, GPy's update semantics (ours only).
     #[serde(default)]
-    frozen: Option<FrozenRun>,
-    phases: Vec<PhaseFigures>,
+    frozen: Option<TrainingRun>,
 }
 
-/// Training with views held as paramz holds them: the same work per evaluation as GPy's run.
-#[derive(serde::Deserialize)]
-struct FrozenRun {
-    seconds: f64,
-    bound: f64,
-    phases: Vec<PhaseFigures>,
+/// GPy's two runs: as shipped (training, evaluation and predictions), and trained with every
+/// view refreshed at every evaluation (the exact bound, as our default).
+struct GpyFigures {
+    stock: BenchFigures,
+    exact: TrainingRun,
 }
 
 /// One phase's evaluations and seconds (the GPy script names it `phase`).
@@ -550,6 +589,7 @@ struct PhaseFigures {
     name: String,
     evaluations: usize,
     seconds: f64,
+    bound_after: f64,
 }
 
 impl PhaseFigures {
@@ -560,6 +600,7 @@ impl PhaseFigures {
                 name: p.name.clone(),
                 evaluations: p.evaluations,
                 seconds: p.seconds,
+                bound_after: p.bound_after,
             })
             .collect()
     }
@@ -583,13 +624,8 @@ fn bench_ours(golden: &serde_json::Value, demo1: &Path) -> Result<BenchFigures> 
         fixed_views: FixedViews::Frozen,
         ..TrainConfig::default()
     })?;
-    let frozen = FrozenRun {
-        seconds,
-        bound: held.bound,
-        phases: PhaseFigures::of(&held),
-    };
-    let phases = PhaseFigures::of(&trained);
-    let evaluations = PhaseFigures::evaluations(&phases);
+    let frozen = TrainingRun::of(&held, seconds);
+    let training = TrainingRun::of(&trained, train_seconds);
 
     let model = &mut trained.model;
     let mut x = model.optimizer_array();
@@ -620,9 +656,7 @@ fn bench_ours(golden: &serde_json::Value, demo1: &Path) -> Result<BenchFigures> 
         paper_warm.push(t.elapsed().as_secs_f64());
     }
     Ok(BenchFigures {
-        train_seconds,
-        evaluations,
-        bound: trained.bound,
+        training,
         eval_seconds,
         nn_p50: percentile(&mut nn, 0.5),
         nn_p99: percentile(&mut nn, 0.99),
@@ -633,7 +667,6 @@ fn bench_ours(golden: &serde_json::Value, demo1: &Path) -> Result<BenchFigures> 
             percentile(&mut paper_warm, 0.99),
         )),
         frozen: Some(frozen),
-        phases,
     })
 }
 
@@ -692,138 +725,136 @@ fn run(cmd: &mut Command) -> Result<()> {
     Ok(())
 }
 
-fn print_bench(ours: &BenchFigures, gpy: Option<&BenchFigures>) {
+fn print_bench(ours: &BenchFigures, gpy: Option<&GpyFigures>) {
     println!("MRD, HSI2020 demo 3, published recipe from GPy's initialisation");
+    // Like for like: our default and GPy both optimise the exact bound (GPy with every view
+    // refreshed); our frozen mode and GPy as shipped both hold a view whose kernel and noise
+    // a phase fixes (paramz), so their phases 2 and 3 evaluate one view.
+    println!("exact bound: our default; GPy with every view refreshed ({REFRESH_FIXED})");
+    println!("frozen views: fixed_views: frozen; GPy as shipped, holding fully fixed views");
     println!(
         "{:<34} {:>14} {:>14} {:>10}",
         "", "dressflow", "GPy 1.13.2", "GPy/ours"
     );
-    let counts = [
-        (
-            "evaluations",
-            ours.evaluations as f64,
-            gpy.map(|g| g.evaluations as f64),
-            0,
-        ),
-        ("final bound", ours.bound, gpy.map(|g| g.bound), 3),
-    ];
-    // GPy holds a view whose kernel and noise a phase fixes (paramz), so its phases 2 and 3
-    // evaluate one view: the frozen run does the same work per evaluation.
-    let frozen = ours.frozen.as_ref();
-    let frozen_counts = frozen.map(|f| {
-        [
-            (
-                "evaluations, frozen views",
-                PhaseFigures::evaluations(&f.phases) as f64,
-                None,
-                0,
-            ),
-            ("final bound, frozen views", f.bound, None, 3),
-        ]
-    });
-    for (name, a, b, digits) in counts
-        .into_iter()
-        .chain(frozen_counts.into_iter().flatten())
-    {
-        let b = b.map_or(String::new(), |b| format!("{b:.digits$}"));
-        println!("{name:<34} {a:>14.digits$} {b:>14}");
+    print_training("exact bound", &ours.training, gpy.map(|g| &g.exact));
+    if let Some(frozen) = &ours.frozen {
+        print_training("frozen views", frozen, gpy.map(|g| &g.stock.training));
+    }
+    if let Some(g) = gpy {
+        print_row(
+            "training, default / GPy as shipped",
+            ours.training.train_seconds,
+            Some(g.stock.training.train_seconds),
+            "s",
+            1.0,
+        );
     }
     // GPy has no warm start; its cold `paper` figure is what a streaming user has today.
     let warm = ours.paper_warm.unwrap_or((f64::NAN, f64::NAN));
+    let stock = gpy.map(|g| &g.stock);
     let times = [
-        (
-            "training (4 phases)",
-            ours.train_seconds,
-            gpy.map(|g| g.train_seconds),
-            "s",
-            1.0,
-        ),
-        (
-            "training, frozen views (as GPy)",
-            frozen.map_or(f64::NAN, |f| f.seconds),
-            gpy.map(|g| g.train_seconds),
-            "s",
-            1.0,
-        ),
         (
             "one bound + gradient",
             ours.eval_seconds,
-            gpy.map(|g| g.eval_seconds),
-            "ms",
-            1e3,
+            stock.map(|g| g.eval_seconds),
         ),
-        (
-            "nn prediction p50",
-            ours.nn_p50,
-            gpy.map(|g| g.nn_p50),
-            "ms",
-            1e3,
-        ),
-        (
-            "nn prediction p99",
-            ours.nn_p99,
-            gpy.map(|g| g.nn_p99),
-            "ms",
-            1e3,
-        ),
+        ("nn prediction p50", ours.nn_p50, stock.map(|g| g.nn_p50)),
+        ("nn prediction p99", ours.nn_p99, stock.map(|g| g.nn_p99)),
         (
             "paper prediction p50",
             ours.paper_p50,
-            gpy.map(|g| g.paper_p50),
-            "ms",
-            1e3,
+            stock.map(|g| g.paper_p50),
         ),
         (
             "paper prediction p99",
             ours.paper_p99,
-            gpy.map(|g| g.paper_p99),
-            "ms",
-            1e3,
+            stock.map(|g| g.paper_p99),
         ),
         (
             "paper, warm-started, p50",
             warm.0,
-            gpy.map(|g| g.paper_p50),
-            "ms",
-            1e3,
+            stock.map(|g| g.paper_p50),
         ),
         (
             "paper, warm-started, p99",
             warm.1,
-            gpy.map(|g| g.paper_p99),
-            "ms",
-            1e3,
+            stock.map(|g| g.paper_p99),
         ),
     ];
-    for (name, a, b, unit, scale) in times {
-        let cell = |v: f64| format!("{:.3} {unit}", v * scale);
-        match b {
-            Some(b) => println!("{name:<34} {:>14} {:>14} {:>9.1}x", cell(a), cell(b), b / a),
-            None => println!("{name:<34} {:>14}", cell(a)),
-        }
+    for (name, a, b) in times {
+        print_row(name, a, b, "ms", 1e3);
     }
-    // Where GPy holds a view its evaluations cost about half: the per-phase view of that.
-    println!("per phase: evaluations, ms per evaluation");
     let runs = [
-        Some(&ours.phases),
-        frozen.map(|f| &f.phases),
-        gpy.map(|g| &g.phases),
+        Some(&ours.training.phases),
+        gpy.map(|g| &g.exact.phases),
+        ours.frozen.as_ref().map(|f| &f.phases),
+        stock.map(|g| &g.training.phases),
     ];
+    // Where a view is held its evaluations cost about half: the per-phase view of that.
+    print_phases("evaluations, ms per evaluation", &runs, |q| {
+        format!(
+            "{} {:.2}",
+            q.evaluations,
+            1e3 * q.seconds / q.evaluations as f64
+        )
+    });
+    // Like-for-like runs should end their phases close together (until phase 4's path
+    // parts, which it does from any start: `--spread`).
+    print_phases("bound after", &runs, |q| format!("{:.2}", q.bound_after));
+}
+
+/// One line per phase (named as our default run's), a cell per run.
+fn print_phases(
+    what: &str,
+    runs: &[Option<&Vec<PhaseFigures>>; 4],
+    cell: impl Fn(&PhaseFigures) -> String,
+) {
+    println!("per phase: {what}");
     println!(
-        "{:<14} {:>20} {:>20} {:>20}",
-        "", "dressflow", "frozen views", "GPy 1.13.2"
+        "{:<14} {:>16} {:>16} {:>16} {:>16}",
+        "", "exact bound", "GPy refreshed", "frozen views", "GPy as shipped"
     );
-    for (k, p) in ours.phases.iter().enumerate() {
-        let cell = |run: Option<&Vec<PhaseFigures>>| {
-            run.and_then(|r| r.get(k)).map_or(String::new(), |q| {
-                format!(
-                    "{} {:.2}",
-                    q.evaluations,
-                    1e3 * q.seconds / q.evaluations as f64
-                )
-            })
-        };
-        let [a, b, c] = runs.map(cell);
-        println!("{:<14} {a:>20} {b:>20} {c:>20}", p.name);
+    let Some(names) = runs[0] else { return };
+    for (k, p) in names.iter().enumerate() {
+        let [a, b, c, d] = runs.map(|run| run.and_then(|r| r.get(k)).map_or(String::new(), &cell));
+        println!("{:<14} {a:>16} {b:>16} {c:>16} {d:>16}", p.name);
+    }
+}
+
+/// One training mode's evaluations, final bound and seconds, ours against GPy's.
+fn print_training(mode: &str, ours: &TrainingRun, gpy: Option<&TrainingRun>) {
+    let evaluations = |r: &TrainingRun| PhaseFigures::evaluations(&r.phases);
+    println!(
+        "{:<34} {:>14} {:>14}",
+        format!("{mode}: evaluations"),
+        evaluations(ours),
+        gpy.map_or(String::new(), |g| evaluations(g).to_string())
+    );
+    println!(
+        "{:<34} {:>14.3} {:>14}",
+        format!("{mode}: final bound"),
+        ours.bound,
+        gpy.map_or(String::new(), |g| format!("{:.3}", g.bound))
+    );
+    print_row(
+        &format!("{mode}: training"),
+        ours.train_seconds,
+        gpy.map(|g| g.train_seconds),
+        "s",
+        1.0,
+    );
+}
+
+/// A time of ours and GPy's (if measured) in `unit` (`scale` per second), and their ratio.
+fn print_row(name: &str, ours: f64, gpy: Option<f64>, unit: &str, scale: f64) {
+    let cell = |v: f64| format!("{:.3} {unit}", v * scale);
+    match gpy {
+        Some(g) => println!(
+            "{name:<34} {:>14} {:>14} {:>9.1}x",
+            cell(ours),
+            cell(g),
+            g / ours
+        ),
+        None => println!("{name:<34} {:>14}", cell(ours)),
     }
 }
