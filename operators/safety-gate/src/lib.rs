@@ -156,9 +156,13 @@ impl SafetyGate {
     fn control(&mut self, ctx: &mut Context) -> Result<(), StepError> {
         let now = ctx.now_ns();
         let mut reasons = self.stop_reasons(now);
-        // Without a fresh chair state the clearance cannot be judged: keep holding.
+        // Without a fresh chair state the clearance cannot be judged: keep holding, and keep
+        // saying so, so that one hold reads as one clearance stop however the inputs age.
         self.clearance_held = reasons.contains(&SafetyReason::Clearance)
             || (self.clearance_held && reasons.contains(&SafetyReason::NoInput));
+        if self.clearance_held && !reasons.contains(&SafetyReason::Clearance) {
+            reasons.push(SafetyReason::Clearance);
+        }
         let state = if self.estop {
             SafetyState::EStop
         } else if reasons.is_empty() {

@@ -2,8 +2,9 @@
 use dressflow::catalog::{Params, SafetyGateParams};
 use dressflow::msg::{
     ArmCommand, Body, CommandMode, Control, Header, JointCommand, JointState, LatentPoint,
-    PredictionMethod, Sample, TrajectoryPhase, WheelchairCommand, WheelchairPrediction,
-    WheelchairState, ARM_JOINTS, JOINT_LIMITS, JOINT_NAMES, JOINT_VELOCITY_LIMITS,
+    PredictionMethod, SafetyReason, Sample, TrajectoryPhase, WheelchairCommand,
+    WheelchairPrediction, WheelchairState, ARM_JOINTS, JOINT_LIMITS, JOINT_NAMES,
+    JOINT_VELOCITY_LIMITS,
 };
 use dressflow::runtime::{Context, Event, Operator};
 use proptest::prelude::*;
@@ -283,16 +284,32 @@ proptest! {
 }
 
 /// Stopped by the clearance, the chair stays stopped even where one more creep would still end
-/// outside it, until it is back out by `clearance_release_m`.
+/// outside it, until it is back out by `clearance_release_m`; a chair state gone stale in
+/// between keeps the hold, and its status keeps naming the clearance.
 #[test]
 fn a_clearance_stop_holds_until_the_chair_is_back_out() {
     let p = SafetyGateParams::default();
     let mut gate = SafetyGate::new(&p);
     let mut ctx = Context::new(dressflow::catalog::kind("safety-gate").unwrap().outputs);
     let mut now = 10_000 * MS;
-    let mut decide = |gate: &mut SafetyGate, now: u64, distance: f64| -> i8 {
+    // Fresh inputs at `now`, the chair's only if `distance` is given; the command and the
+    // status's reasons.
+    let mut decide = |gate: &mut SafetyGate, now: u64, distance: Option<f64>| {
         ctx.set_now_ns(now);
-        for (port, body) in [
+        let chair = distance.map(|d| {
+            (
+                "wheelchair_state",
+                Body::WheelchairState(WheelchairState {
+                    speed_mps: 0.0,
+                    travelled_m: 0.0,
+                    distance_to_robot_m: Some(d),
+                    applied: WheelchairCommand::default(),
+                    powered: true,
+                    host_control: true,
+                }),
+            )
+        });
+        let inputs = [
             (
                 "trajectory",
                 Body::LatentPoint(LatentPoint {
@@ -309,27 +326,19 @@ fn a_clearance_stop_holds_until_the_chair_is_back_out() {
                     velocities: None,
                 }),
             ),
-            (
-                "wheelchair_state",
-                Body::WheelchairState(WheelchairState {
-                    speed_mps: 0.0,
-                    travelled_m: 0.0,
-                    distance_to_robot_m: Some(distance),
-                    applied: WheelchairCommand::default(),
-                    powered: true,
-                    host_control: true,
-                }),
-            ),
-            (
-                "prediction",
-                Body::WheelchairPrediction(WheelchairPrediction {
-                    tilt_mean: 8.0,
-                    tilt_variance: 0.1,
-                    method: PredictionMethod::Paper,
-                    input_stamp_ns: now,
-                }),
-            ),
-        ] {
+        ]
+        .into_iter()
+        .chain(chair)
+        .chain([(
+            "prediction",
+            Body::WheelchairPrediction(WheelchairPrediction {
+                tilt_mean: 8.0,
+                tilt_variance: 0.1,
+                method: PredictionMethod::Paper,
+                input_stamp_ns: now,
+            }),
+        )]);
+        for (port, body) in inputs {
             gate.step(
                 &mut ctx,
                 Event::Input {
@@ -339,37 +348,43 @@ fn a_clearance_stop_holds_until_the_chair_is_back_out() {
             )
             .unwrap();
         }
-        ctx.take_emitted()
-            .into_iter()
-            .filter_map(|(_, b)| match b {
-                Body::WheelchairCommand(c) => Some(c.forward),
-                _ => None,
-            })
-            .next_back()
-            .unwrap()
+        let emitted = ctx.take_emitted();
+        let forward = emitted.iter().rev().find_map(|(_, b)| match b {
+            Body::WheelchairCommand(c) => Some(c.forward),
+            _ => None,
+        });
+        let reasons = emitted.iter().rev().find_map(|(_, b)| match b {
+            Body::SafetyStatus(st) => Some(st.reasons.clone()),
+            _ => None,
+        });
+        (forward.unwrap(), reasons.unwrap())
     };
-    let mut step = |gate: &mut SafetyGate, d: f64| {
-        now += 100 * MS;
+    let mut step = |gate: &mut SafetyGate, d: Option<f64>, advance_ms: u64| {
+        now += advance_ms * MS;
         decide(gate, now, d)
     };
     assert!(
-        step(&mut gate, 1.0) > 0 || step(&mut gate, 1.0) > 0,
+        step(&mut gate, Some(1.0), 100).0 > 0 || step(&mut gate, Some(1.0), 100).0 > 0,
         "far out it moves"
     );
-    assert_eq!(
-        step(&mut gate, p.clearance_m),
-        0,
-        "at the clearance it stops"
+    let (forward, reasons) = step(&mut gate, Some(p.clearance_m), 100);
+    assert_eq!(forward, 0, "at the clearance it stops");
+    assert_eq!(reasons, [SafetyReason::Clearance]);
+    let (forward, reasons) = step(&mut gate, None, p.stale_ms + 100);
+    assert_eq!(forward, 0, "a stale chair state keeps the hold");
+    assert!(
+        reasons.contains(&SafetyReason::NoInput) && reasons.contains(&SafetyReason::Clearance),
+        "the status names both: {reasons:?}"
     );
     let just_out = p.clearance_m + p.clearance_release_m / 2.0;
     assert_eq!(
-        step(&mut gate, just_out),
-        0,
+        step(&mut gate, Some(just_out), 100),
+        (0, vec![SafetyReason::Clearance]),
         "held: no creeping back up to the limit"
     );
     let back_out = p.clearance_m + 2.0 * p.clearance_release_m;
     assert!(
-        step(&mut gate, back_out) > 0 || step(&mut gate, back_out) > 0,
+        step(&mut gate, Some(back_out), 100).0 > 0 || step(&mut gate, Some(back_out), 100).0 > 0,
         "released once back out"
     );
 }
