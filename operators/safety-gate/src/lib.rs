@@ -125,7 +125,14 @@ impl SafetyGate {
         }
         match self.wheelchair {
             None => r.push(NoInput),
-            Some((t, ..)) if self.stale(now, t) => r.push(NoInput),
+            Some((t, ..)) if self.stale(now, t) => {
+                r.push(NoInput);
+                // Without a fresh chair state the clearance cannot be judged: a hold stays,
+                // and says so, so that one hold reads as one clearance stop.
+                if self.clearance_held {
+                    r.push(Clearance);
+                }
+            }
             Some((t, d, v)) => {
                 let v = if v.is_finite() {
                     v.max(0.0)
@@ -156,13 +163,7 @@ impl SafetyGate {
     fn control(&mut self, ctx: &mut Context) -> Result<(), StepError> {
         let now = ctx.now_ns();
         let mut reasons = self.stop_reasons(now);
-        // Without a fresh chair state the clearance cannot be judged: keep holding, and keep
-        // saying so, so that one hold reads as one clearance stop however the inputs age.
-        self.clearance_held = reasons.contains(&SafetyReason::Clearance)
-            || (self.clearance_held && reasons.contains(&SafetyReason::NoInput));
-        if self.clearance_held && !reasons.contains(&SafetyReason::Clearance) {
-            reasons.push(SafetyReason::Clearance);
-        }
+        self.clearance_held = reasons.contains(&SafetyReason::Clearance);
         let state = if self.estop {
             SafetyState::EStop
         } else if reasons.is_empty() {
