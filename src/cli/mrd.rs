@@ -525,7 +525,7 @@ fn print_spread(
             format!("{t_min:.2} / {t_med:.2} / {t_max:.2}"),
         );
     };
-    let [gpy_exact, gpy_stock] = gpy.map_or([None, None], |[e, s]| [Some(e), Some(s)]);
+    let [gpy_exact, gpy_stock] = gpy.map_or([None, None], |runs| runs.map(Some));
     let ratio = |gpy: Option<&[TrainingRun]>, ours: &[TrainingRun]| {
         gpy.map_or(String::new(), |g| {
             format!("{:.1}x", seconds(g).1 / seconds(ours).1)
