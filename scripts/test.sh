@@ -5,7 +5,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 # The independent MCAP reader and JSON-schema validator the recording tests compare against.
-python3 -m pip install --quiet --disable-pip-version-check -r tests/py/requirements.txt
+python3 -m pip install --quiet --disable-pip-version-check -r binaries/cli/tests/py/requirements.txt
 
 # Debian packages: a ROS 1 master, rostopic and rospy + genpy for the Baxter bridge's ros1 test
 # (Debian's own ROS packages; they run on /usr/bin/python3), and OpenSSL's headers with
@@ -19,5 +19,5 @@ if ! { [ -x /usr/bin/rosmaster ] && [ -x /usr/bin/rostopic ] &&
         libssl-dev pkg-config >/dev/null
 fi
 
-cargo build --release --workspace --locked
+cargo build --release --workspace --all-targets --locked
 cargo nextest run --release --workspace --locked --no-fail-fast

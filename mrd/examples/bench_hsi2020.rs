@@ -7,7 +7,7 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use mrd::inference::{CrossView, PaperStream};
+use mrd::cross_view::{CrossView, PaperStream, ARD_THRESHOLD};
 use mrd::kern::Rbf;
 use mrd::optimize::Objective;
 use mrd::{Matrix, Mrd, MrdParams, ViewParams};
@@ -78,7 +78,7 @@ fn main() {
         median * 600.0
     );
 
-    let cv = CrossView::new(&mut model, 0, 1, 0.05).unwrap();
+    let cv = CrossView::new(&mut model, 0, 1, ARD_THRESHOLD).unwrap();
     let text = std::fs::read_to_string(shared("hsi2020/joint_angles_1.csv")).unwrap();
     let rows: Vec<Vec<f64>> = text
         .lines()

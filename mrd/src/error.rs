@@ -1,4 +1,8 @@
-//! The crate's error type. One enum so callers (the CLI, the operators) match on one thing.
+//! The numerical core's error type: one enum of plain data, so callers (the CLI, the
+//! operators) match on one thing and the modules that raise it depend on nothing here.
+//! The file formats keep their own error types ([`crate::data::DataError`],
+//! [`crate::recipe::ConfigError`], [`crate::file::ModelFileError`]): their loaders return
+//! them, and none of them is raised under a numerical computation.
 use thiserror::Error;
 
 /// Everything that can go wrong in the MRD crate.
@@ -6,16 +10,7 @@ use thiserror::Error;
 pub enum Error {
     /// The optimiser was called with inputs it cannot work with.
     #[error("optimiser: {0}")]
-    Optimize(#[from] crate::optimize::OptimizeError),
-    /// A demonstration's CSV files are unusable.
-    #[error(transparent)]
-    Data(#[from] crate::data::DataError),
-    /// A training recipe is unusable.
-    #[error(transparent)]
-    Config(#[from] crate::train::ConfigError),
-    /// A model file is unusable.
-    #[error(transparent)]
-    ModelFile(#[from] crate::file::ModelFileError),
+    Optimize(#[from] OptimizeError),
     /// A GPy-exported initialisation (`init` of a golden JSON) does not parse.
     #[error("GPy init JSON: {0}")]
     InitJson(String),
@@ -60,6 +55,17 @@ pub enum Error {
     /// The bound or its gradient came out NaN/infinite (parameters far out of range).
     #[error("the bound is not finite at these parameters")]
     NonFiniteBound,
+}
+
+/// Why the optimiser could not run.
+#[derive(Debug, Error, PartialEq)]
+pub enum OptimizeError {
+    #[error("x0 has {got} entries but the objective has {expected} variables")]
+    DimensionMismatch { expected: usize, got: usize },
+    #[error("the objective is not finite at the starting point (f = {f})")]
+    NonFiniteStart { f: f64 },
+    #[error("memory must be at least 1")]
+    ZeroMemory,
 }
 
 /// The crate's result type.

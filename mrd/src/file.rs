@@ -17,8 +17,8 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::matrix::Matrix;
-use crate::model::MrdParams;
-use crate::train::{PhaseReport, TrainConfig};
+use crate::params::MrdParams;
+use crate::recipe::{PhaseReport, TrainConfig};
 
 const MAGIC: &str = "DRESSFLOW-MRD";
 /// The format this build writes and the newest it reads. Format 2 added the recipe's

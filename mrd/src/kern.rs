@@ -7,8 +7,8 @@ use faer::{Mat, MatRef};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
-use crate::matrix::Matrix;
-use crate::psi::{add_into, exp_slice};
+use crate::exp::exp_slice;
+use crate::matrix::{add_into, Matrix};
 
 /// `sum_q (x_q - x2_q)^2 / l_q^2`.
 fn scaled_sq_dist(inv_l2: &[f64], x: &[f64], x2: &[f64]) -> f64 {

@@ -2,7 +2,8 @@
 //!
 //! faer's `Mat` is not serde and is column-major; the model's parameters and data live in this
 //! type instead so the model file can be built on top of them, and the hot loops in `psi` read
-//! rows as contiguous slices. Conversions to faer views are free (`as_faer`).
+//! rows as contiguous slices. Conversions to faer views are free (`as_faer`). The
+//! checks and the sum of plain slices (vectors, rows) sit here with the matrix ones.
 use faer::{Mat, MatRef};
 use serde::{Deserialize, Serialize};
 
@@ -136,5 +137,39 @@ impl Matrix {
             }),
             None => Ok(()),
         }
+    }
+}
+
+/// Errors unless a vector has `expected` entries (shaped as a 1 x n row in the error).
+pub(crate) fn check_len(what: &str, got: usize, expected: usize) -> Result<()> {
+    if got == expected {
+        Ok(())
+    } else {
+        Err(Error::Shape {
+            what: what.into(),
+            expected_rows: 1,
+            expected_cols: expected,
+            rows: 1,
+            cols: got,
+        })
+    }
+}
+
+/// Errors on a vector's first NaN or infinity (as row 0 of a 1 x n row).
+pub(crate) fn check_finite(what: &str, x: &[f64]) -> Result<()> {
+    match x.iter().position(|v| !v.is_finite()) {
+        Some(col) => Err(Error::NonFinite {
+            what: what.into(),
+            row: 0,
+            col,
+        }),
+        None => Ok(()),
+    }
+}
+
+/// `acc += x`.
+pub(crate) fn add_into(acc: &mut [f64], x: &[f64]) {
+    for (a, &b) in acc.iter_mut().zip(x) {
+        *a += b;
     }
 }

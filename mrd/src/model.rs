@@ -1,6 +1,7 @@
 //! The MRD model (GPy `models/mrd.py`): V views sharing one q(X) and one Z, each view with its
 //! own RBF-ARD kernel and Gaussian noise; KL(q(X) || N(0, I)) counted once (spec 3.1).
-//! A single view is exactly GPy's BayesianGPLVM.
+//! A single view is exactly GPy's BayesianGPLVM. This module holds the model's state (which
+//! parameters are fixed, the cached evaluation) and sums the views' shares ([`crate::view`]).
 //!
 //! Parameters are kept in natural form in [`MrdParams`] (plain data, serde). The optimiser sees
 //! them as paramz does: in GPy's order (spec 3.2), positive ones through Logexp (spec 5.2),
@@ -10,234 +11,19 @@
 //! paramz never re-evaluates such a view of GPy's MRD, and the published recipe was trained so.
 use std::borrow::Cow;
 
-use faer::MatRef;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
-use crate::inference::Posterior;
-use crate::kern::{Rbf, RbfGradient};
-use crate::matrix::Matrix;
+use crate::logexp;
+use crate::matrix::{add_into, check_finite, check_len, Matrix};
 use crate::optimize::Objective;
-use crate::psi::{
-    add_into, psi_gradients, psi_statistics, FlushSubnormals, PsiPartials, PsiPrep, PsiWorkspace,
+use crate::params::{
+    grad_values, own_params, param_values, positive, view_of, MrdGradient, MrdParams, Param,
+    ViewGradient,
 };
-use crate::vardtc::{var_dtc, VarDtcInput, VarDtcWorkspace};
-
-/// paramz's Logexp transform `theta = log(1 + e^x)`, the identity above 36.
-pub mod logexp {
-    const LIM: f64 = 36.0;
-
-    /// Optimiser value -> parameter.
-    pub fn forward(x: f64) -> f64 {
-        if x > LIM {
-            x
-        } else {
-            x.clamp(-f64::MAX.ln(), LIM).exp().ln_1p()
-        }
-    }
-
-    /// Parameter -> optimiser value.
-    pub fn inverse(theta: f64) -> f64 {
-        if theta > LIM {
-            theta
-        } else {
-            theta.exp_m1().ln()
-        }
-    }
-
-    /// `d theta / d x` written in terms of theta (paramz's `gradfactor`).
-    pub fn grad_factor(theta: f64) -> f64 {
-        if theta > LIM {
-            1.0
-        } else {
-            -(-theta).exp_m1()
-        }
-    }
-
-    #[cfg(test)]
-    mod tests {
-        /// `Mrd::set_optimizer_array` relies on this: no finite optimiser value gives a
-        /// parameter that is zero, negative or infinite.
-        #[test]
-        fn every_finite_value_maps_to_a_finite_positive_parameter() {
-            let xs = [
-                -f64::MAX,
-                -1e300,
-                -800.0,
-                -709.0,
-                -36.0,
-                0.0,
-                36.0,
-                36.5,
-                f64::MAX,
-            ];
-            for x in xs {
-                let theta = super::forward(x);
-                assert!(theta > 0.0 && theta.is_finite(), "{x} -> {theta}");
-            }
-        }
-    }
-}
-
-/// One view: its data and its own kernel and noise.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct ViewParams {
-    /// Data (N x D), used raw (GPy's MRD default has no normaliser).
-    pub y: Matrix,
-    pub kernel: Rbf,
-    pub noise_variance: f64,
-}
-
-/// Everything that defines a trained or initial MRD: the plain record a model file stores.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct MrdParams {
-    /// Means of q(X) (N x Q).
-    pub mu: Matrix,
-    /// Variances of q(X) (N x Q), positive.
-    pub s: Matrix,
-    /// Inducing inputs (M x Q), shared by all views.
-    pub z: Matrix,
-    pub views: Vec<ViewParams>,
-}
-
-impl MrdParams {
-    /// Refuses what GPy would reject or silently mishandle: mismatched shapes, non-finite
-    /// values, non-positive variances, fewer points than inducing points.
-    pub fn validate(&self) -> Result<()> {
-        let first = self
-            .views
-            .first()
-            .ok_or(Error::Empty("an MRD needs at least one view"))?;
-        let n = first.y.rows();
-        let q = self.mu.cols();
-        if q == 0 {
-            return Err(Error::Empty(
-                "the latent space needs at least one dimension",
-            ));
-        }
-        for (v, view) in self.views.iter().enumerate() {
-            if view.y.rows() != n {
-                return Err(Error::RowMismatch {
-                    view: v,
-                    rows: view.y.rows(),
-                    expected: n,
-                });
-            }
-            if view.y.cols() == 0 {
-                return Err(Error::Empty("a view needs at least one column"));
-            }
-            view.y.check_finite(&format!("Y{v}"))?;
-            view.kernel.validate()?;
-            if view.kernel.input_dim() != q {
-                return Err(Error::Shape {
-                    what: format!("Y{v} lengthscales"),
-                    expected_rows: 1,
-                    expected_cols: q,
-                    rows: 1,
-                    cols: view.kernel.input_dim(),
-                });
-            }
-            positive(|| format!("Y{v} noise variance"), view.noise_variance)?;
-        }
-        self.mu.check_shape("latent mean", n, q)?;
-        self.s.check_shape("latent variance", n, q)?;
-        let m = self.z.rows();
-        if m == 0 {
-            return Err(Error::Empty("at least one inducing point is needed"));
-        }
-        self.z.check_shape("inducing inputs", m, q)?;
-        if n < m {
-            return Err(Error::TooFewRows {
-                rows: n,
-                inducing: m,
-            });
-        }
-        self.mu.check_finite("latent mean")?;
-        self.z.check_finite("inducing inputs")?;
-        for (k, &v) in self.s.data().iter().enumerate() {
-            positive(|| format!("latent variance [{}, {}]", k / q, k % q), v)?;
-        }
-        Ok(())
-    }
-
-    pub fn num_data(&self) -> usize {
-        self.mu.rows()
-    }
-
-    pub fn input_dim(&self) -> usize {
-        self.mu.cols()
-    }
-
-    pub fn num_inducing(&self) -> usize {
-        self.z.rows()
-    }
-
-    /// A copy of q(X) as `(mu, S)`.
-    pub fn clone_latent(&self) -> (Matrix, Matrix) {
-        (self.mu.clone(), self.s.clone())
-    }
-}
-
-/// `what` names the value in the error only: it is formed on failure, since the optimiser
-/// validates every latent variance at every evaluation.
-fn positive<S: Into<String>>(what: impl FnOnce() -> S, value: f64) -> Result<()> {
-    if value > 0.0 && value.is_finite() {
-        Ok(())
-    } else {
-        Err(Error::NotPositive {
-            what: what().into(),
-            value,
-        })
-    }
-}
-
-/// One parameter block, in GPy's order of `m.optimizer_array`.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
-pub enum Param {
-    LatentMean,
-    LatentVariance,
-    Inducing,
-    KernelVariance(usize),
-    Lengthscale(usize),
-    NoiseVariance(usize),
-}
-
-impl Param {
-    /// Constrained positive (Logexp) in GPy.
-    pub fn is_positive(self) -> bool {
-        !matches!(self, Param::LatentMean | Param::Inducing)
-    }
-
-    /// GPy's parameter name (`m.parameter_names()`), for messages and logs.
-    pub fn gpy_name(self) -> String {
-        match self {
-            Param::LatentMean => "latent space.mean".into(),
-            Param::LatentVariance => "latent space.variance".into(),
-            Param::Inducing => "inducing inputs".into(),
-            Param::KernelVariance(v) => format!("Y{v}.rbf.variance"),
-            Param::Lengthscale(v) => format!("Y{v}.rbf.lengthscale"),
-            Param::NoiseVariance(v) => format!("Y{v}.Gaussian_noise.variance"),
-        }
-    }
-}
-
-/// Gradient of one view's kernel and noise (natural space).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct ViewGradient {
-    pub kernel: RbfGradient,
-    pub noise_variance: f64,
-}
-
-/// Gradient of the bound (to maximise) with respect to the natural parameters; GPy's
-/// `m.gradient` laid out like [`MrdParams`].
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct MrdGradient {
-    pub mu: Matrix,
-    pub s: Matrix,
-    pub z: Matrix,
-    pub views: Vec<ViewGradient>,
-}
+use crate::posterior::Posterior;
+use crate::view::{view_outcome, ViewOutcome, ViewWorkspace};
 
 /// How an evaluation treats a view whose own parameters (kernel variance, lengthscales,
 /// noise) are all fixed.
@@ -300,15 +86,6 @@ impl FrozenView {
         let share = outcome.bound - part * kl;
         Self { outcome, share }
     }
-}
-
-/// One view's buffers, kept between evaluations so that an evaluation allocates little.
-#[derive(Clone, Debug, Default)]
-struct ViewWorkspace {
-    psi: PsiWorkspace,
-    vardtc: VarDtcWorkspace,
-    /// psi1 (N x M row-major).
-    psi1: Vec<f64>,
 }
 
 impl Mrd {
@@ -503,23 +280,8 @@ impl Mrd {
 
     /// Sets the free parameters from optimiser space; on error nothing changes.
     pub fn set_optimizer_array(&mut self, x: &[f64]) -> Result<()> {
-        let expected = self.num_free();
-        if x.len() != expected {
-            return Err(Error::Shape {
-                what: "optimizer array".into(),
-                expected_rows: 1,
-                expected_cols: expected,
-                rows: 1,
-                cols: x.len(),
-            });
-        }
-        if let Some(k) = x.iter().position(|v| !v.is_finite()) {
-            return Err(Error::NonFinite {
-                what: "optimizer array".into(),
-                row: 0,
-                col: k,
-            });
-        }
+        check_len("optimizer array", x.len(), self.num_free())?;
+        check_finite("optimizer array", x)?;
         // Every value is finite (checked above) and positive ones pass through Logexp, which
         // is positive for every finite input, so the record stays valid: no copy to restore
         // and no validation at every evaluation.
@@ -671,126 +433,6 @@ fn add_kl_gradient(prm: &MrdParams, part: f64, dmu: &mut [f64], ds: &mut [f64]) 
         *g_s -= part * (0.5 * (1.0 - 1.0 / s));
     }
     kl
-}
-
-/// A view's own parameters, in GPy's order.
-fn own_params(v: usize) -> [Param; 3] {
-    [
-        Param::KernelVariance(v),
-        Param::Lengthscale(v),
-        Param::NoiseVariance(v),
-    ]
-}
-
-fn view_of(p: Param) -> Option<usize> {
-    match p {
-        Param::KernelVariance(v) | Param::Lengthscale(v) | Param::NoiseVariance(v) => Some(v),
-        _ => None,
-    }
-}
-
-fn param_values(prm: &MrdParams, p: Param) -> &[f64] {
-    match p {
-        Param::LatentMean => prm.mu.data(),
-        Param::LatentVariance => prm.s.data(),
-        Param::Inducing => prm.z.data(),
-        Param::KernelVariance(v) => std::slice::from_ref(&prm.views[v].kernel.variance),
-        Param::Lengthscale(v) => &prm.views[v].kernel.lengthscale,
-        Param::NoiseVariance(v) => std::slice::from_ref(&prm.views[v].noise_variance),
-    }
-}
-
-fn grad_values(g: &MrdGradient, p: Param) -> &[f64] {
-    match p {
-        Param::LatentMean => g.mu.data(),
-        Param::LatentVariance => g.s.data(),
-        Param::Inducing => g.z.data(),
-        Param::KernelVariance(v) => std::slice::from_ref(&g.views[v].kernel.variance),
-        Param::Lengthscale(v) => &g.views[v].kernel.lengthscale,
-        Param::NoiseVariance(v) => std::slice::from_ref(&g.views[v].noise_variance),
-    }
-}
-
-/// One view's share of the bound and gradient.
-#[derive(Clone, Debug)]
-struct ViewOutcome {
-    bound: f64,
-    dmu: Vec<f64>,
-    ds: Vec<f64>,
-    dz: Vec<f64>,
-    kernel: RbfGradient,
-    dnoise: f64,
-    posterior: Posterior,
-}
-
-/// psi statistics, VarDTC and the chain rule for one view (GPy's sub-model
-/// `parameters_changed` without the KL share).
-fn view_outcome(prm: &MrdParams, view: &ViewParams, ws: &mut ViewWorkspace) -> Result<ViewOutcome> {
-    // psi2's tiny entries reach VarDTC's products too (the chunks flush on their own threads).
-    let _flush = FlushSubnormals::new();
-    let (n, q, m) = (prm.num_data(), prm.input_dim(), prm.num_inducing());
-    let kern = &view.kernel;
-    let prep = PsiPrep::new(kern, &prm.z);
-    let ViewWorkspace {
-        psi: psi_ws,
-        vardtc: vardtc_ws,
-        psi1,
-    } = ws;
-    psi1.resize(n * m, 0.0);
-    let psi2 = psi_statistics(&prep, &prm.mu, &prm.s, psi_ws, psi1);
-    let kmm = kern.k_sym(&prm.z);
-    let y = view.y.as_faer();
-    let tr_yyt = view.y.data().iter().map(|v| v * v).sum();
-    let vd = var_dtc(
-        &VarDtcInput {
-            kmm: kmm.as_ref(),
-            psi0_sum: n as f64 * kern.variance,
-            psi1: MatRef::from_row_major_slice(psi1, n, m),
-            psi2: MatRef::from_row_major_slice(&psi2, m, m),
-            y,
-            tr_yyt,
-            noise_variance: view.noise_variance,
-        },
-        vardtc_ws,
-    )?;
-    let mut dmu = vec![0.0; n * q];
-    let mut ds = vec![0.0; n * q];
-    let partials = PsiPartials {
-        psi1,
-        dl_dpsi1: vd.dl_dpsi1,
-        dl_dpsi2: vd.dl_dpsi2,
-    };
-    let mut shared = psi_gradients(
-        &prep,
-        (&prm.mu, &prm.s),
-        &partials,
-        psi_ws,
-        &mut dmu,
-        &mut ds,
-    );
-    shared.kern.variance += n as f64 * vd.dl_dpsi0;
-    kern.accumulate_kzz_gradients(
-        vd.dl_dkmm,
-        kmm.as_ref(),
-        &prm.z,
-        &mut shared.kern,
-        &mut shared.z,
-    );
-    Ok(ViewOutcome {
-        bound: vd.log_marginal,
-        dmu,
-        ds,
-        dz: shared.z,
-        kernel: shared.kern,
-        dnoise: vd.dl_dnoise,
-        posterior: Posterior {
-            kernel: kern.clone(),
-            noise_variance: view.noise_variance,
-            z: prm.z.clone(),
-            woodbury_vector: Matrix::from_faer(vd.woodbury_vector),
-            woodbury_inv: Matrix::from_faer(vd.woodbury_inv),
-        },
-    })
 }
 
 /// The negative bound (what paramz hands L-BFGS-B) and its gradient in optimiser space.

@@ -8,8 +8,9 @@ use mrd::data::{load_demonstration, DataError};
 use mrd::file::{self, Header, ModelFileError};
 use mrd::kern::Rbf;
 use mrd::matrix::Matrix;
-use mrd::model::{FixedViews, MrdParams, ViewParams};
-use mrd::train::TrainConfig;
+use mrd::model::FixedViews;
+use mrd::params::{MrdParams, ViewParams};
+use mrd::recipe::TrainConfig;
 
 /// A fresh directory for one test.
 fn scratch(name: &str) -> PathBuf {

@@ -3,8 +3,9 @@
 //! Q = 8), and the `nn` / `paper` cross-view predictions on demonstration 1.
 mod support;
 
-use mrd::inference::{CrossView, PaperStream, Posterior};
+use mrd::cross_view::{CrossView, PaperStream};
 use mrd::kern::Rbf;
+use mrd::posterior::Posterior;
 use mrd::Mrd;
 use support::*;
 

@@ -4,8 +4,8 @@
 mod support;
 
 use mrd::inference::NewPointInference;
-use mrd::model::Param;
 use mrd::optimize::{LbfgsbOptions, Objective};
+use mrd::params::Param;
 use mrd::{Matrix, Mrd};
 use support::*;
 

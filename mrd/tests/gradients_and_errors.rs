@@ -4,8 +4,9 @@
 mod support;
 
 use mrd::kern::Rbf;
-use mrd::model::{FixedViews, Param};
+use mrd::model::FixedViews;
 use mrd::optimize::Objective;
+use mrd::params::Param;
 use mrd::{Error, Matrix, Mrd, MrdParams, ViewParams};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -307,7 +308,8 @@ fn bad_inputs_are_refused_with_typed_errors() {
         post.predict(&Matrix::zeros(1, 3), true),
         Err(Error::Shape { .. })
     ));
-    let cv = mrd::inference::CrossView::new(&mut model, 0, 1, 0.05).unwrap();
+    let cv =
+        mrd::cross_view::CrossView::new(&mut model, 0, 1, mrd::cross_view::ARD_THRESHOLD).unwrap();
     assert!(matches!(cv.nn(&[0.0; 2]), Err(Error::Shape { .. })));
     assert!(matches!(
         cv.paper(&[f64::NAN, 0.0, 0.0]),

@@ -1,12 +1,13 @@
 //! The published recipe on demonstration 3, against GPy's run of it.
 mod common;
 
+use mrd::cross_view::{factorize_space, ARD_THRESHOLD};
 use mrd::file;
-use mrd::inference::factorize_space;
 use mrd::init::{initialise, Initialisation};
 use mrd::matrix::Matrix;
 use mrd::model::FixedViews;
-use mrd::train::{initial_model, train, TrainConfig, Trained};
+use mrd::recipe::TrainConfig;
+use mrd::train::{initial_model, train, Trained};
 
 /// GPy's final bound for this recipe (`trained.bound` of the golden file).
 const GPY_BOUND: f64 = 9725.441526419065;
@@ -32,7 +33,7 @@ fn split(t: &mut Trained) -> (Vec<usize>, Vec<usize>) {
         norm(&a),
         norm(&b)
     );
-    let (shared, _, private_b) = factorize_space(&a, &b, 0.05);
+    let (shared, _, private_b) = factorize_space(&a, &b, ARD_THRESHOLD);
     (shared, private_b)
 }
 

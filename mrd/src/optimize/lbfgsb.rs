@@ -3,7 +3,8 @@
 use std::collections::VecDeque;
 
 use super::linesearch::{MoreThuente, Task};
-use super::{Iteration, LbfgsbOptions, Minimum, Objective, OptimizeError, StopReason};
+use super::{Iteration, LbfgsbOptions, Minimum, Objective, StopReason};
+use crate::error::{Error, OptimizeError};
 
 /// L-BFGS-B's `big`: the largest step a line search may take without bounds.
 const STPMAX: f64 = 1e10;
@@ -16,7 +17,7 @@ pub fn minimize_observed(
     x0: &[f64],
     opts: &LbfgsbOptions,
     observer: &mut dyn FnMut(&Iteration),
-) -> Result<Minimum, crate::Error> {
+) -> Result<Minimum, Error> {
     minimize_with(obj, x0, opts, &mut Curvature::new(opts.memory), observer)
 }
 
@@ -31,7 +32,7 @@ pub fn minimize_with(
     opts: &LbfgsbOptions,
     curvature: &mut Curvature,
     observer: &mut dyn FnMut(&Iteration),
-) -> Result<Minimum, crate::Error> {
+) -> Result<Minimum, Error> {
     let n = obj.dim();
     if x0.len() != n {
         return Err(OptimizeError::DimensionMismatch {
@@ -150,7 +151,7 @@ fn line_search(
     gd: f64,
     stp0: f64,
     evaluations: &mut usize,
-) -> Result<Option<Trial>, crate::Error> {
+) -> Result<Option<Trial>, Error> {
     let mut search = MoreThuente::start(f0, gd, stp0, STPMAX);
     let mut trial = Trial {
         x: vec![0.0; x.len()],

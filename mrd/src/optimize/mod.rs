@@ -24,14 +24,14 @@ mod linesearch;
 
 pub use lbfgsb::{minimize_observed, minimize_with, Curvature};
 
-use thiserror::Error;
+use crate::error::Error;
 
 /// A differentiable function to minimise.
 pub trait Objective {
     /// Number of variables.
     fn dim(&self) -> usize;
     /// Returns f(x) and writes its gradient into `grad` (length `dim()`).
-    fn evaluate(&mut self, x: &[f64], grad: &mut [f64]) -> Result<f64, crate::Error>;
+    fn evaluate(&mut self, x: &[f64], grad: &mut [f64]) -> Result<f64, Error>;
 }
 
 /// Settings of one L-BFGS-B run; the defaults are scipy's.
@@ -123,22 +123,11 @@ pub struct Iteration<'a> {
     pub x: &'a [f64],
 }
 
-/// Why the optimiser could not run.
-#[derive(Debug, Error, PartialEq)]
-pub enum OptimizeError {
-    #[error("x0 has {got} entries but the objective has {expected} variables")]
-    DimensionMismatch { expected: usize, got: usize },
-    #[error("the objective is not finite at the starting point (f = {f})")]
-    NonFiniteStart { f: f64 },
-    #[error("memory must be at least 1")]
-    ZeroMemory,
-}
-
 /// Minimises `obj` from `x0`; see the module docs for the exact rules.
 pub fn minimize(
     obj: &mut dyn Objective,
     x0: &[f64],
     opts: &LbfgsbOptions,
-) -> Result<Minimum, crate::Error> {
+) -> Result<Minimum, Error> {
     minimize_observed(obj, x0, opts, &mut |_| {})
 }

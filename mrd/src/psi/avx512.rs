@@ -1,20 +1,21 @@
-//! The psi2 kernels in AVX-512 intrinsics. Forward, eight points at a time: the flat tile
-//! of eight pairs ([`pair_tiles`]) and the row form's blocks of eight entries of a row
-//! ([`row_points`]), i.e. eight independent registers through the exponent sum and `exp`,
-//! where the portable lane-array kernels ([`super::psi2_points`], [`super::psi2_row_points`])
-//! hold four (with eight their arrays spill to the stack). Chain rule, for Q = 8, over one
-//! point's block: its 8 x 8 tiles in registers, each turned once to sum along its rows
-//! ([`tile_sums`]), the next block prefetched meanwhile. The index arithmetic is unchecked
-//! (bounds asserted once per call), and `exp` ends in one `vscalefpd` instead of building 2^k
-//! from its bits. Every lane performs the portable kernels' operations in the same order, and
-//! `scalef` is exact where the portable product with 2^k is, so every tier gives the same bits
-//! (`every_tier_gives_the_same_blocks`, `every_tier_gives_the_same_tile_sums`).
+//! The psi2 kernels in AVX-512 intrinsics. Forward, eight points at a time: the flat tile of eight
+//! pairs ([`pair_tiles`]) and the row form's blocks of eight entries of a row ([`row_points`]),
+//! i.e. eight independent registers through the exponent sum and `exp`, where the portable
+//! lane-array kernels ([`super::flat::psi2_points`], [`super::rows::psi2_row_points`]) hold four
+//! (with eight their arrays spill to the stack). Chain rule, for Q = 8, over one point's block: its
+//! 8 x 8 tiles in registers, each turned once to sum along its rows ([`tile_sums`]), the next block
+//! prefetched meanwhile. The index arithmetic is unchecked (bounds asserted once per call), and
+//! `exp` ends in one `vscalefpd` instead of building 2^k from its bits. Every lane performs the
+//! portable kernels' operations in the same order, and `scalef` is exact where the portable product
+//! with 2^k is, so every tier gives the same bits (`every_tier_gives_the_same_blocks`,
+//! `every_tier_gives_the_same_tile_sums`).
 use std::arch::x86_64::*;
 
-use super::{
-    packed_row_start, FlatTables, Psi2Scratch, PsiPrep, RowExp, TileSums, ZUpdate, CROSS_COEFFS,
-    EXP_COEFFS, EXP_LAST, EXP_LN2_HI, EXP_LN2_LO, EXP_SHIFT, HALF_COEFFS, TILE,
-};
+use super::point_sums::ZUpdate;
+use super::prep::{packed_row_start, FlatTables, Psi2Scratch, PsiPrep};
+use super::rows::{RowExp, CROSS_COEFFS, HALF_COEFFS};
+use super::tiles::{TileSums, TILE};
+use crate::exp::{EXP_COEFFS, EXP_LAST, EXP_LN2_HI, EXP_LN2_LO, EXP_SHIFT};
 
 /// How far ahead of its stores the row kernel prefetches a block, in entries.
 const STORE_AHEAD: usize = 128;
@@ -55,7 +56,7 @@ unsafe fn exp_regs<const NP: usize>(x: &mut [__m512d; NP]) {
     }
 }
 
-/// [`super::row_exp`] of `NP` registers: the same operations lane by lane.
+/// [`super::rows::row_exp`] of `NP` registers: the same operations lane by lane.
 #[inline]
 #[target_feature(enable = "avx512f")]
 unsafe fn row_exp<const EXP: u8, const NP: usize>(x: &[__m512d; NP]) -> [__m512d; NP] {
@@ -131,7 +132,7 @@ unsafe fn tile<const NP: usize>(
     }
 }
 
-/// [`super::psi2_tiles`] for the pairs `0..P / 8 * 8` (tiles of eight points, then single
+/// [`super::psi2::psi2_tiles`] for the pairs `0..P / 8 * 8` (tiles of eight points, then single
 /// points); returns where the remaining pairs start.
 ///
 /// # Safety
@@ -172,7 +173,7 @@ pub(super) unsafe fn pair_tiles(
     full
 }
 
-/// The row form for the points `start..start + POINTS` (see [`super::psi2_row_points`]):
+/// The row form for the points `start..start + POINTS` (see [`super::rows::psi2_row_points`]):
 /// the same operations lane by lane, with masked stores for a row's last block. `Q` is the
 /// number of latent dims if known when compiled (0: `prep.q`): with it, the coefficients'
 /// offsets are constants, which the products' memory operands take as displacements
@@ -253,7 +254,7 @@ unsafe fn row_group<const EXP: u8, const Q: usize>(
     }
 }
 
-/// [`super::psi2_rows`] for the points `0..k / 8 * 8`, eight at a time, `exp(x)` as `exp`
+/// [`super::psi2::psi2_rows`] for the points `0..k / 8 * 8`, eight at a time, `exp(x)` as `exp`
 /// says; returns where the remaining points start.
 ///
 /// # Safety
@@ -417,7 +418,7 @@ unsafe fn transpose(r: &[__m512d; TILE]) -> [__m512d; TILE] {
     })
 }
 
-/// [`super::point_sums`] in five registers, Z's terms (if any) stored with a mask past M.
+/// [`super::chain::point_sums`] in five registers, Z's terms (if any) stored with a mask past M.
 ///
 /// # Safety
 /// The CPU must support AVX-512F.

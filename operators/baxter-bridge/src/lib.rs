@@ -2,19 +2,21 @@
 //! Baxter's joint and velocity limits, holds position when commands stop for 0.2 s (as the
 //! real arm does), and publishes noisy joint states. Backend `ros1`: the real robot (see
 //! [`ros`]).
+mod params;
+pub use params::*;
 pub mod ros;
 
-use dressflow::catalog::{Backend, BaxterBridgeParams};
-use dressflow::msg::{
-    Body, JointCommand, JointState, ARM_JOINTS, JOINT_LIMITS, JOINT_NAMES, JOINT_VELOCITY_LIMITS,
+use msg::{
+    Body, JointCommand, JointState, JointVector, ARM_JOINTS, JOINT_LIMITS, JOINT_NAMES,
+    JOINT_VELOCITY_LIMITS,
 };
-use dressflow::runtime::{Context, Event, Operator, StepError};
+use operator::{Context, Event, Operator, StepError};
 
 /// The arm stops tracking a command older than this, like Baxter's own command timeout.
 pub const COMMAND_TIMEOUT_NS: u64 = 200_000_000;
 
 /// Arms raised in front of the body, elbows bent: where a dressing starts.
-pub const HOME: [f64; 14] = [
+pub const HOME: JointVector = [
     0.08, -1.0, -0.4, 2.5, -0.7, 1.0, 0.2, -0.08, -1.0, 0.4, 2.5, 0.7, 1.0, -0.2,
 ];
 
@@ -29,8 +31,8 @@ fn velocity_limit(joint: usize) -> f64 {
 /// The simulated arms.
 pub struct SimBaxter {
     period_ns: u64,
-    position: [f64; 14],
-    target: [f64; 14],
+    position: JointVector,
+    target: JointVector,
     last_command_ns: Option<u64>,
     noise_std: f64,
     rng: u64,
@@ -111,7 +113,7 @@ impl Operator for SimBaxter {
                     }
                 }
                 ctx.emit(
-                    "joint_state",
+                    JOINT_STATE,
                     Body::JointState(JointState {
                         positions,
                         velocities: None,
@@ -129,6 +131,5 @@ pub fn with_backend(p: &BaxterBridgeParams, node_id: &str) -> Result<Box<dyn Ope
     Ok(match p.backend {
         Backend::Sim => Box::new(SimBaxter::new(p)),
         Backend::Ros1 => Box::new(ros::RosBaxter::new(p, node_id)?),
-        Backend::Serial => return Err("Baxter has no serial backend: use sim or ros1".into()),
     })
 }

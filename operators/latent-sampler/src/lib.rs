@@ -6,15 +6,16 @@
 //! on), the others stay at their training mean. It first holds the trajectory's first pose for `home_s` (the arms
 //! travel there under the gate's velocity limits), then plays; `pause`, `resume` and `abort`
 //! arrive on the control input.
-use dressflow::catalog::LatentSamplerParams;
-use dressflow::model::LoadedModel;
-use dressflow::msg::{
-    ArmCommand, Body, CommandMode, Control, JointCommand, LatentPoint, TrajectoryPhase, ARM_JOINTS,
-    JOINT_NAMES,
-};
-use dressflow::runtime::{Context, Event, Operator, StepError};
-use dressflow::signal::cubic_resample;
+mod params;
+use dressing_model::LoadedModel;
 use mrd::matrix::Matrix;
+use msg::{
+    ArmCommand, Body, CommandMode, Control, JointCommand, JointVector, LatentPoint,
+    TrajectoryPhase, ARM_JOINTS, JOINT_NAMES,
+};
+use operator::{Context, Event, Operator, StepError};
+pub use params::*;
+use signal::cubic_resample;
 use std::path::Path;
 
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -40,7 +41,7 @@ pub struct Sampler {
     period_ns: u64,
     home_ns: u64,
     latents: Vec<Vec<f64>>,
-    poses: Vec<[f64; 14]>,
+    poses: Vec<JointVector>,
     phase: Phase,
 }
 
@@ -114,7 +115,7 @@ impl Sampler {
     }
 
     /// The decoded joint trajectory (dressflow joint order), one pose per command period.
-    pub fn poses(&self) -> &[[f64; 14]] {
+    pub fn poses(&self) -> &[JointVector] {
         &self.poses
     }
 
@@ -150,7 +151,7 @@ impl Sampler {
     }
 }
 
-fn arm(q: &[f64; 14], offset: usize) -> ArmCommand {
+fn arm(q: &JointVector, offset: usize) -> ArmCommand {
     ArmCommand {
         names: JOINT_NAMES[offset..offset + ARM_JOINTS]
             .iter()
@@ -178,7 +179,7 @@ impl Operator for Sampler {
                 let i = self.index();
                 let q = self.poses[i];
                 ctx.emit(
-                    "joint_command",
+                    JOINT_COMMAND,
                     Body::JointCommand(JointCommand {
                         left: arm(&q, 0),
                         right: arm(&q, ARM_JOINTS),
@@ -189,7 +190,7 @@ impl Operator for Sampler {
                     _ => i as f64 / (self.poses.len() - 1) as f64,
                 };
                 ctx.emit(
-                    "latent",
+                    LATENT,
                     Body::LatentPoint(LatentPoint {
                         mean: self.latents[i].clone(),
                         variance: vec![0.0; self.latents[i].len()],

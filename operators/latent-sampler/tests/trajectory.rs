@@ -1,7 +1,6 @@
 //! The sampler plays back the demonstration the shipped model was trained on.
-use dressflow::catalog::LatentSamplerParams;
-use dressflow::synth::{pose, Subject};
-use latent_sampler::Sampler;
+use dressing::synth::{pose, Subject};
+use latent_sampler::{LatentSamplerParams, Sampler};
 use std::path::Path;
 
 #[test]

@@ -5,19 +5,22 @@
 //! row, as GPy does), and takes the WHILL-private latent dims from the training point nearest in the
 //! shared dims; `nn` uses the latent mean of the nearest training row in joint space. The
 //! tilt is the mean over the model's WHILL columns.
-use dressflow::catalog::{Method, MrdInferencerParams};
-use dressflow::model::{LoadedModel, ARD_THRESHOLD};
-use dressflow::msg::{Body, PredictionMethod, WheelchairPrediction};
-use dressflow::runtime::{Context, Event, Operator, StepError};
-use mrd::inference::{CrossView, PaperStream, Posterior};
+mod params;
+use dressing_model::LoadedModel;
+use mrd::cross_view::ARD_THRESHOLD;
+use mrd::cross_view::{CrossView, PaperStream};
 use mrd::matrix::Matrix;
+use mrd::posterior::Posterior;
+use msg::{Body, JointVector, PredictionMethod, WheelchairPrediction};
+use operator::{Context, Event, Operator, StepError};
+pub use params::*;
 use std::path::Path;
 
 pub struct Inferencer {
     model: LoadedModel,
     cross: CrossView,
     whill: Posterior,
-    method: Method,
+    method: PredictionMethod,
     /// The warm start carried between samples; `None` with `warm_start: false`.
     stream: Option<PaperStream>,
     y: Vec<f64>,
@@ -39,17 +42,17 @@ impl Inferencer {
     }
 
     /// (tilt mean, tilt variance) for one joint state.
-    pub fn predict(&mut self, positions: &[f64; 14]) -> Result<(f64, f64), StepError> {
+    pub fn predict(&mut self, positions: &JointVector) -> Result<(f64, f64), StepError> {
         self.model.view0_from_joints(positions, &mut self.y);
         let (mean, variance) = match self.method {
-            Method::Paper => {
+            PredictionMethod::Paper => {
                 let p = match &mut self.stream {
                     Some(stream) => self.cross.paper_streaming(&self.y, stream)?,
                     None => self.cross.paper(&self.y)?,
                 };
                 (p.mean, p.variance)
             }
-            Method::Nn => {
+            PredictionMethod::Nn => {
                 let p = self.cross.nn(&self.y)?;
                 let mu = self.model.mrd.params().mu.row(p.train_row).to_vec();
                 let at = Matrix::new(1, mu.len(), mu)?;
@@ -75,14 +78,11 @@ impl Operator for Inferencer {
         // A failed sample resets the warm start (paper_streaming), so it cannot poison the next.
         let (tilt_mean, tilt_variance) = self.predict(&js.positions)?;
         ctx.emit(
-            "prediction",
+            PREDICTION,
             Body::WheelchairPrediction(WheelchairPrediction {
                 tilt_mean,
                 tilt_variance,
-                method: match self.method {
-                    Method::Paper => PredictionMethod::Paper,
-                    Method::Nn => PredictionMethod::Nn,
-                },
+                method: self.method,
                 input_stamp_ns: sample.header.stamp_ns,
             }),
         )?;

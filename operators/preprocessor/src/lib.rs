@@ -1,10 +1,11 @@
 //! Preprocessor: a causal median filter over the joint stream and, with `rate_hz`, resampling
 //! onto the control rate — the same code (`dressflow::signal`) that prepares recordings for
 //! training.
-use dressflow::catalog::PreprocessorParams;
-use dressflow::msg::{Body, JointState};
-use dressflow::runtime::{Context, Event, Operator, StepError};
-use dressflow::signal::{CausalMedian, CausalResampler};
+mod params;
+use msg::{Body, JointState, JointVector};
+use operator::{Context, Event, Operator, StepError};
+pub use params::*;
+use signal::{CausalMedian, CausalResampler};
 
 /// Samples the online spline spans: enough for a cubic, few enough to follow the arm.
 const SPLINE_KNOTS: usize = 4;
@@ -18,7 +19,7 @@ pub struct Preprocessor {
 struct Resampling {
     period_ns: u64,
     spline: CausalResampler,
-    velocities: Option<[f64; 14]>,
+    velocities: Option<JointVector>,
     /// Stamp of the newest input already reflected in an output: without a newer one a tick
     /// emits nothing, so a stalled joint stream goes stale downstream instead of being
     /// re-stamped as fresh.
@@ -78,7 +79,7 @@ impl Operator for Preprocessor {
                         r.velocities = js.velocities;
                     }
                     None => ctx.emit(
-                        "joint_state",
+                        JOINT_STATE,
                         Body::JointState(JointState {
                             positions,
                             velocities: js.velocities,
@@ -92,7 +93,7 @@ impl Operator for Preprocessor {
                     .as_mut()
                     .and_then(|r| r.resample(ctx.now_ns()))
                 {
-                    ctx.emit("joint_state", Body::JointState(js))?;
+                    ctx.emit(JOINT_STATE, Body::JointState(js))?;
                 }
             }
             _ => {}
@@ -104,7 +105,7 @@ impl Operator for Preprocessor {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use dressflow::msg::{Header, Sample};
+    use msg::{Header, Sample};
 
     fn joint(stamp_ns: u64, q: f64) -> Sample {
         Sample {
@@ -130,7 +131,7 @@ mod tests {
         };
         let mut pre = Preprocessor::new(&p);
         assert_eq!(pre.tick_period_ns(), Some(50_000_000));
-        let mut ctx = Context::new(dressflow::catalog::kind("preprocessor").unwrap().outputs);
+        let mut ctx = Context::new(KIND.outputs);
         let ms = 1_000_000u64;
         let mut outputs = Vec::new();
         for i in 0..=100u64 {
@@ -140,7 +141,7 @@ mod tests {
             pre.step(
                 &mut ctx,
                 Event::Input {
-                    port: "joints",
+                    port: JOINTS,
                     sample: &s,
                 },
             )

@@ -9,13 +9,14 @@
 //! (`...-part<N>.mcap`) beside the old one, which finishes its file when it is stopped. Both
 //! record during the swap's overlap, so the parts together hold every sample; samples in
 //! both are the same (source, seq) pair, with the same bytes.
-use dressflow::catalog::RecorderParams;
-use dressflow::msg::Sample;
-use dressflow::record::{
+mod params;
+use msg::Sample;
+use operator::{Context, Event, Operator, StepError};
+pub use params::*;
+use record::{
     available_path, with_suffix, GraphMeta, MessageEncoding, RecordError, RecordingWriter,
     WriterOptions, SESSION_METADATA_NAME,
 };
-use dressflow::runtime::{wall_ns, Context, Event, NodeInit, Operator, StepError};
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 use tracing::{error, info, warn};
@@ -76,32 +77,20 @@ pub struct Recorder {
     generations: HashMap<String, u32>,
 }
 
-impl Recorder {
-    /// The node constructor: params from the graph, paths against the graph's folder.
-    pub fn new(init: &NodeInit) -> Result<Recorder, StepError> {
-        let params: RecorderParams = init.params()?;
-        let yaml = serde_yaml::to_string(init.graph)
-            .map_err(|e| format!("cannot serialise the graph for the recording: {e}"))?;
-        let graph = GraphMeta {
-            name: init.graph.graph.clone(),
-            yaml,
-        };
-        let params = RecorderParams {
-            dir: init.resolve(&params.dir),
-            file: params.file.as_deref().map(|f| init.resolve(f)),
-            ..params
-        };
-        let part = SessionPart {
-            // Run on its own, a recorder's session is just itself.
-            session: init
-                .session
-                .clone()
-                .unwrap_or_else(|| format!("{:016x}", std::process::id() as u64 ^ wall_ns() << 20)),
-            generation: init.generation,
-        };
-        Ok(Recorder::with_params(&params, graph, part)?)
-    }
+/// What a recorder reports in its node status (`operator_status`): `launch` reads the file
+/// it writes from here.
+#[derive(serde::Serialize, serde::Deserialize, Clone, Debug, Default, PartialEq)]
+pub struct RecorderStatus {
+    pub file: Option<PathBuf>,
+    pub messages: u64,
+    pub channels: u64,
+    pub chunks: u64,
+    pub flushed_messages: u64,
+    pub dropped: u64,
+    pub error: Option<String>,
+}
 
+impl Recorder {
     /// Checks that the recording can be written (creating the folder), and opens it now when
     /// `params.file` names it. Paths must already be absolute or relative to the cwd.
     pub fn with_params(
@@ -251,15 +240,16 @@ impl Operator for Recorder {
 
     fn status(&self) -> serde_json::Value {
         let stats = self.writer.as_ref().map(|w| w.stats()).unwrap_or_default();
-        serde_json::json!({
-            "file": self.writer.as_ref().map(|w| w.path().display().to_string()),
-            "messages": stats.messages,
-            "channels": stats.channels,
-            "chunks": stats.chunks,
-            "flushed_messages": stats.flushed_messages,
-            "dropped": self.dropped,
-            "error": self.failure,
+        serde_json::to_value(RecorderStatus {
+            file: self.writer.as_ref().map(|w| w.path().to_path_buf()),
+            messages: stats.messages,
+            channels: stats.channels,
+            chunks: stats.chunks,
+            flushed_messages: stats.flushed_messages,
+            dropped: self.dropped,
+            error: self.failure.clone(),
         })
+        .unwrap_or_default()
     }
 }
 

@@ -6,13 +6,14 @@
 //! stale or missing input stops it even when nothing arrives). Stops take effect immediately;
 //! only increases of the forward command are slew-limited, by the time since the last
 //! decision.
-use dressflow::catalog::SafetyGateParams;
-use dressflow::msg::{
+mod params;
+use msg::{
     ArmCommand, Body, Control, JointCommand, SafetyReason, SafetyState, SafetyStatus, Sample,
     TrajectoryPhase, WheelchairCommand, ARM_JOINTS, JOINT_LIMITS, JOINT_NAMES,
     JOINT_VELOCITY_LIMITS,
 };
-use dressflow::runtime::{Context, Event, Operator, StepError};
+use operator::{Context, Event, Operator, Port, StepError};
+pub use params::*;
 use std::collections::{BTreeMap, BTreeSet};
 
 pub struct SafetyGate {
@@ -64,11 +65,11 @@ impl SafetyGate {
         old.is_none_or(|t| stamp >= t)
     }
 
-    fn take(&mut self, port: &str, s: &Sample) {
+    fn take(&mut self, port: Port, s: &Sample) {
         let stamp = s.header.stamp_ns;
         match &s.body {
             Body::JointState(js)
-                if port == "joints" && Self::newer(self.joints.map(|j| j.0), stamp) =>
+                if port == JOINTS && Self::newer(self.joints.map(|j| j.0), stamp) =>
             {
                 self.joints = Some((stamp, js.positions.iter().all(|q| q.is_finite())));
             }
@@ -194,14 +195,14 @@ impl SafetyGate {
             *self.interventions.entry(*r).or_default() += 1;
         }
         ctx.emit(
-            "wheelchair_command",
+            WHEELCHAIR_COMMAND,
             Body::WheelchairCommand(WheelchairCommand {
                 forward,
                 sideways: 0,
             }),
         )?;
         ctx.emit(
-            "status",
+            STATUS,
             Body::SafetyStatus(SafetyStatus {
                 state,
                 reasons,
@@ -275,7 +276,7 @@ impl Operator for SafetyGate {
     fn step(&mut self, ctx: &mut Context, event: Event<'_>) -> Result<(), StepError> {
         match event {
             Event::Input { port, sample } => {
-                if let (Body::JointCommand(cmd), "arm_command") = (&sample.body, port) {
+                if let (Body::JointCommand(cmd), ARM_COMMAND_IN) = (&sample.body, port) {
                     let (out, clamped) = self.clamp_arms(ctx.now_ns(), cmd);
                     if clamped {
                         *self
@@ -283,10 +284,10 @@ impl Operator for SafetyGate {
                             .entry(SafetyReason::ArmClamped)
                             .or_default() += 1;
                     }
-                    ctx.emit("arm_command", Body::JointCommand(out))?;
+                    ctx.emit(ARM_COMMAND, Body::JointCommand(out))?;
                 } else {
                     self.take(port, sample);
-                    if port == "prediction" {
+                    if port == PREDICTION {
                         self.control(ctx)?;
                     }
                 }

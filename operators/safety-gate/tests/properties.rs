@@ -1,14 +1,16 @@
 //! Property tests: whatever arrives, in whatever order, no output of the gate breaks a rule.
-use dressflow::catalog::{Params, SafetyGateParams};
-use dressflow::msg::{
+use msg::{
     ArmCommand, Body, CommandMode, Control, Header, JointCommand, JointState, LatentPoint,
     PredictionMethod, SafetyReason, Sample, TrajectoryPhase, WheelchairCommand,
     WheelchairPrediction, WheelchairState, ARM_JOINTS, JOINT_LIMITS, JOINT_NAMES,
     JOINT_VELOCITY_LIMITS,
 };
-use dressflow::runtime::{Context, Event, Operator};
+use operator::{Context, Event, Operator, Params};
 use proptest::prelude::*;
-use safety_gate::SafetyGate;
+use safety_gate::{
+    SafetyGate, SafetyGateParams, ARM_COMMAND_IN, CONTROL, JOINTS, KIND, PREDICTION, TRAJECTORY,
+    WHEELCHAIR_STATE,
+};
 
 const MS: u64 = 1_000_000;
 
@@ -110,8 +112,7 @@ proptest! {
         let p = SafetyGateParams::default();
         p.check().unwrap();
         let mut gate = SafetyGate::new(&p);
-        let kind = dressflow::catalog::kind("safety-gate").unwrap();
-        let mut ctx = Context::new(kind.outputs);
+        let mut ctx = Context::new(KIND.outputs);
         let stale = p.stale_ms * MS;
         let period = gate.tick_period_ns().unwrap();
         let mut now: u64 = 10_000 * MS;
@@ -121,7 +122,7 @@ proptest! {
         let mut last_arm: Option<(u64, Vec<(String, f64)>)> = None;
         for i in inputs {
             let event_sample;
-            let mut port = "";
+            let mut port = CONTROL;
             match i {
                 In::Tick { advance_ms } => {
                     now += advance_ms * MS;
@@ -132,14 +133,14 @@ proptest! {
                 In::Joints { age_ms, q } => {
                     let t = stamp(now, age_ms);
                     keep(&mut newest.joints, t, (t, q.is_finite()), |o| o.0);
-                    port = "joints";
+                    port = JOINTS;
                     event_sample = Some(sample(t, Body::JointState(JointState { positions: [q; 14], velocities: None })));
                 }
                 In::Prediction { age_ms, input_age_ms, mean, variance } => {
                     let t = stamp(now, age_ms);
                     let input_stamp_ns = stamp(now, input_age_ms);
                     keep(&mut newest.prediction, t, (t.min(input_stamp_ns), mean, variance), |o| o.0);
-                    port = "prediction";
+                    port = PREDICTION;
                     event_sample = Some(sample(t, Body::WheelchairPrediction(WheelchairPrediction {
                         tilt_mean: mean, tilt_variance: variance, method: PredictionMethod::Paper, input_stamp_ns,
                     })));
@@ -147,7 +148,7 @@ proptest! {
                 In::Wheelchair { age_ms, distance, speed } => {
                     let t = stamp(now, age_ms);
                     keep(&mut newest.wheelchair, t, (t, distance, speed), |o| o.0);
-                    port = "wheelchair_state";
+                    port = WHEELCHAIR_STATE;
                     event_sample = Some(sample(t, Body::WheelchairState(WheelchairState {
                         speed_mps: speed, travelled_m: 0.0, distance_to_robot_m: distance,
                         applied: WheelchairCommand::default(), powered: true, host_control: true,
@@ -156,7 +157,7 @@ proptest! {
                 In::Trajectory { age_ms, playing } => {
                     let t = stamp(now, age_ms);
                     keep(&mut newest.trajectory, t, (t, playing), |o| o.0);
-                    port = "trajectory";
+                    port = TRAJECTORY;
                     event_sample = Some(sample(t, Body::LatentPoint(LatentPoint { mean: vec![], variance: vec![], progress: 0.5, phase: if playing { TrajectoryPhase::Playing } else { TrajectoryPhase::Paused } })));
                 }
                 In::Control(c) => {
@@ -165,11 +166,11 @@ proptest! {
                         Control::Reset => newest.estop = false,
                         _ => {}
                     }
-                    port = "control";
+                    port = CONTROL;
                     event_sample = Some(sample(now, Body::Control(c)));
                 }
                 In::Arm { q } => {
-                    port = "arm_command";
+                    port = ARM_COMMAND_IN;
                     let arm = |o: usize| ArmCommand {
                         names: JOINT_NAMES[o..o + ARM_JOINTS].iter().map(|s| s.to_string()).collect(),
                         positions: q[o..o + ARM_JOINTS].to_vec(),
@@ -245,15 +246,15 @@ proptest! {
     fn the_estop_latches_until_an_explicit_reset(extra in proptest::collection::vec(input(), 0..40)) {
         let p = SafetyGateParams::default();
         let mut gate = SafetyGate::new(&p);
-        let mut ctx = Context::new(dressflow::catalog::kind("safety-gate").unwrap().outputs);
+        let mut ctx = Context::new(KIND.outputs);
         let mut now = 10_000 * MS;
         let fresh = |gate: &mut SafetyGate, ctx: &mut Context, now: u64| {
             ctx.set_now_ns(now);
             for (port, body) in [
-                ("trajectory", Body::LatentPoint(LatentPoint { mean: vec![], variance: vec![], progress: 0.5, phase: TrajectoryPhase::Playing })),
-                ("joints", Body::JointState(JointState { positions: [0.1; 14], velocities: None })),
-                ("prediction", Body::WheelchairPrediction(WheelchairPrediction { tilt_mean: 8.0, tilt_variance: 0.1, method: PredictionMethod::Paper, input_stamp_ns: now })),
-                ("wheelchair_state", Body::WheelchairState(WheelchairState { speed_mps: 0.0, travelled_m: 0.0, distance_to_robot_m: Some(1.0), applied: WheelchairCommand::default(), powered: true, host_control: true })),
+                (TRAJECTORY, Body::LatentPoint(LatentPoint { mean: vec![], variance: vec![], progress: 0.5, phase: TrajectoryPhase::Playing })),
+                (JOINTS, Body::JointState(JointState { positions: [0.1; 14], velocities: None })),
+                (PREDICTION, Body::WheelchairPrediction(WheelchairPrediction { tilt_mean: 8.0, tilt_variance: 0.1, method: PredictionMethod::Paper, input_stamp_ns: now })),
+                (WHEELCHAIR_STATE, Body::WheelchairState(WheelchairState { speed_mps: 0.0, travelled_m: 0.0, distance_to_robot_m: Some(1.0), applied: WheelchairCommand::default(), powered: true, host_control: true })),
             ] {
                 gate.step(ctx, Event::Input { port, sample: &sample(now, body) }).unwrap();
             }
@@ -266,18 +267,18 @@ proptest! {
         };
         fresh(&mut gate, &mut ctx, now);
         prop_assert!(forward_after_tick(&mut gate, &mut ctx, now) > 0, "fresh, certain inputs far from the robot move the chair");
-        gate.step(&mut ctx, Event::Input { port: "control", sample: &sample(now, Body::Control(Control::EStop)) }).unwrap();
+        gate.step(&mut ctx, Event::Input { port: safety_gate::CONTROL, sample: &sample(now, Body::Control(Control::EStop)) }).unwrap();
         // Anything but a reset — including fresh inputs and other controls — keeps it stopped.
         for i in extra {
             now += 50 * MS;
             if let In::Control(Control::Reset) = i { continue; }
             if let In::Control(c) = i {
-                gate.step(&mut ctx, Event::Input { port: "control", sample: &sample(now, Body::Control(c)) }).unwrap();
+                gate.step(&mut ctx, Event::Input { port: safety_gate::CONTROL, sample: &sample(now, Body::Control(c)) }).unwrap();
             }
             fresh(&mut gate, &mut ctx, now);
             prop_assert_eq!(forward_after_tick(&mut gate, &mut ctx, now), 0, "e-stop released without a reset");
         }
-        gate.step(&mut ctx, Event::Input { port: "control", sample: &sample(now, Body::Control(Control::Reset)) }).unwrap();
+        gate.step(&mut ctx, Event::Input { port: safety_gate::CONTROL, sample: &sample(now, Body::Control(Control::Reset)) }).unwrap();
         fresh(&mut gate, &mut ctx, now);
         prop_assert!(forward_after_tick(&mut gate, &mut ctx, now) > 0, "reset releases the e-stop");
     }
@@ -290,7 +291,7 @@ proptest! {
 fn a_clearance_stop_holds_until_the_chair_is_back_out() {
     let p = SafetyGateParams::default();
     let mut gate = SafetyGate::new(&p);
-    let mut ctx = Context::new(dressflow::catalog::kind("safety-gate").unwrap().outputs);
+    let mut ctx = Context::new(KIND.outputs);
     let mut now = 10_000 * MS;
     // Fresh inputs at `now`, the chair's only if `distance` is given; the command and the
     // status's reasons.
@@ -298,7 +299,7 @@ fn a_clearance_stop_holds_until_the_chair_is_back_out() {
         ctx.set_now_ns(now);
         let chair = distance.map(|d| {
             (
-                "wheelchair_state",
+                WHEELCHAIR_STATE,
                 Body::WheelchairState(WheelchairState {
                     speed_mps: 0.0,
                     travelled_m: 0.0,
@@ -311,7 +312,7 @@ fn a_clearance_stop_holds_until_the_chair_is_back_out() {
         });
         let inputs = [
             (
-                "trajectory",
+                TRAJECTORY,
                 Body::LatentPoint(LatentPoint {
                     mean: vec![],
                     variance: vec![],
@@ -320,7 +321,7 @@ fn a_clearance_stop_holds_until_the_chair_is_back_out() {
                 }),
             ),
             (
-                "joints",
+                JOINTS,
                 Body::JointState(JointState {
                     positions: [0.1; 14],
                     velocities: None,
@@ -330,7 +331,7 @@ fn a_clearance_stop_holds_until_the_chair_is_back_out() {
         .into_iter()
         .chain(chair)
         .chain([(
-            "prediction",
+            PREDICTION,
             Body::WheelchairPrediction(WheelchairPrediction {
                 tilt_mean: 8.0,
                 tilt_variance: 0.1,

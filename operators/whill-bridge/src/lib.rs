@@ -1,12 +1,13 @@
 //! WHILL bridge. Backend `sim`: joystick forward tilt → target speed, reached under an
 //! acceleration limit, integrated to position; a 300 ms command watchdog zeroes the joystick,
 //! as the real bridge does. Backend `serial`: a real WHILL Model CK (see [`serial`]).
+mod params;
+pub use params::*;
 pub mod serial;
 
-use dressflow::catalog::{Backend, WhillBridgeParams};
-use dressflow::msg::{Body, WheelchairCommand, WheelchairState};
-use dressflow::runtime::{Context, Event, Operator, StepError};
-use dressflow::whill::chair::Motion;
+use msg::{Body, WheelchairCommand, WheelchairState};
+use operator::{Context, Event, Operator, StepError};
+use whill::chair::Motion;
 
 /// Without a fresh command the joystick is set to (0, 0).
 pub const COMMAND_WATCHDOG_NS: u64 = 300_000_000;
@@ -23,9 +24,6 @@ pub fn with_backend(p: &WhillBridgeParams) -> Result<Box<dyn Operator>, StepErro
     match p.backend {
         Backend::Sim => Ok(Box::new(SimWhill::new(p))),
         Backend::Serial => Ok(Box::new(serial::SerialWhill::new(p)?)),
-        Backend::Ros1 => {
-            Err("the WHILL has no ros1 backend: use `backend: sim` or `backend: serial`".into())
-        }
     }
 }
 
@@ -108,7 +106,7 @@ impl Operator for SimWhill {
             }
             Event::Tick => {
                 self.integrate(ctx.now_ns());
-                ctx.emit("state", Body::WheelchairState(self.state()))?;
+                ctx.emit(STATE, Body::WheelchairState(self.state()))?;
             }
             _ => {}
         }
@@ -118,7 +116,7 @@ impl Operator for SimWhill {
     fn stop(&mut self, ctx: &mut Context) {
         self.command = WheelchairCommand::default();
         self.last_command_ns = None;
-        let _ = ctx.emit("state", Body::WheelchairState(self.state()));
+        let _ = ctx.emit(STATE, Body::WheelchairState(self.state()));
     }
 
     fn status(&self) -> serde_json::Value {
@@ -129,7 +127,7 @@ impl Operator for SimWhill {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use dressflow::msg::{Header, Sample};
+    use msg::{Header, Sample};
 
     /// Full tilt from 0.3 m: the chair stops dead at the collision distance, once.
     #[test]
@@ -139,7 +137,7 @@ mod tests {
             ..Default::default()
         };
         let mut chair = SimWhill::new(&p);
-        let mut ctx = Context::new(dressflow::catalog::kind("whill-bridge").unwrap().outputs);
+        let mut ctx = Context::new(KIND.outputs);
         let full = Sample {
             header: Header {
                 source: "safety-gate".into(),
@@ -156,7 +154,7 @@ mod tests {
                 .step(
                     &mut ctx,
                     Event::Input {
-                        port: "command",
+                        port: COMMAND,
                         sample: &full,
                     },
                 )

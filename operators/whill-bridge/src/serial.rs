@@ -18,19 +18,19 @@
 //! The link is write-only, as whillpy's: speed and distance travelled in the published state
 //! are estimated from the commands sent (the chair model), and the distance to the robot is
 //! unknown (`None`) for a real chair.
+use crate::WhillBridgeParams;
 use crate::COMMAND_WATCHDOG_NS;
-use dressflow::catalog::WhillBridgeParams;
-use dressflow::msg::{Body, WheelchairCommand, WheelchairState};
-use dressflow::runtime::{lock, Context, Event, Operator, StepError};
-use dressflow::whill::chair::{Motion, SimChair};
-use dressflow::whill::serial::{LineSettings, SerialPort};
-use dressflow::whill::{Command, JOYSTICK_RANGE};
+use msg::{Body, WheelchairCommand, WheelchairState};
+use operator::{lock, Context, Event, Operator, StepError};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender, SyncSender};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use tracing::{debug, error, info, warn};
+use whill::chair::{Motion, SimChair};
+use whill::serial::{LineSettings, SerialPort};
+use whill::{Command, JOYSTICK_RANGE};
 
 /// Least pause between two frames on the wire.
 pub const FRAME_GAP: Duration = Duration::from_millis(5);
@@ -181,7 +181,13 @@ impl SerialWhill {
             speed_mps: link.chair.motion.speed_mps,
             travelled_m: link.chair.motion.travelled_m,
             distance_to_robot_m: None,
-            applied: link.chair.effective(),
+            applied: {
+                let j = link.chair.effective();
+                WheelchairCommand {
+                    forward: j.forward,
+                    sideways: j.sideways,
+                }
+            },
             powered: link.connected && link.chair.powered,
             host_control: link.connected && link.chair.host_control,
         }
@@ -208,7 +214,7 @@ impl Operator for SerialWhill {
             Event::Tick => {
                 self.watchdog(ctx.now_ns());
                 self.advance(ctx.now_ns());
-                ctx.emit("state", Body::WheelchairState(self.state()))?;
+                ctx.emit(crate::STATE, Body::WheelchairState(self.state()))?;
             }
             _ => {}
         }
@@ -224,7 +230,7 @@ impl Operator for SerialWhill {
         if finished.recv_timeout(SHUTDOWN_WAIT).is_err() {
             error!(port = %self.port, "the WHILL shutdown sequence did not finish within {SHUTDOWN_WAIT:?}");
         }
-        let _ = ctx.emit("state", Body::WheelchairState(self.state()));
+        let _ = ctx.emit(crate::STATE, Body::WheelchairState(self.state()));
     }
 
     fn status(&self) -> serde_json::Value {

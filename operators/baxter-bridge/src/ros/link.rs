@@ -5,8 +5,8 @@
 //! watchdog asks the master every second whether it still knows this node; when it does not
 //! (a new master on the same URI), the node handle is rebuilt from scratch.
 use super::msgs;
-use dressflow::msg::{JointState, JOINT_NAMES};
-use dressflow::runtime::lock;
+use msg::{JointState, JOINT_NAMES};
+use operator::lock;
 use roslibrust::ros1::{MasterClient, NodeHandle, Publisher, Subscriber};
 use serde::Serialize;
 use std::sync::{Arc, Mutex};

@@ -10,10 +10,10 @@ pub mod msgs;
 
 pub use link::pick_arm_joints;
 
-use dressflow::catalog::{check_master_uri, BaxterBridgeParams};
-use dressflow::msg::{ArmCommand, Body, CommandMode, JointCommand};
-use dressflow::runtime::{lock, Context, Event, Operator, StepError};
+use crate::{check_master_uri, BaxterBridgeParams};
 use link::{LimbCommands, LinkConfig, LinkStatus, Shared};
+use msg::{ArmCommand, Body, CommandMode, JointCommand};
+use operator::{lock, Context, Event, Operator, StepError};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use tokio::sync::watch;
@@ -168,7 +168,7 @@ impl Operator for RosBaxter {
             }
             Event::Tick => {
                 if let Some(state) = lock(&self.shared.latest).take() {
-                    ctx.emit("joint_state", Body::JointState(state))?;
+                    ctx.emit(crate::JOINT_STATE, Body::JointState(state))?;
                 }
             }
             _ => {}

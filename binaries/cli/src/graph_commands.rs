@@ -1,0 +1,362 @@
+//! `validate`, `launch`, `ps`, `echo`, `pub`: working with a graph on the network.
+use recorder::RecorderStatus;
+use anyhow::{bail, Context as _};
+use clap::Args;
+use dressing::catalog::CATALOG;
+use dressing::run::SessionMonitor;
+use graph::{keys, LoadedGraph};
+use launch::swap::SwapService;
+use launch::{self, LaunchOptions, Launched};
+use msg::{Body, Header, Sample};
+use runtime::net::{self, Role};
+use std::io::Write;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+use zenoh::Wait;
+
+#[derive(Args)]
+pub struct ValidateArgs {
+    /// Graph file (default ./dataflow.yaml, else the embedded default).
+    pub file: Option<PathBuf>,
+}
+
+pub fn validate(a: ValidateArgs) -> anyhow::Result<()> {
+    let g = LoadedGraph::load_default(a.file.as_deref(), CATALOG)?;
+    println!(
+        "{}: graph `{}` is valid ({} nodes)",
+        g.path.display(),
+        g.graph.graph,
+        g.graph.nodes.len()
+    );
+    Ok(())
+}
+
+#[derive(Args)]
+pub struct LaunchArgs {
+    /// Graph file (default ./dataflow.yaml, else the embedded default).
+    pub file: Option<PathBuf>,
+    /// Start only the nodes placed on this machine.
+    #[arg(long)]
+    pub machine: Option<String>,
+    /// Run simulated time K times faster (graphs with `clock: sim`).
+    #[arg(long, default_value_t = 1.0)]
+    pub speed: f64,
+    /// Stop after this many seconds of graph time (default: when the trajectory is done).
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// Also write the session summary as JSON here.
+    #[arg(long)]
+    pub summary_json: Option<PathBuf>,
+}
+
+pub fn launch(a: LaunchArgs) -> anyhow::Result<()> {
+    let g = LoadedGraph::load_default(a.file.as_deref(), CATALOG)?;
+    if !(a.speed.is_finite() && a.speed > 0.0) {
+        bail!("--speed must be a positive number, got {}", a.speed);
+    }
+    let sim = launch::uses_sim_clock(&g);
+    if !sim && a.speed != 1.0 {
+        bail!(
+            "--speed needs a simulated clock: graph `{}` has `clock: wall`; set `clock: sim` in {}",
+            g.graph.graph,
+            g.path.display()
+        );
+    }
+    let rt = tokio::runtime::Runtime::new()?;
+    rt.block_on(async move {
+        let opts = LaunchOptions {
+            machine: a.machine.clone(),
+            ..Default::default()
+        };
+        let name = g.graph.graph.clone();
+        let graph = g.graph.clone();
+        let mut launched = Launched::start(g, &opts).await?;
+        let monitor = SessionMonitor::start(&launched.session, &graph, launched.base_dir())?;
+        if sim {
+            launched.start_sim_clock(a.speed);
+        }
+        let mut swaps = SwapService::declare(&launched, a.machine.as_deref()).await?;
+        tracing::info!(graph = %name, nodes = ?launched.node_ids(), "graph running; Ctrl-C stops it");
+        let start = launched.graph_now_ns();
+        let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
+        let mut reported = Vec::new();
+        loop {
+            tokio::select! {
+                _ = tokio::signal::ctrl_c() => break,
+                _ = term.recv() => break,
+                q = swaps.next() => swaps.serve(&mut launched, q).await,
+                _ = tokio::time::sleep(Duration::from_millis(20)) => {}
+            }
+            for (node, status) in launched.exited() {
+                if !reported.contains(&node) {
+                    tracing::error!(%node, %status, "node exited");
+                    reported.push(node);
+                }
+            }
+            if reported.len() == launched.node_ids().len() {
+                break;
+            }
+            let now = launched.graph_now_ns();
+            if a.duration.is_some_and(|d| now.saturating_sub(start) as f64 >= d * 1e9)
+                || monitor.is_over(now)
+            {
+                break;
+            }
+        }
+        // Judged before the shutdown, whose stops are not part of the session.
+        let duration_ns = launched.graph_now_ns().saturating_sub(start);
+        let recording = recording_file(&launched.session, &name).await;
+        let summary = monitor.summary(duration_ns, recording);
+        drop(monitor);
+        launched.shutdown().await;
+        println!("{summary}");
+        if let Some(path) = &a.summary_json {
+            std::fs::write(path, serde_json::to_string_pretty(&summary)? + "\n")
+                .with_context(|| format!("writing the summary to {}", path.display()))?;
+        }
+        anyhow::Ok(())
+    })
+}
+
+/// The file the graph's recorder is writing, from its typed status.
+async fn recording_file(session: &zenoh::Session, graph: &str) -> Option<PathBuf> {
+    launch::query_status(session, graph, Duration::from_millis(500))
+        .await
+        .into_iter()
+        .filter(|s| CATALOG.kind(&s.operator).is_some_and(|k| k.traits.records_all))
+        .filter_map(|s| serde_json::from_value::<RecorderStatus>(s.operator_status).ok())
+        .find_map(|s| s.file)
+}
+
+#[derive(Args)]
+pub struct PsArgs {
+    /// Graph file (default ./dataflow.yaml, else the embedded default).
+    #[arg(long)]
+    pub graph: Option<PathBuf>,
+    /// Print JSON lines instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn ps(a: PsArgs) -> anyhow::Result<()> {
+    let g = LoadedGraph::load_default(a.graph.as_deref(), CATALOG)?;
+    let session = net::open(&g.graph, Role::Peer, &[])?;
+    let rt = tokio::runtime::Runtime::new()?;
+    // Peers do not forward queries for each other, so `ps` must be linked to every node
+    // itself: ask until every node of the graph answers, or for 3 s (some may not run).
+    let deadline = Instant::now() + Duration::from_secs(3);
+    let statuses = loop {
+        let s = rt.block_on(launch::query_status(
+            &session,
+            &g.graph.graph,
+            Duration::from_millis(500),
+        ));
+        let all = g
+            .graph
+            .nodes
+            .iter()
+            .all(|n| s.iter().any(|st| st.node == n.id));
+        if all || Instant::now() > deadline {
+            break s;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let mut out = std::io::stdout().lock();
+    if a.json {
+        for s in &statuses {
+            writeln!(out, "{}", serde_json::to_string(s)?)?;
+        }
+        return Ok(());
+    }
+    writeln!(
+        out,
+        "{:<10} {:<16} {:<16} {:>4} {:<10} {:>7} {:>9}  rates (Hz)",
+        "GRAPH", "NODE", "INSTANCE", "GEN", "MACHINE", "PID", "UPTIME"
+    )?;
+    for s in &statuses {
+        let rates: Vec<String> = s
+            .inputs
+            .iter()
+            .map(|(k, c)| format!("in:{k}={:.1}", c.rate_hz))
+            .chain(
+                s.outputs
+                    .iter()
+                    .map(|(k, c)| format!("out:{k}={:.1}", c.rate_hz)),
+            )
+            .collect();
+        writeln!(
+            out,
+            "{:<10} {:<16} {:016x} {:>4} {:<10} {:>7} {:>8.1}s  {}",
+            s.graph,
+            s.node,
+            s.instance,
+            s.generation,
+            s.machine.as_deref().unwrap_or("-"),
+            s.pid,
+            s.uptime_s,
+            rates.join(" ")
+        )?;
+    }
+    if statuses.is_empty() {
+        eprintln!(
+            "no live nodes of graph `{}` answered (is it launched? endpoints {:?})",
+            g.graph.graph, g.graph.zenoh.listen
+        );
+    }
+    Ok(())
+}
+
+#[derive(Args)]
+pub struct EchoArgs {
+    /// Key expression, absolute (`dressflow/<graph>/...`) or relative to the graph
+    /// (`safety-gate/status`, `*/joint_state`, `**`).
+    pub key: String,
+    #[arg(long)]
+    pub graph: Option<PathBuf>,
+    /// Exit after this many samples.
+    #[arg(long, short = 'n')]
+    pub count: Option<usize>,
+    /// Exit after this many seconds.
+    #[arg(long)]
+    pub timeout: Option<f64>,
+}
+
+fn absolute_key(g: &LoadedGraph, key: &str) -> String {
+    if key.starts_with("dressflow/") {
+        key.to_string()
+    } else {
+        format!("{}/{key}", g.graph.prefix())
+    }
+}
+
+pub fn echo(a: EchoArgs) -> anyhow::Result<()> {
+    let g = LoadedGraph::load_default(a.graph.as_deref(), CATALOG)?;
+    let key = absolute_key(&g, &a.key);
+    let session = net::open(&g.graph, Role::Peer, &[])?;
+    let sub = session
+        .declare_subscriber(&key)
+        .wait()
+        .map_err(|e| anyhow::anyhow!("cannot subscribe to `{key}`: {e}"))?;
+    let deadline = a
+        .timeout
+        .map(|t| Instant::now() + Duration::from_secs_f64(t));
+    let mut n = 0;
+    let mut out = std::io::stdout().lock();
+    while a.count.is_none_or(|c| n < c) {
+        let wait = match deadline {
+            Some(d) => match d.checked_duration_since(Instant::now()) {
+                Some(w) => w,
+                None => break,
+            },
+            None => Duration::from_secs(3600),
+        };
+        let Ok(Some(s)) = sub.recv_timeout(wait) else {
+            if deadline.is_some() {
+                break;
+            }
+            continue;
+        };
+        let k = s.key_expr().as_str();
+        if !keys::is_data_key(k) {
+            continue;
+        }
+        let line = match Sample::decode(&s.payload().to_bytes()) {
+            Ok(sample) if matches!(sample.body, Body::Barrier(_)) => continue,
+            Ok(sample) => {
+                let mut v = sample.to_json();
+                v["key"] = k.into();
+                v
+            }
+            Err(e) => serde_json::json!({ "key": k, "error": e.to_string() }),
+        };
+        writeln!(out, "{line}")?;
+        out.flush()?;
+        n += 1;
+    }
+    Ok(())
+}
+
+#[derive(Args)]
+pub struct PubArgs {
+    /// Key relative to the graph, e.g. `external/control`.
+    pub key: String,
+    /// The body as JSON, e.g. '"e_stop"' for a Control, '{"forward":0,"sideways":0}'.
+    pub body: String,
+    #[arg(long)]
+    pub graph: Option<PathBuf>,
+}
+
+pub fn publish(a: PubArgs) -> anyhow::Result<()> {
+    let g = LoadedGraph::load_default(a.graph.as_deref(), CATALOG)?;
+    let rel = a
+        .key
+        .strip_prefix(&format!("{}/", g.graph.prefix()))
+        .unwrap_or(&a.key);
+    let (node, port) = rel
+        .split_once('/')
+        .with_context(|| format!("key `{rel}` must be `node/output` or `external/name`"))?;
+    // The type is the producer's output type, or for external keys the consumers' input type.
+    let ty = g.graph.output_type(node, port).or_else(|| {
+        g.graph.nodes.iter().find_map(|n| {
+            n.inputs
+                .iter()
+                .find(|(_, src)| src.as_str() == rel)
+                .and_then(|(p, _)| g.graph.kind_of(n)?.input(p))
+        })
+    });
+    let Some(ty) = ty else {
+        bail!(
+            "no node of graph `{}` produces or consumes `{rel}`",
+            g.graph.graph
+        );
+    };
+    let tagged = format!("{{\"{}\": {}}}", snake(ty.name()), a.body);
+    let body: Body = serde_json::from_str(&tagged)
+        .with_context(|| format!("`{}` is not a valid {ty} body", a.body))?;
+    let session = net::open(&g.graph, Role::Peer, &[])?;
+    let key = absolute_key(&g, rel);
+    let publisher = session
+        .declare_publisher(key.clone())
+        .wait()
+        .map_err(|e| anyhow::anyhow!("cannot publish on `{key}`: {e}"))?;
+    // Publish once the consumers are reachable, or after a grace period if none ever are.
+    let deadline = Instant::now() + Duration::from_secs(3);
+    while !publisher
+        .matching_status()
+        .wait()
+        .is_ok_and(|m| m.matching())
+        && Instant::now() < deadline
+    {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let sample = Sample {
+        header: Header {
+            source: "cli".into(),
+            stamp_ns: runtime::wall_ns(),
+            ..Default::default()
+        },
+        body,
+    };
+    publisher
+        .put(sample.encode())
+        .wait()
+        .map_err(|e| anyhow::anyhow!("publish failed: {e}"))?;
+    drop(publisher);
+    session.close().wait().map_err(|e| anyhow::anyhow!("{e}"))?;
+    Ok(())
+}
+
+fn snake(name: &str) -> String {
+    let mut s = String::new();
+    for (i, c) in name.chars().enumerate() {
+        if c.is_ascii_uppercase() {
+            if i > 0 {
+                s.push('_');
+            }
+            s.push(c.to_ascii_lowercase());
+        } else {
+            s.push(c);
+        }
+    }
+    s
+}

@@ -1,0 +1,195 @@
+//! Helpers shared by the integration tests: real binaries, real zenoh on loopback.
+#![allow(dead_code)] // each test binary uses a different subset
+
+use dressing::catalog::CATALOG;
+use graph::LoadedGraph;
+use runtime::net::{self, Role};
+use runtime::status::NodeStatus;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+use zenoh::Wait;
+
+/// The workspace root: where dataflow.yaml, models/ and recordings/ are, and beside which
+/// ../shared lies.
+pub fn workspace_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+/// The `dressflow` binary under test.
+pub fn dressflow() -> PathBuf {
+    PathBuf::from(env!("CARGO_BIN_EXE_dressflow"))
+}
+
+/// An operator binary built beside `dressflow` (CI builds the whole workspace first).
+pub fn operator_binary(name: &str) -> PathBuf {
+    let p = dressflow().with_file_name(name);
+    assert!(
+        p.is_file(),
+        "{} is not built: run `cargo build --release --workspace` first",
+        p.display()
+    );
+    p
+}
+
+/// A TCP port on 127.0.0.1 that was free a moment ago.
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .expect("a free loopback port")
+}
+
+/// A fresh temporary directory, removed on drop.
+pub struct TempDir(pub PathBuf);
+impl TempDir {
+    pub fn new(tag: &str) -> TempDir {
+        let p = std::env::temp_dir().join(format!(
+            "dressflow-test-{tag}-{}-{}",
+            std::process::id(),
+            Instant::now().elapsed().as_nanos() ^ (free_port() as u128)
+        ));
+        std::fs::create_dir_all(&p).expect("temp dir");
+        TempDir(p)
+    }
+    pub fn path(&self) -> &Path {
+        &self.0
+    }
+}
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// Writes a graph file whose launcher listens on `port`, and loads it.
+pub fn write_graph(dir: &Path, name: &str, body: &str, port: u16) -> (PathBuf, LoadedGraph) {
+    let text = format!("graph: {name}\nzenoh:\n  listen: [tcp/127.0.0.1:{port}]\n{body}");
+    let path = dir.join(format!("{name}.yaml"));
+    std::fs::write(&path, text).expect("write graph");
+    let g = LoadedGraph::load(&path, CATALOG).unwrap_or_else(|e| panic!("test graph invalid: {e}"));
+    (path, g)
+}
+
+/// A child process killed (SIGTERM, then SIGKILL) when dropped.
+pub struct Proc(pub Child);
+impl Proc {
+    pub fn terminate(&mut self) -> std::process::ExitStatus {
+        // SAFETY: kill(2) on our own child.
+        unsafe {
+            libc::kill(self.0.id() as i32, libc::SIGTERM);
+        }
+        let deadline = Instant::now() + Duration::from_secs(20);
+        loop {
+            if let Ok(Some(s)) = self.0.try_wait() {
+                return s;
+            }
+            if Instant::now() > deadline {
+                let _ = self.0.kill();
+                return self.0.wait().expect("wait");
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+}
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if let Ok(None) = self.0.try_wait() {
+            self.terminate();
+        }
+    }
+}
+
+/// `dressflow launch FILE` in the background.
+pub fn launch(graph: &Path, extra: &[&str]) -> Proc {
+    Proc(
+        Command::new(dressflow())
+            .arg("launch")
+            .arg(graph)
+            .args(extra)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("spawn dressflow launch"),
+    )
+}
+
+/// A test-side zenoh peer of the graph.
+pub fn peer(g: &LoadedGraph) -> zenoh::Session {
+    net::open(&g.graph, Role::Peer, &[]).expect("open test session")
+}
+
+/// Polls the status queryables until `nodes` all answer and `session` is linked to each.
+pub fn wait_ready(session: &zenoh::Session, g: &LoadedGraph, nodes: &[&str], timeout: Duration) {
+    let deadline = Instant::now() + timeout;
+    loop {
+        let st = statuses(session, g);
+        let linked = session.info().peers_zid().wait().count();
+        if nodes.iter().all(|n| st.iter().any(|s| s.node == *n)) && linked > nodes.len() {
+            return;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "nodes {nodes:?} not ready within {timeout:?}; answered: {:?}",
+            st.iter().map(|s| &s.node).collect::<Vec<_>>()
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+/// The status of every live node of the graph.
+pub fn statuses(session: &zenoh::Session, g: &LoadedGraph) -> Vec<NodeStatus> {
+    let replies = session
+        .get(format!("{}/*/_status/*", g.graph.prefix()))
+        .timeout(Duration::from_secs(1))
+        .wait()
+        .expect("status query");
+    let mut out = Vec::new();
+    while let Ok(r) = replies.recv() {
+        if let Ok(s) = r.result() {
+            if let Ok(st) = serde_json::from_slice::<NodeStatus>(&s.payload().to_bytes()) {
+                out.push(st);
+            }
+        }
+    }
+    out
+}
+
+/// Polls `f` until it returns Some or the timeout passes.
+pub fn eventually<T>(timeout: Duration, what: &str, mut f: impl FnMut() -> Option<T>) -> T {
+    let deadline = Instant::now() + timeout;
+    loop {
+        if let Some(v) = f() {
+            return v;
+        }
+        assert!(Instant::now() < deadline, "timed out waiting for {what}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// The repository's `dataflow.yaml`, made runnable from `dir`: its own loopback port, the
+/// shipped model by absolute path, recordings into `dir/rec`; then each `(from, to)` edit.
+pub fn default_graph_copy(dir: &Path, edits: &[(&str, &str)]) -> PathBuf {
+    let root = workspace_root();
+    let model = root.join("models/demo.mrd");
+    let mut text = std::fs::read_to_string(root.join("dataflow.yaml"))
+        .expect("dataflow.yaml")
+        .replace(
+            "tcp/127.0.0.1:7447",
+            &format!("tcp/127.0.0.1:{}", free_port()),
+        )
+        .replace(
+            "model: models/demo.mrd",
+            &format!("model: {}", model.display()),
+        )
+        .replace("dir: recordings", "dir: rec");
+    for (from, to) in edits {
+        assert!(text.contains(from), "dataflow.yaml has no `{from}`");
+        text = text.replace(from, to);
+    }
+    std::fs::create_dir_all(dir.join("rec")).expect("recording dir");
+    let graph = dir.join("dataflow.yaml");
+    std::fs::write(&graph, text).expect("write graph");
+    graph
+}

@@ -1,0 +1,177 @@
+//! `dressflow validate` refuses broken graphs with the file, line and what to change.
+mod common;
+
+use common::{dressflow, workspace_root, TempDir};
+use dressing::catalog::CATALOG;
+use graph::{ClockSource, LoadedGraph};
+use std::path::Path;
+use std::process::Command;
+
+const GOOD: &str = "\
+graph: v
+nodes:
+  - id: baxter-bridge
+    operator: baxter-bridge
+    outputs: [joint_state]
+  - id: preprocessor
+    operator: preprocessor
+    inputs:
+      joints: baxter-bridge/joint_state
+    outputs: [joint_state]
+  - id: gate
+    operator: safety-gate
+    inputs:
+      joints: preprocessor/joint_state
+    outputs: [wheelchair_command]
+    params:
+      max_forward: 10
+";
+
+/// Runs validate on `text`; returns (success, stderr).
+fn validate(text: &str) -> (bool, String) {
+    let dir = TempDir::new("validate");
+    let path = dir.path().join("dataflow.yaml");
+    std::fs::write(&path, text).unwrap();
+    let out = Command::new(dressflow())
+        .arg("validate")
+        .arg(&path)
+        .output()
+        .unwrap();
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+fn assert_rejected(text: &str, line: usize, needle: &str) {
+    let (ok, err) = validate(text);
+    assert!(!ok, "validate accepted a broken graph:\n{text}");
+    assert!(
+        err.contains(&format!("dataflow.yaml:{line}:")),
+        "error should name line {line}: {err}"
+    );
+    assert!(err.contains(needle), "error should say `{needle}`: {err}");
+}
+
+#[test]
+fn accepts_a_good_graph_and_the_default_one() {
+    let (ok, err) = validate(GOOD);
+    assert!(ok, "{err}");
+    let default =
+        std::fs::read_to_string(workspace_root().join("dataflow.yaml")).unwrap();
+    let (ok, err) = validate(&default);
+    assert!(ok, "{err}");
+}
+
+#[test]
+fn unknown_input_node() {
+    let bad = GOOD.replace(
+        "joints: baxter-bridge/joint_state",
+        "joints: baxter/joint_state",
+    );
+    assert_rejected(&bad, 9, "names node `baxter`, which is not in the graph");
+}
+
+#[test]
+fn type_mismatch() {
+    let bad = GOOD.replace(
+        "      joints: preprocessor/joint_state\n    outputs: [wheelchair_command]",
+        "      prediction: preprocessor/joint_state\n    outputs: [wheelchair_command]",
+    );
+    assert_rejected(&bad, 14, "type mismatch: input `prediction` of `gate` takes WheelchairPrediction, but `preprocessor/joint_state` carries JointState");
+}
+
+#[test]
+fn duplicate_id() {
+    let bad = GOOD.replace("  - id: gate", "  - id: preprocessor");
+    assert_rejected(&bad, 11, "duplicate node id `preprocessor`");
+}
+
+#[test]
+fn unknown_field() {
+    let bad = GOOD.replace(
+        "    outputs: [joint_state]\n  - id: preprocessor",
+        "    outputz: [joint_state]\n  - id: preprocessor",
+    );
+    assert_rejected(&bad, 5, "unknown field `outputz`");
+}
+
+#[test]
+fn bad_param() {
+    let bad = GOOD.replace("max_forward: 10", "max_forward: 150");
+    assert_rejected(&bad, 17, "bad param `max_forward` of node `gate`");
+    let bad = GOOD.replace("max_forward: 10", "max_forwad: 10");
+    assert_rejected(&bad, 17, "unknown field `max_forwad`");
+}
+
+#[test]
+fn unreadable_file_is_named() {
+    let out = Command::new(dressflow())
+        .args(["validate", "/nonexistent/dataflow.yaml"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("/nonexistent/dataflow.yaml: cannot read the graph file"),
+        "{err}"
+    );
+}
+
+#[test]
+fn bad_ros1_params() {
+    let with = |params: &str| {
+        GOOD.replace(
+            "    outputs: [joint_state]\n  - id: preprocessor",
+            &format!("    outputs: [joint_state]\n    params: {{backend: ros1, {params}}}\n  - id: preprocessor"),
+        )
+    };
+    for (params, needle) in [
+        (
+            "ros_master_uri: baxter:11311",
+            "bad param `ros_master_uri` of node `baxter-bridge`: must look like http://HOST:PORT",
+        ),
+        (
+            "ros_ip: baxter.local",
+            "bad param `ros_ip` of node `baxter-bridge`: must be an IPv4 address",
+        ),
+        (
+            "command_rate_hz: 5",
+            "bad param `command_rate_hz` of node `baxter-bridge`: must be ≥ 10",
+        ),
+        (
+            "speed_ratio: 1.5",
+            "bad param `speed_ratio` of node `baxter-bridge`: must be within 0..=1",
+        ),
+    ] {
+        assert_rejected(&with(params), 6, needle);
+    }
+    let (ok, err) = validate(&with(
+        "ros_master_uri: 'http://baxter.local:11311', ros_ip: 10.0.0.2",
+    ));
+    assert!(ok, "{err}");
+}
+
+#[test]
+fn the_robot_graph_is_valid_and_placed_on_two_machines() {
+    let path = workspace_root().join("dataflow.robot.yaml");
+    let (ok, err) = validate(&std::fs::read_to_string(path).unwrap());
+    assert!(ok, "{err}");
+    let g = LoadedGraph::load(path, CATALOG).unwrap().graph;
+    assert_eq!(g.clock, ClockSource::Wall);
+    let on = |machine| -> Vec<&str> {
+        g.nodes_for(Some(machine))
+            .iter()
+            .map(|n| n.id.as_str())
+            .collect()
+    };
+    assert_eq!(on("whill-pi"), ["whill-bridge"]);
+    assert_eq!(
+        on("baxter-pc").len(),
+        g.nodes.len() - 1,
+        "every other node on baxter-pc"
+    );
+    let backend = |id| g.node(id).unwrap().params["backend"].as_str();
+    assert_eq!(backend("baxter-bridge"), Some("ros1"));
+    assert_eq!(backend("whill-bridge"), Some("serial"));
+}

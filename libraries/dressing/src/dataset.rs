@@ -1,0 +1,367 @@
+//! Training data from recordings: the preprocessor's offline path.
+//!
+//! A recording holds the bridges' raw outputs. Training applies exactly what the live
+//! preprocessor applies (the causal median filter of `dressflow::signal`), then resamples the
+//! joints and the joystick tilt onto N evenly spaced instants of the demonstration, which is how
+//! the HSI2020 demonstrations were prepared (median filter, cubic interpolation to 200 samples).
+use graph::Graph;
+use mrd::data::Demonstration;
+use mrd::matrix::Matrix;
+use msg::{
+    Body, Header, JointState, JointVector, Sample, WheelchairCommand, WheelchairState, JOINT_NAMES,
+};
+use operator::{OperatorKind, Port};
+use record::{
+    GraphMeta, MessageEncoding, RecordError, RecordingReader, RecordingWriter, WriterOptions,
+};
+use serde::{Deserialize, Serialize};
+use signal::{cubic_resample, median_filter};
+use std::path::{Path, PathBuf};
+use whill::chair::Motion;
+use whill_bridge::WhillBridgeParams;
+
+/// How recordings become training rows.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OfflinePreprocess {
+    /// Causal median window over the raw joint stream (the live preprocessor's default).
+    pub median_window: usize,
+    /// Rows per demonstration after resampling.
+    pub samples: usize,
+}
+
+impl Default for OfflinePreprocess {
+    fn default() -> Self {
+        Self {
+            median_window: preprocessor::PreprocessorParams::default().median_window,
+            samples: 200,
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum DatasetError {
+    #[error(transparent)]
+    Record(#[from] RecordError),
+    #[error(
+        "{}: no `{what}` samples (channels: {channels}); record a demonstration with the {what} running",
+        path.display()
+    )]
+    Missing {
+        path: PathBuf,
+        what: &'static str,
+        channels: String,
+    },
+    #[error("{}: the demonstration has only {have} joint samples, fewer than the {want} rows asked for", path.display())]
+    TooShort {
+        path: PathBuf,
+        have: usize,
+        want: usize,
+    },
+    #[error("{}: {problem}", path.display())]
+    Model { problem: String, path: PathBuf },
+    #[error(transparent)]
+    Csv(#[from] mrd::data::DataError),
+}
+
+/// The key of the recorded graph's node of `kind`'s `output`: found through the graph stored
+/// in the recording, so node ids other than the defaults work too.
+fn source_key(reader: &RecordingReader, kind: &OperatorKind, output: Port) -> Option<String> {
+    let meta = reader.graph().ok()?;
+    let graph: Graph = serde_yaml::from_str(&meta.yaml).ok()?;
+    let node = graph.nodes.iter().find(|n| n.operator == kind.name)?;
+    Some(graph.key(&node.id, output.name))
+}
+
+/// (stamp, values) of every sample on `key`, in stamp order.
+fn series(
+    reader: &RecordingReader,
+    key: &str,
+    values: impl Fn(&Body) -> Option<Vec<f64>>,
+) -> Result<Vec<(u64, Vec<f64>)>, DatasetError> {
+    let mut out = Vec::new();
+    for m in reader.messages_by_time()? {
+        if m.channel.key == key {
+            if let Some(v) = values(&m.sample()?.body) {
+                out.push((m.log_time_ns, v));
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// One recording → one demonstration of `pre.samples` rows (joints in dressflow order).
+pub fn demonstration(path: &Path, pre: &OfflinePreprocess) -> Result<Demonstration, DatasetError> {
+    let reader = RecordingReader::open(path)?;
+    let find =
+        |kind: &'static OperatorKind, output: Port, values: &dyn Fn(&Body) -> Option<Vec<f64>>| {
+            let missing = || DatasetError::Missing {
+                path: path.into(),
+                what: kind.name,
+                channels: reader
+                    .info()
+                    .channels
+                    .iter()
+                    .map(|c| c.channel.key.clone())
+                    .collect::<Vec<_>>()
+                    .join(", "),
+            };
+            let key = source_key(&reader, kind, output).ok_or_else(missing)?;
+            let s = series(&reader, &key, values)?;
+            if s.is_empty() {
+                return Err(missing());
+            }
+            Ok(s)
+        };
+    // Raw joint states (the bridge's, not the preprocessor's: the filter is applied here).
+    let joints = find(
+        &baxter_bridge::KIND,
+        baxter_bridge::JOINT_STATE,
+        &|b| match b {
+            Body::JointState(js) => Some(js.positions.to_vec()),
+            _ => None,
+        },
+    )?;
+    // The joystick tilt the demonstrator gave, as the WHILL bridge applied it.
+    let tilt = find(&whill_bridge::KIND, whill_bridge::STATE, &|b| match b {
+        Body::WheelchairState(ws) => Some(vec![f64::from(ws.applied.forward)]),
+        _ => None,
+    })?;
+    if joints.len() < pre.samples {
+        return Err(DatasetError::TooShort {
+            path: path.into(),
+            have: joints.len(),
+            want: pre.samples,
+        });
+    }
+    let (t0, t1) = (joints[0].0, joints[joints.len() - 1].0);
+    let at: Vec<f64> = (0..pre.samples)
+        .map(|i| i as f64 / (pre.samples - 1).max(1) as f64)
+        .collect();
+    let norm = |t: u64| (t.saturating_sub(t0)) as f64 / (t1 - t0).max(1) as f64;
+    let resample = |s: &[(u64, Vec<f64>)], width: usize| -> Vec<Vec<f64>> {
+        let rows: Vec<Vec<f64>> = s.iter().map(|(_, v)| v.clone()).collect();
+        let filtered = median_filter(&rows, pre.median_window);
+        let t: Vec<f64> = dedup_times(s.iter().map(|(t, _)| norm(*t)).collect());
+        let cols: Vec<Vec<f64>> = (0..width)
+            .map(|c| cubic_resample(&t, &filtered.iter().map(|r| r[c]).collect::<Vec<_>>(), &at))
+            .collect();
+        (0..at.len())
+            .map(|i| cols.iter().map(|c| c[i]).collect())
+            .collect()
+    };
+    let joint_rows = resample(&joints, JOINT_NAMES.len());
+    let whill: Vec<f64> = resample(&tilt, 1).into_iter().map(|r| r[0]).collect();
+    let joints = Matrix::from_rows(&joint_rows).map_err(|e| DatasetError::Model {
+        problem: e.to_string(),
+        path: path.into(),
+    })?;
+    Ok(Demonstration {
+        joints,
+        joint_names: JOINT_NAMES.iter().map(|s| s.to_string()).collect(),
+        whill,
+    })
+}
+
+/// Strictly increasing times for the spline: equal stamps are nudged apart by a hair.
+fn dedup_times(mut t: Vec<f64>) -> Vec<f64> {
+    for i in 1..t.len() {
+        if t[i] <= t[i - 1] {
+            t[i] = t[i - 1] + 1e-12;
+        }
+    }
+    t
+}
+
+/// Several recordings → one demonstration whose rows are theirs in turn.
+pub fn demonstrations(
+    paths: &[PathBuf],
+    pre: &OfflinePreprocess,
+) -> Result<Demonstration, DatasetError> {
+    let mut parts = paths.iter().map(|p| demonstration(p, pre));
+    let mut all = parts.next().ok_or_else(|| DatasetError::Missing {
+        path: PathBuf::from("<no recordings>"),
+        what: "recording",
+        channels: String::new(),
+    })??;
+    for part in parts {
+        let part = part?;
+        let mut rows: Vec<Vec<f64>> = (0..all.joints.rows())
+            .map(|r| all.joints.row(r).to_vec())
+            .collect();
+        rows.extend((0..part.joints.rows()).map(|r| part.joints.row(r).to_vec()));
+        all.joints = Matrix::from_rows(&rows).map_err(|e| DatasetError::Model {
+            problem: e.to_string(),
+            path: PathBuf::new(),
+        })?;
+        all.whill.extend(part.whill);
+    }
+    Ok(all)
+}
+
+/// Stamps of written demonstrations start at a fixed epoch, so the same input writes the same
+/// bytes.
+const DEMONSTRATION_EPOCH_NS: u64 = 1_700_000_000_000_000_000;
+
+/// Writes a demonstration as the two bridges would have published it: joint states, and the
+/// WHILL's state as the simulator's chair model rolls under the demonstrated tilt.
+pub struct DemonstrationWriter {
+    writer: RecordingWriter,
+    /// The two bridges' channels: joint states, then WHILL states.
+    channels: [Channel; 2],
+    chair: Motion,
+    start_distance_m: f64,
+    last_ns: Option<u64>,
+}
+
+/// One producer's output: its key, its node id, and the next sequence number.
+struct Channel {
+    key: String,
+    source: &'static str,
+    seq: u64,
+}
+
+const JOINTS: usize = 0;
+const WHILL: usize = 1;
+
+impl DemonstrationWriter {
+    /// A new recording of `graph` with `note` (say where the demonstration comes from).
+    pub fn create(
+        path: &Path,
+        graph: &GraphMeta,
+        start_distance_m: f64,
+        note: &str,
+    ) -> Result<DemonstrationWriter, RecordError> {
+        let mut writer = RecordingWriter::create(
+            path,
+            graph,
+            WriterOptions {
+                encoding: MessageEncoding::Wire,
+                chunk_bytes: 256 * 1024,
+                flush_after_ns: u64::MAX,
+            },
+        )?;
+        writer.add_note(0, note)?;
+        let chair = WhillBridgeParams::default();
+        Ok(DemonstrationWriter {
+            writer,
+            channels: [
+                (&baxter_bridge::KIND, baxter_bridge::JOINT_STATE),
+                (&whill_bridge::KIND, whill_bridge::STATE),
+            ]
+            .map(|(kind, output)| Channel {
+                key: graph::keys::data(&graph.name, kind.name, output.name),
+                source: kind.name,
+                seq: 0,
+            }),
+            chair: Motion::new(chair.max_speed_mps, chair.max_accel_mps2),
+            start_distance_m,
+            last_ns: None,
+        })
+    }
+
+    /// The demonstration `offset_ns` after its start: the arms at `joints` (dressflow order)
+    /// and the joystick at `tilt`; the WHILL's state too if `with_whill`.
+    pub fn write(
+        &mut self,
+        offset_ns: u64,
+        joints: &JointVector,
+        tilt: f64,
+        with_whill: bool,
+    ) -> Result<(), RecordError> {
+        let forward = tilt.round().clamp(-100.0, 100.0) as i8;
+        let dt = self
+            .last_ns
+            .map_or(0.0, |t| offset_ns.saturating_sub(t) as f64 * 1e-9);
+        self.last_ns = Some(offset_ns);
+        self.chair.advance(forward, dt);
+        let stamp = DEMONSTRATION_EPOCH_NS + offset_ns;
+        let joint_state = Body::JointState(JointState {
+            positions: *joints,
+            velocities: None,
+        });
+        self.put(JOINTS, stamp, joint_state)?;
+        if with_whill {
+            let state = Body::WheelchairState(WheelchairState {
+                speed_mps: self.chair.speed_mps,
+                travelled_m: self.chair.travelled_m,
+                distance_to_robot_m: Some(self.start_distance_m - self.chair.travelled_m),
+                applied: WheelchairCommand {
+                    forward,
+                    sideways: 0,
+                },
+                powered: true,
+                host_control: false,
+            });
+            self.put(WHILL, stamp, state)?;
+        }
+        Ok(())
+    }
+
+    fn put(&mut self, channel: usize, stamp_ns: u64, body: Body) -> Result<(), RecordError> {
+        let ch = &mut self.channels[channel];
+        let sample = Sample {
+            header: Header {
+                seq: ch.seq,
+                stamp_ns,
+                source: ch.source.into(),
+                instance: 0,
+                generation: 0,
+            },
+            body,
+        };
+        ch.seq += 1;
+        self.writer
+            .write(&ch.key, &sample, &sample.encode(), stamp_ns)
+    }
+
+    pub fn finish(self) -> Result<(), RecordError> {
+        self.writer.finish().map(|_| ())
+    }
+}
+
+/// An HSI2020 CSV pair (`joint_angles_N.csv`, `whill_movement_N.csv`) as a recording of the
+/// bridges, its rows spread evenly over `duration_s` (the files' timestamps are normalised).
+pub fn import_csv_demonstration(
+    joints_csv: &Path,
+    whill_csv: &Path,
+    duration_s: f64,
+    out: &Path,
+    graph: &GraphMeta,
+) -> Result<usize, DatasetError> {
+    let demo = mrd::data::load_demonstration(joints_csv, whill_csv, 1)?;
+    let columns = demo
+        .joint_names
+        .iter()
+        .map(|n| {
+            JOINT_NAMES
+                .iter()
+                .position(|j| j == n)
+                .ok_or_else(|| DatasetError::Model {
+                    problem: format!("column `{n}` is not a Baxter arm joint"),
+                    path: joints_csv.into(),
+                })
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut w = DemonstrationWriter::create(
+        out,
+        graph,
+        WhillBridgeParams::default().start_distance_m,
+        &format!(
+            "demonstration imported from {} and {}",
+            joints_csv.display(),
+            whill_csv.display()
+        ),
+    )?;
+    let n = demo.whill.len();
+    for (i, &tilt) in demo.whill.iter().enumerate() {
+        let mut q = [0.0; 14];
+        for (&v, &j) in demo.joints.row(i).iter().zip(&columns) {
+            q[j] = v;
+        }
+        let offset = (duration_s * 1e9 * i as f64 / (n - 1).max(1) as f64) as u64;
+        w.write(offset, &q, tilt, true)?;
+    }
+    w.finish()?;
+    Ok(n)
+}

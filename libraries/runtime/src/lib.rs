@@ -1,0 +1,34 @@
+//! The node process: runs one operator on zenoh. The operator is a plain struct with a step
+//! function (the SDK, `dressflow-operator`, re-exported here so an operator crate outside the
+//! workspace needs only `dressflow-msg` and this crate); the runtime owns everything else:
+//! zenoh, time, liveliness, status, decoding, generations.
+mod core;
+mod generations;
+mod lockstep;
+pub mod net;
+mod node;
+pub mod status;
+
+pub use node::{run_node, NodeArgs, NodeInit};
+pub use operator::*;
+
+/// The wall clock in ns since the Unix epoch: the graph clock of `clock: wall` graphs.
+pub fn wall_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0)
+}
+
+/// Logs go to stderr so that stdout stays machine-readable (CSV, JSON lines); `RUST_LOG`
+/// overrides the level. Every dressflow process starts its logging here.
+pub fn init_tracing() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
+        tracing_subscriber::EnvFilter::new("info,zenoh=warn,zenoh_transport=warn")
+    });
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .try_init();
+}

@@ -1,0 +1,106 @@
+//! The WHILL bridge's ports and params.
+use msg::MsgType;
+use operator::{positive, OperatorKind, Params, Port, StopStage, Traits};
+use serde::{Deserialize, Serialize};
+
+/// Input `command`.
+pub const COMMAND: Port = Port::new("command", MsgType::WheelchairCommand);
+/// Output `state`.
+pub const STATE: Port = Port::new("state", MsgType::WheelchairState);
+
+/// The `whill-bridge` kind as dataflow.yaml names it.
+pub static KIND: OperatorKind = OperatorKind::new::<WhillBridgeParams>(
+    "whill-bridge",
+    &[COMMAND],
+    &[STATE],
+    Traits {
+        device: true,
+        records_all: false,
+        // Its stop commands the chair to zero: before anything else goes.
+        stop: StopStage::First,
+    },
+);
+
+/// Which WHILL the bridge drives.
+#[derive(Serialize, Deserialize, Clone, Copy, Debug, PartialEq, Eq, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Backend {
+    /// Built-in simulated chair (the graph's clock should be `sim`).
+    #[default]
+    Sim,
+    /// WHILL Model CK over a serial port.
+    Serial,
+}
+
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct WhillBridgeParams {
+    pub backend: Backend,
+    /// Wheelchair-state publication rate (and the command watchdog's resolution).
+    pub rate_hz: f64,
+    /// Simulated distance from the chair's front to the robot base at start (m).
+    pub start_distance_m: f64,
+    /// Simulated distance at which the chair (its occupant's knees) hits the robot base and
+    /// stops dead (m): what the gate's clearance exists to prevent.
+    pub collision_distance_m: f64,
+    /// Simulated speed at full forward tilt (100), m/s (the WHILL's slowest speed mode; the
+    /// demonstrations' tilts of 0..~10 then roll the chair a few centimetres per second).
+    pub max_speed_mps: f64,
+    /// Simulated acceleration limit, m/s².
+    pub max_accel_mps2: f64,
+    /// Serial device of the USB-RS232 adapter (backend serial), e.g. /dev/ttyUSB0.
+    pub port: Option<String>,
+    /// Serial speed; the WHILL speaks 38400.
+    pub baud: u32,
+    /// 2 as in the WHILL manual and whillpy; 1 as the official drivers' default.
+    pub stop_bits: u8,
+    /// Switch the chair off at shutdown (it is always stopped and handed back to the user).
+    pub power_off_at_shutdown: bool,
+    /// The node whose wheelchair commands are obeyed; commands from any other are dropped.
+    pub gate: String,
+}
+impl Default for WhillBridgeParams {
+    fn default() -> Self {
+        Self {
+            backend: Backend::Sim,
+            rate_hz: 50.0,
+            start_distance_m: 1.0,
+            collision_distance_m: 0.15,
+            max_speed_mps: 0.5,
+            max_accel_mps2: 0.5,
+            port: None,
+            baud: 38400,
+            stop_bits: 2,
+            power_off_at_shutdown: false,
+            gate: "safety-gate".into(),
+        }
+    }
+}
+impl Params for WhillBridgeParams {
+    fn check(&self) -> Result<(), (String, String)> {
+        if self.backend == Backend::Serial && self.port.as_deref().is_none_or(str::is_empty) {
+            return Err((
+                "port".into(),
+                "backend serial needs the serial device, e.g. `port: /dev/ttyUSB0`".into(),
+            ));
+        }
+        if !whill::serial::SUPPORTED_BAUDS.contains(&self.baud) {
+            return Err((
+                "baud".into(),
+                format!(
+                    "must be one of {:?} (the WHILL speaks 38400)",
+                    whill::serial::SUPPORTED_BAUDS
+                ),
+            ));
+        }
+        if !(1..=2).contains(&self.stop_bits) {
+            return Err(("stop_bits".into(), "must be 1 or 2".into()));
+        }
+        if self.gate.is_empty() {
+            return Err(("gate".into(), "must name the safety gate's node id".into()));
+        }
+        positive("rate_hz", self.rate_hz)?;
+        positive("max_speed_mps", self.max_speed_mps)?;
+        positive("max_accel_mps2", self.max_accel_mps2)
+    }
+}

@@ -1,4 +1,0 @@
-//! The `dressflow` command line: graph tools, launcher, recording, and the MRD tools.
-fn main() -> std::process::ExitCode {
-    dressflow::cli::main()
-}
