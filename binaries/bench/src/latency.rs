@@ -1,6 +1,5 @@
-//! `dressflow-bench hop`, `bench e2e` and `bench replay`: the runtime's overhead per hop and
-//! end to end against bare zenoh, and replay speed, each against a baseline measured in the
-//! same run.
+//! `dressflow-bench hop` and `e2e`: the runtime's overhead per hop and end to end against
+//! bare zenoh, each against a baseline measured in the same run.
 use crate::percentile;
 use anyhow::{bail, Context as _};
 use clap::Args;
@@ -101,22 +100,14 @@ pub fn bare_echo(a: EchoArgs) -> anyhow::Result<()> {
 fn spawn_echo(port: u16, input: &str, out: &str) -> anyhow::Result<tokio::process::Child> {
     let connect = format!("tcp/127.0.0.1:{port}");
     tokio::process::Command::new(std::env::current_exe()?)
-        .args([
-            "echo",
-            "--connect",
-            &connect,
-            "--in",
-            input,
-            "--out",
-            out,
-        ])
+        .args(["echo", "--connect", &connect, "--in", input, "--out", out])
         .stdout(Stdio::null())
         .kill_on_drop(true)
         .spawn()
         .context("starting the bare zenoh echo")
 }
 
-fn free_port() -> std::io::Result<u16> {
+pub(crate) fn free_port() -> std::io::Result<u16> {
     Ok(std::net::TcpListener::bind("127.0.0.1:0")?
         .local_addr()?
         .port())
@@ -627,75 +618,4 @@ nodes:
         launched.shutdown().await;
         anyhow::Ok(())
     })
-}
-
-#[derive(Args)]
-pub struct ReplayBenchArgs {
-    /// Seconds of simulated session to record and replay.
-    #[arg(long, default_value_t = 40.0)]
-    pub seconds: f64,
-    /// Replays to time.
-    #[arg(long, default_value_t = 3)]
-    pub runs: usize,
-}
-
-/// Records a simulated session (bridges, preprocessor, gate) and replays it `--max`.
-pub fn replay(a: ReplayBenchArgs) -> anyhow::Result<()> {
-    let dir = std::env::temp_dir().join(format!("dressflow-bench-replay-{}", std::process::id()));
-    std::fs::create_dir_all(&dir)?;
-    let port = free_port()?;
-    let rec = dir.join("session.mcap");
-    let graph = dir.join("graph.yaml");
-    std::fs::write(
-        &graph,
-        format!(
-            "graph: bench-replay\nclock: sim\nzenoh:\n  listen: [tcp/127.0.0.1:{port}]\nnodes:\n  - id: baxter-bridge\n    operator: baxter-bridge\n    outputs: [joint_state]\n  - id: whill-bridge\n    operator: whill-bridge\n    inputs: {{command: safety-gate/wheelchair_command}}\n    outputs: [state]\n  - id: preprocessor\n    operator: preprocessor\n    inputs: {{joints: baxter-bridge/joint_state}}\n    outputs: [joint_state]\n  - id: safety-gate\n    operator: safety-gate\n    inputs: {{joints: preprocessor/joint_state, wheelchair_state: whill-bridge/state}}\n    outputs: [wheelchair_command, status, arm_command]\n  - id: recorder\n    operator: recorder\n    params: {{file: {}}}\n",
-            rec.display()
-        ),
-    )?;
-    // The whole commands users run: `dressflow launch` and `dressflow replay`, built beside us.
-    let exe = std::env::current_exe()?.with_file_name("dressflow");
-    let status = std::process::Command::new(&exe)
-        .arg("launch")
-        .arg(&graph)
-        .args(["--speed", "20", "--duration", &a.seconds.to_string()])
-        .stderr(Stdio::null())
-        .status()?;
-    if !status.success() {
-        bail!("recording the simulated session failed");
-    }
-    println!(
-        "replay --max of a {:.0} s simulated session ({})",
-        a.seconds,
-        rec.display()
-    );
-    println!(
-        "{:<6} {:>12} {:>12} {:>10} {:>8}",
-        "run", "graph s", "wall s", "x real", "lost"
-    );
-    for run in 0..a.runs {
-        let out: PathBuf = dir.join(format!("out-{run}.mcap"));
-        let o = std::process::Command::new(&exe)
-            .arg("replay")
-            .arg(&rec)
-            .args(["--max", "--out"])
-            .arg(&out)
-            .stderr(Stdio::null())
-            .output()?;
-        if !o.status.success() {
-            bail!("replay failed");
-        }
-        let r: serde_json::Value = serde_json::from_slice(&o.stdout)?;
-        let (gs, ws) = (
-            r["graph_seconds"].as_f64().unwrap_or(0.0),
-            r["wall_seconds"].as_f64().unwrap_or(1.0),
-        );
-        println!(
-            "{run:<6} {gs:>12.2} {ws:>12.3} {:>10.0} {:>8}",
-            gs / ws,
-            r["lost"]
-        );
-    }
-    let _ = std::fs::remove_dir_all(&dir);
-    Ok(())
 }

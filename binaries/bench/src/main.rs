@@ -4,6 +4,7 @@ use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
 mod latency;
+mod replay_speed;
 mod swapping;
 mod training;
 
@@ -28,7 +29,7 @@ enum Target {
     /// against a bare zenoh chain of as many hops.
     E2e(latency::E2eArgs),
     /// Replay `--max` speed of a recorded simulated session, as a multiple of real time.
-    Replay(latency::ReplayBenchArgs),
+    Replay(replay_speed::ReplayBenchArgs),
     /// Hot-swaps of the inferencer: swap duration and the gate's longest output gap.
     Swap(swapping::BenchSwapArgs),
     /// The bare zenoh echo that `hop` and `e2e` measure against.
@@ -43,7 +44,7 @@ fn main() -> ExitCode {
         Target::Mrd(a) => training::bench(a),
         Target::Hop(a) => latency::hop(a),
         Target::E2e(a) => latency::e2e(a),
-        Target::Replay(a) => latency::replay(a),
+        Target::Replay(a) => replay_speed::replay(a),
         Target::Swap(a) => swapping::bench(a),
         Target::Echo(a) => latency::bare_echo(a),
     };

@@ -1,5 +1,4 @@
 //! `validate`, `launch`, `ps`, `echo`, `pub`: working with a graph on the network.
-use recorder::RecorderStatus;
 use anyhow::{bail, Context as _};
 use clap::Args;
 use dressing::catalog::CATALOG;
@@ -8,6 +7,7 @@ use graph::{keys, LoadedGraph};
 use launch::swap::SwapService;
 use launch::{self, LaunchOptions, Launched};
 use msg::{Body, Header, Sample};
+use recorder::RecorderStatus;
 use runtime::net::{self, Role};
 use std::io::Write;
 use std::path::PathBuf;
@@ -123,7 +123,11 @@ async fn recording_file(session: &zenoh::Session, graph: &str) -> Option<PathBuf
     launch::query_status(session, graph, Duration::from_millis(500))
         .await
         .into_iter()
-        .filter(|s| CATALOG.kind(&s.operator).is_some_and(|k| k.traits.records_all))
+        .filter(|s| {
+            CATALOG
+                .kind(&s.operator)
+                .is_some_and(|k| k.traits.records_all)
+        })
         .filter_map(|s| serde_json::from_value::<RecorderStatus>(s.operator_status).ok())
         .find_map(|s| s.file)
 }

@@ -8,6 +8,7 @@ mod graph_commands;
 mod model_commands;
 mod record_commands;
 mod replay_command;
+mod security_commands;
 mod swap_command;
 mod whill_commands;
 
@@ -52,6 +53,13 @@ enum Command {
     Infer(model_commands::InferArgs),
     /// Inspect a model file.
     Model(model_commands::ModelArgs),
+    /// A graph's identities: CA and certificates (`keys init --out DIR`).
+    Keys {
+        #[command(subcommand)]
+        command: security_commands::KeysCommand,
+    },
+    /// Print the zenoh access policy derived from a graph, for review.
+    Policy(security_commands::PolicyArgs),
     /// WHILL Model CK helpers for wiring a chair (`whill frame joystick 10 0`).
     Whill {
         #[command(subcommand)]
@@ -79,6 +87,8 @@ fn main() -> ExitCode {
         Command::Train(a) => model_commands::train(a),
         Command::Infer(a) => model_commands::infer(a),
         Command::Model(a) => model_commands::model(a),
+        Command::Keys { command } => security_commands::keys(command),
+        Command::Policy(a) => security_commands::policy(a),
         Command::Whill { command } => whill_commands::whill(command),
         Command::WhillSim(a) => whill_commands::sim(a),
     };

@@ -10,7 +10,6 @@ use std::time::Instant;
 
 use anyhow::{bail, ensure, Context, Result};
 use clap::{Args, Subcommand};
-use msg::PredictionMethod;
 use mrd::cross_view::{factorize_space, CrossView, ARD_THRESHOLD};
 use mrd::data::{load_demonstration, load_joints};
 use mrd::file::{self, Header};
@@ -19,6 +18,7 @@ use mrd::matrix::Matrix;
 use mrd::model::{FixedViews, Mrd};
 use mrd::recipe::TrainConfig;
 use mrd::train::{initial_model, train as run_recipe, Trained};
+use msg::PredictionMethod;
 
 #[derive(Args)]
 pub struct TrainArgs {

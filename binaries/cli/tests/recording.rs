@@ -3,9 +3,7 @@
 //! after a clean SIGTERM, after a SIGKILL, and after `dressflow export`.
 mod common;
 
-use common::{
-    eventually, free_port, operator_binary, statuses, write_graph, Proc, TempDir,
-};
+use common::{eventually, free_port, operator_binary, statuses, write_graph, Proc, TempDir};
 use dressing::catalog::CATALOG;
 use graph::LoadedGraph;
 use msg::{Body, Header, JointState, LatentPoint, Sample, WheelchairCommand};

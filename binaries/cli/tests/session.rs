@@ -169,9 +169,7 @@ fn killing_the_inferencer_stops_the_chair_within_two_control_periods() {
 
 /// `../shared/data/hsi2020/<name>`, which the tests use in place (never copied in).
 fn hsi2020(name: &str) -> PathBuf {
-    let p = workspace_root()
-        .join("../shared/data/hsi2020")
-        .join(name);
+    let p = workspace_root().join("../shared/data/hsi2020").join(name);
     assert!(
         p.is_file(),
         "{} is missing: the real demonstrations are expected in ../shared beside the repository",

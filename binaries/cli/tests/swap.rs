@@ -348,7 +348,10 @@ fn an_operator_written_against_the_sdk_alone_is_swapped_into_a_running_graph() {
         let Body::JointState(js) = &s.body else {
             panic!("the example published {:?}", s.body)
         };
-        assert!(js.velocities.is_none(), "a moving average has no velocities");
+        assert!(
+            js.velocities.is_none(),
+            "a moving average has no velocities"
+        );
         assert!(
             inputs.contains(&js.positions),
             "with window 1 the output is an input: {:?}",

@@ -4,7 +4,6 @@ mod common;
 use common::{dressflow, workspace_root, TempDir};
 use dressing::catalog::CATALOG;
 use graph::{ClockSource, LoadedGraph};
-use std::path::Path;
 use std::process::Command;
 
 const GOOD: &str = "\
@@ -57,8 +56,7 @@ fn assert_rejected(text: &str, line: usize, needle: &str) {
 fn accepts_a_good_graph_and_the_default_one() {
     let (ok, err) = validate(GOOD);
     assert!(ok, "{err}");
-    let default =
-        std::fs::read_to_string(workspace_root().join("dataflow.yaml")).unwrap();
+    let default = std::fs::read_to_string(workspace_root().join("dataflow.yaml")).unwrap();
     let (ok, err) = validate(&default);
     assert!(ok, "{err}");
 }
@@ -155,9 +153,9 @@ fn bad_ros1_params() {
 #[test]
 fn the_robot_graph_is_valid_and_placed_on_two_machines() {
     let path = workspace_root().join("dataflow.robot.yaml");
-    let (ok, err) = validate(&std::fs::read_to_string(path).unwrap());
+    let (ok, err) = validate(&std::fs::read_to_string(&path).unwrap());
     assert!(ok, "{err}");
-    let g = LoadedGraph::load(path, CATALOG).unwrap().graph;
+    let g = LoadedGraph::load(&path, CATALOG).unwrap().graph;
     assert_eq!(g.clock, ClockSource::Wall);
     let on = |machine| -> Vec<&str> {
         g.nodes_for(Some(machine))
@@ -174,4 +172,109 @@ fn the_robot_graph_is_valid_and_placed_on_two_machines() {
     let backend = |id| g.node(id).unwrap().params["backend"].as_str();
     assert_eq!(backend("baxter-bridge"), Some("ros1"));
     assert_eq!(backend("whill-bridge"), Some("serial"));
+}
+
+/// Whether the zenoh key expression `expr` (`*` one chunk, `**` any number) matches `key`.
+fn key_expr_matches(expr: &str, key: &str) -> bool {
+    fn go(e: &[&str], k: &[&str]) -> bool {
+        match (e.first(), k.first()) {
+            (None, None) => true,
+            (Some(&"**"), _) => go(&e[1..], k) || (!k.is_empty() && go(e, &k[1..])),
+            (Some(c), Some(x)) => (*c == "*" || c == x) && go(&e[1..], &k[1..]),
+            _ => false,
+        }
+    }
+    let e: Vec<&str> = expr.split('/').collect();
+    let k: Vec<&str> = key.split('/').collect();
+    go(&e, &k)
+}
+
+#[test]
+fn the_robot_policy_lets_only_the_safety_gate_command_the_wheelchair() {
+    let out = Command::new(dressflow())
+        .arg("policy")
+        .arg(workspace_root().join("dataflow.robot.yaml"))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8(out.stdout).unwrap();
+    let json: String = text
+        .lines()
+        .filter(|l| !l.trim_start().starts_with("//"))
+        .collect::<Vec<_>>()
+        .join("\n");
+    let policy: serde_json::Value = serde_json::from_str(&json).expect("the policy is JSON");
+    assert_eq!(policy["default_permission"], "deny");
+    let key = "dressflow/dressing/safety-gate/wheelchair_command";
+    let mut putters = std::collections::BTreeSet::new();
+    for rule in policy["rules"].as_array().unwrap() {
+        let ingress = rule["flows"] == serde_json::json!(["ingress"]);
+        let puts = rule["messages"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|m| m == "put");
+        let matches = rule["key_exprs"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|e| key_expr_matches(e.as_str().unwrap(), key));
+        if ingress && puts && matches && rule["permission"] == "allow" {
+            for p in policy["policies"].as_array().unwrap() {
+                if p["rules"].as_array().unwrap().contains(&rule["id"]) {
+                    putters.extend(
+                        p["subjects"]
+                            .as_array()
+                            .unwrap()
+                            .iter()
+                            .filter_map(|s| s.as_str().map(str::to_string)),
+                    );
+                }
+            }
+        }
+    }
+    assert_eq!(putters, ["safety-gate".to_string()].into());
+}
+
+#[test]
+fn keys_init_gives_each_machine_only_its_own_keys() {
+    let dir = TempDir::new("keys");
+    let out = Command::new(dressflow())
+        .args(["keys", "init"])
+        .arg(workspace_root().join("dataflow.robot.yaml"))
+        .arg("--out")
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let pi = dir.path().join("whill-pi");
+    assert!(pi.join("whill-bridge.key").is_file());
+    assert!(
+        !pi.join("safety-gate.key").exists(),
+        "the Pi holds the gate's key"
+    );
+    assert!(!pi.join("ca.key").exists(), "a machine holds the CA's key");
+    assert!(dir.path().join("baxter-pc/safety-gate.key").is_file());
+    let mode = std::fs::metadata(pi.join("whill-bridge.key")).unwrap();
+    assert_eq!(
+        std::os::unix::fs::PermissionsExt::mode(&mode.permissions()) & 0o777,
+        0o600
+    );
+    // A second init refuses to overwrite them.
+    let again = Command::new(dressflow())
+        .args(["keys", "init"])
+        .arg(workspace_root().join("dataflow.robot.yaml"))
+        .arg("--out")
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(!again.status.success());
 }

@@ -4,7 +4,6 @@
 //! callback, which with `CongestionControl::Block` publishers pushes back to the producer
 //! instead of dropping. Ticks fire here too, at their deadline on the graph clock.
 use crate::generations::Generations;
-use crate::lockstep::Pending;
 use crate::status::{InputCounts, NodeStatus, StepTimes};
 use crate::wall_ns;
 use msg::{Barrier, Body, DecodeError, Header, MsgType, Sample};
@@ -298,4 +297,11 @@ impl<O: Operator> Core<O> {
         self.clock_ns = self.clock_ns.max(now);
         self.ctx.set_now_ns(self.clock_ns);
     }
+}
+
+/// A lockstep input held until its epoch is released.
+pub(crate) struct Pending {
+    pub(crate) epoch: u64,
+    pub(crate) port: usize,
+    pub(crate) sample: Sample,
 }

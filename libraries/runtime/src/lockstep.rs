@@ -2,6 +2,7 @@
 //! port has passed the epoch's barrier, then forwards the barrier and acknowledges. So every
 //! run of a recording, at any rate, computes the same outputs.
 use crate::core::Core;
+use crate::core::Pending;
 use msg::{Ack, Barrier, Body, Sample};
 use operator::{Event, Operator};
 use tracing::error;
@@ -69,11 +70,4 @@ impl<O: Operator> Core<O> {
             error!("barrier publish failed: {e}");
         }
     }
-}
-
-/// A lockstep input held until its epoch is released.
-pub(crate) struct Pending {
-    pub(crate) epoch: u64,
-    pub(crate) port: usize,
-    pub(crate) sample: Sample,
 }
