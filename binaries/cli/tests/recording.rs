@@ -157,7 +157,7 @@ fn python_read(file: &Path, flags: &[&str]) -> Value {
     assert!(
         probe.is_ok_and(|s| s.success()),
         "the Python packages `mcap` and `jsonschema` are needed by this test: run the README's \
-         test command (`pip install -r tests/py/requirements.txt`) first"
+         test command (`pip install -r binaries/cli/tests/py/requirements.txt`) first"
     );
     let out = Command::new("python3")
         .arg(here.join("tests/py/mcap_summary.py"))
