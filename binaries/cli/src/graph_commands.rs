@@ -2,7 +2,7 @@
 use anyhow::{bail, Context as _};
 use clap::Args;
 use dressing::catalog::CATALOG;
-use dressing::run::SessionMonitor;
+use dressing::run::RunMonitor;
 use graph::{keys, LoadedGraph};
 use launch::swap::SwapService;
 use launch::{self, LaunchOptions, Launched};
@@ -71,7 +71,7 @@ pub fn launch(a: LaunchArgs) -> anyhow::Result<()> {
         let name = g.graph.graph.clone();
         let graph = g.graph.clone();
         let mut launched = Launched::start(g, &opts).await?;
-        let monitor = SessionMonitor::start(&launched.session, &graph, launched.base_dir())?;
+        let monitor = RunMonitor::start(&launched.session, &graph, launched.base_dir())?;
         if sim {
             launched.start_sim_clock(a.speed);
         }
@@ -225,17 +225,9 @@ pub struct EchoArgs {
     pub timeout: Option<f64>,
 }
 
-fn absolute_key(g: &LoadedGraph, key: &str) -> String {
-    if key.starts_with("dressflow/") {
-        key.to_string()
-    } else {
-        format!("{}/{key}", g.graph.prefix())
-    }
-}
-
 pub fn echo(a: EchoArgs) -> anyhow::Result<()> {
     let g = LoadedGraph::load_default(a.graph.as_deref(), CATALOG)?;
-    let key = absolute_key(&g, &a.key);
+    let key = keys::absolute(&g.graph, &a.key);
     let session = net::open(&g.graph, Role::Peer, &[])?;
     let sub = session
         .declare_subscriber(&key)
@@ -318,7 +310,7 @@ pub fn publish(a: PubArgs) -> anyhow::Result<()> {
     let body: Body = serde_json::from_str(&tagged)
         .with_context(|| format!("`{}` is not a valid {ty} body", a.body))?;
     let session = net::open(&g.graph, Role::Peer, &[])?;
-    let key = absolute_key(&g, rel);
+    let key = keys::absolute(&g.graph, rel);
     let publisher = session
         .declare_publisher(key.clone())
         .wait()

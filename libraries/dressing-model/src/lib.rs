@@ -1,8 +1,9 @@
 //! Loading an MRD model file for the operators, with its joint columns mapped to dressflow's
 //! joint order (a model trained on the HSI2020 CSVs orders joints alphabetically per arm).
+use mrd::cross_view::ARD_THRESHOLD;
 use mrd::file::{self, Header};
 use mrd::model::Mrd;
-use msg::{JointVector, JOINT_NAMES};
+use msg::{JointVector, JOINTS, JOINT_NAMES};
 use std::path::Path;
 
 #[derive(Debug, thiserror::Error)]
@@ -12,8 +13,6 @@ pub enum ModelError {
     #[error("{path}: {problem}; train a model with `dressflow train`")]
     Unusable { path: String, problem: String },
 }
-
-use mrd::cross_view::ARD_THRESHOLD;
 
 /// A model ready for inference.
 pub struct LoadedModel {
@@ -63,7 +62,7 @@ impl LoadedModel {
 
     /// A view-0 row as joint positions (dressflow order).
     pub fn joints_from_view0(&self, row: &[f64]) -> JointVector {
-        let mut q = [0.0; 14];
+        let mut q = [0.0; JOINTS];
         for (&v, &j) in row.iter().zip(&self.columns) {
             q[j] = v;
         }

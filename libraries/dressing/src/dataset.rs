@@ -1,7 +1,7 @@
 //! Training data from recordings: the preprocessor's offline path.
 //!
 //! A recording holds the bridges' raw outputs. Training applies exactly what the live
-//! preprocessor applies (the causal median filter of `dressflow::signal`), then resamples the
+//! preprocessor applies (the causal median filter of the `signal` crate), then resamples the
 //! joints and the joystick tilt onto N evenly spaced instants of the demonstration, which is how
 //! the HSI2020 demonstrations were prepared (median filter, cubic interpolation to 200 samples).
 use graph::Graph;

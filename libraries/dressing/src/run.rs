@@ -1,4 +1,4 @@
-//! The dressing session as the launcher watches it: when it is over, and how it went.
+//! A dressing run as the launcher watches it: when it is over, and how it went.
 //!
 //! The monitor listens to the graph like any other peer (the chair's state, the gate's status,
 //! the predictions, the sampler's trajectory), so it judges a session the same way whether
@@ -7,8 +7,7 @@ use dressing_model::LoadedModel;
 use graph::Graph;
 use latent_sampler::LatentSamplerParams;
 use msg::{Body, SafetyReason, Sample, TrajectoryPhase};
-use operator::lock;
-use operator::{OperatorKind, Port};
+use operator::{lock, OperatorKind, Port};
 use safety_gate::SafetyGateParams;
 use serde::Serialize;
 use signal::linear;
@@ -26,7 +25,7 @@ const STOPPED_MPS: f64 = 1e-3;
 
 /// How a session went: what `dressflow launch` prints and writes with `--summary-json`.
 #[derive(Clone, Debug, Serialize, PartialEq)]
-pub struct Summary {
+pub struct RunSummary {
     /// Graph time from launch to the end of the session.
     pub duration_s: f64,
     /// How far the chair rolled.
@@ -48,7 +47,7 @@ pub struct Summary {
     pub completed: bool,
 }
 
-impl std::fmt::Display for Summary {
+impl std::fmt::Display for RunSummary {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let opt = |v: Option<f64>, unit: &str| v.map_or("n/a".into(), |v| format!("{v:.3}{unit}"));
         writeln!(
@@ -175,13 +174,13 @@ impl DemonstratedTilt {
 pub struct MonitorError(String);
 
 /// Watches one session from a zenoh session of the graph.
-pub struct SessionMonitor {
+pub struct RunMonitor {
     tally: Arc<Mutex<Tally>>,
     clearance_limit_m: f64,
     _subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
 }
 
-impl SessionMonitor {
+impl RunMonitor {
     /// Subscribes to the graph's chair state, gate status, predictions and trajectory. The
     /// demonstrated tilt comes from the latent sampler's model (`base_dir` resolves its path);
     /// without one there is no `tilt_mae`.
@@ -189,7 +188,7 @@ impl SessionMonitor {
         session: &zenoh::Session,
         graph: &Graph,
         base_dir: &Path,
-    ) -> Result<SessionMonitor, MonitorError> {
+    ) -> Result<RunMonitor, MonitorError> {
         let of = |kind: &'static OperatorKind| {
             graph.nodes.iter().filter(move |n| n.operator == kind.name)
         };
@@ -237,7 +236,7 @@ impl SessionMonitor {
                     .map_err(|e| MonitorError(e.to_string()))
             })
             .collect::<Result<Vec<_>, _>>()?;
-        Ok(SessionMonitor {
+        Ok(RunMonitor {
             tally,
             clearance_limit_m,
             _subscribers: subscribers,
@@ -253,9 +252,9 @@ impl SessionMonitor {
         })
     }
 
-    pub fn summary(&self, duration_ns: u64, recording: Option<PathBuf>) -> Summary {
+    pub fn summary(&self, duration_ns: u64, recording: Option<PathBuf>) -> RunSummary {
         let t = lock(&self.tally);
-        Summary {
+        RunSummary {
             duration_s: duration_ns as f64 * 1e-9,
             distance_m: t.travelled.map_or(0.0, |(a, b)| b - a),
             min_clearance_m: t.min_distance,

@@ -10,10 +10,10 @@ pub fn prefix(graph: &str) -> String {
 
 /// `dressflow/<graph>/<node>/<output>`.
 pub fn data(graph: &str, node: &str, output: &str) -> String {
-    format!("dressflow/{graph}/{node}/{output}")
+    format!("{}/{node}/{output}", prefix(graph))
 }
 
-/// Every data key of the graph that a `records_all` node subscribes to (control keys filtered
+/// Every key of the graph: what a `records_all` node subscribes to (control keys filtered
 /// by [`is_data_key`]).
 pub fn all(g: &Graph) -> String {
     format!("{}/**", g.prefix())
@@ -29,7 +29,8 @@ pub fn absolute(g: &Graph, key: &str) -> String {
     }
 }
 
-/// The swap queryable of the launcher called `name` (its machine, or `local`).
+/// The swap queryable of the launcher called `name` (its machine, or `local`; `*`: every
+/// launcher).
 pub fn launcher_swap(g: &Graph, name: &str) -> String {
     format!("{}/_launcher/{name}/swap", g.prefix())
 }
@@ -39,43 +40,47 @@ pub fn launcher_swap_all(g: &Graph) -> String {
     launcher_swap(g, "*")
 }
 
-/// Liveliness tokens of every instance of one node.
-pub fn live_of(g: &Graph, node: &str) -> String {
-    format!("{}/{node}/_live/*", g.prefix())
-}
-
-/// The status queryables of every instance of one node (`*`: of every node) of the graph
-/// called `graph`.
-pub fn status_of_graph(graph: &str, node: &str) -> String {
-    format!("{}/{node}/_status/*", prefix(graph))
-}
-
 /// Liveliness token of one node instance.
 pub fn live(g: &Graph, node: &str, instance: u64) -> String {
     format!("{}/{node}/_live/{instance:016x}", g.prefix())
 }
+
+/// Liveliness tokens of every instance of one node (`*`: of every node).
+pub fn live_of(g: &Graph, node: &str) -> String {
+    format!("{}/{node}/_live/*", g.prefix())
+}
+
 /// All liveliness tokens of the graph.
 pub fn live_all(g: &Graph) -> String {
-    format!("{}/*/_live/*", g.prefix())
+    live_of(g, "*")
 }
+
 /// The status queryable of one node instance.
 pub fn status(g: &Graph, node: &str, instance: u64) -> String {
     format!("{}/{node}/_status/{instance:016x}", g.prefix())
 }
-pub fn status_all(g: &Graph) -> String {
-    format!("{}/*/_status/*", g.prefix())
+
+/// The status queryables of every instance of one node (`*`: of every node) of the graph
+/// called `graph`.
+pub fn status_of(graph: &str, node: &str) -> String {
+    format!("{}/{node}/_status/*", prefix(graph))
 }
+
 /// Lockstep acknowledgements of one node (replay flow control).
 pub fn ack(g: &Graph, node: &str) -> String {
     format!("{}/{node}/_ack", g.prefix())
 }
+
+/// Lockstep acknowledgements of every node.
 pub fn ack_all(g: &Graph) -> String {
-    format!("{}/*/_ack", g.prefix())
+    ack(g, "*")
 }
+
 /// Simulated or recorded graph time.
 pub fn clock(g: &Graph) -> String {
     format!("{}/_clock", g.prefix())
 }
+
 /// Splits `dressflow/<graph>/<node>/_live/<instance>` into (node, instance).
 pub fn parse_live(key: &str) -> Option<(String, u64)> {
     let mut parts = key.rsplitn(3, '/');
@@ -86,6 +91,7 @@ pub fn parse_live(key: &str) -> Option<(String, u64)> {
     let node = parts.next()?.rsplit('/').next()?.to_string();
     Some((node, inst))
 }
+
 /// Data keys end in a port name; control keys have a chunk starting with `_`.
 pub fn is_data_key(key: &str) -> bool {
     !key.split('/').any(|c| c.starts_with('_'))

@@ -64,7 +64,7 @@ impl Default for ZenohSettings {
 #[serde(deny_unknown_fields)]
 pub struct NodeSpec {
     pub id: String,
-    /// Operator kind (see `dressflow::catalog`).
+    /// Operator kind (the shipped ones: `dressing::catalog`).
     pub operator: String,
     /// Run this command instead of the kind's built-in binary (same ports and params).
     #[serde(default)]
@@ -97,12 +97,12 @@ pub struct Graph {
     pub catalog: Catalog,
 }
 
-/// The operator kinds a graph may use.
+/// The operator kinds a graph may use. The default knows none: the graph is checked for
+/// structure alone, as a node process checks it (and itself with [`Graph::check_node`]).
 #[derive(Clone, Copy, Default)]
 pub struct Catalog {
     kinds: &'static [&'static OperatorKind],
-    /// Every kind is known: a node of another kind is an error. A node process knows only its
-    /// own kind, and checks the rest of the graph for structure alone.
+    /// Every kind is known: a node of another kind is an error.
     complete: bool,
 }
 
@@ -112,14 +112,6 @@ impl Catalog {
         Catalog {
             kinds,
             complete: true,
-        }
-    }
-
-    /// Some of the kinds: nodes of other kinds are checked for structure only.
-    pub const fn partial(kinds: &'static [&'static OperatorKind]) -> Catalog {
-        Catalog {
-            kinds,
-            complete: false,
         }
     }
 

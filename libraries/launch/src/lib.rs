@@ -102,7 +102,7 @@ pub(crate) struct NodeProcess {
     /// What this instance runs (a swap may have changed it from the graph file's).
     pub(crate) spec: NodeSpec,
     /// The graph file written for a swapped-in instance whose spec differs.
-    pub(crate) _graph_file: Option<TempGraph>,
+    _graph_file: Option<TempGraph>,
 }
 
 impl NodeProcess {
@@ -137,16 +137,16 @@ impl NodeProcess {
 pub struct Launched {
     pub graph: Arc<LoadedGraph>,
     pub session: zenoh::Session,
-    pub(crate) nodes: Vec<NodeProcess>,
+    nodes: Vec<NodeProcess>,
     /// How node processes are started (kept for hot-swaps).
-    pub(crate) spawner: Spawner,
+    spawner: Spawner,
     clock: Option<tokio::task::JoinHandle<()>>,
     sim_now: Arc<Mutex<u64>>,
     _graph_file: Option<TempGraph>,
 }
 
 /// A graph file written out for node processes; removed when the launch (or instance) ends.
-pub(crate) struct TempGraph(pub(crate) PathBuf);
+pub(crate) struct TempGraph(PathBuf);
 impl TempGraph {
     /// Writes `text` to `<temp dir>/dressflow-<name>-<pid>.yaml`.
     pub(crate) fn write(name: &str, text: &str) -> Result<TempGraph, LaunchError> {
@@ -404,6 +404,38 @@ impl Launched {
         &self.spawner.base_dir
     }
 
+    /// The running instance of `node`, if this launcher runs it.
+    pub(crate) fn instance(&self, node: &str) -> Option<&NodeProcess> {
+        self.nodes.iter().find(|n| n.id == node)
+    }
+
+    /// Starts another instance of a node as `generation`, reading `spec` from `own_graph`
+    /// (kept for as long as the instance runs) or else from the launch's graph file.
+    pub(crate) fn spawn_instance(
+        &self,
+        spec: &NodeSpec,
+        own_graph: Option<TempGraph>,
+        generation: u32,
+    ) -> Result<NodeProcess, LaunchError> {
+        let file = own_graph
+            .as_ref()
+            .map_or(&self.spawner.graph_path, |t| &t.0);
+        let mut new = self.spawner.spawn(spec, file, generation)?;
+        new._graph_file = own_graph;
+        Ok(new)
+    }
+
+    /// Puts `new` in the place of the running instance of its node; returns the old one, to
+    /// be stopped. The node must be one this launcher runs.
+    pub(crate) fn replace_instance(&mut self, new: NodeProcess) -> NodeProcess {
+        let i = self
+            .nodes
+            .iter()
+            .position(|n| n.id == new.id)
+            .expect("swap replaces a node this launcher runs");
+        std::mem::replace(&mut self.nodes[i], new)
+    }
+
     pub fn node_ids(&self) -> Vec<String> {
         self.nodes.iter().map(|n| n.id.clone()).collect()
     }
@@ -449,13 +481,13 @@ impl Launched {
 /// Starts node processes the same way for a launch and for its hot-swaps.
 pub(crate) struct Spawner {
     /// The graph file every node of the launch reads.
-    pub(crate) graph_path: PathBuf,
+    graph_path: PathBuf,
     base_dir: PathBuf,
     machine: Option<String>,
     node_flags: Vec<String>,
     echo_logs: bool,
     /// Passed to every node as `--session`: one id per launch.
-    pub(crate) session_id: String,
+    session_id: String,
     /// The kinds the nodes' programs are found by.
     catalog: Catalog,
 }
@@ -563,7 +595,7 @@ pub async fn query_node_status(
     node: &str,
     timeout: Duration,
 ) -> Vec<NodeStatus> {
-    let selector = keys::status_of_graph(graph, node);
+    let selector = keys::status_of(graph, node);
     let Ok(replies) = session.get(selector).timeout(timeout).await else {
         return vec![];
     };

@@ -9,8 +9,7 @@
 //! outputs; `--max` only removes the pacing, and a window of epochs in flight keeps the
 //! pipeline full without ever overrunning a node (no sample is dropped).
 use crate::{LaunchError, LaunchOptions, Launched};
-use graph::keys;
-use graph::{Catalog, Graph, LoadedGraph};
+use graph::{keys, Catalog, Graph, LoadedGraph};
 use msg::{Ack, Barrier, Body, Header, Sample};
 use record::{
     GraphMeta, MessageEncoding, RecordError, RecordedMessage, RecordingReader, RecordingWriter,
@@ -182,7 +181,7 @@ pub async fn replay(opts: ReplayOptions) -> Result<ReplayReport, ReplayError> {
     let prefix = g.prefix();
     let recorded_prefix = reader
         .graph()
-        .map(|m| format!("dressflow/{}", m.name))
+        .map(|m| keys::prefix(&m.name))
         .unwrap_or(prefix.clone());
     let plays: Vec<(String, RecordedMessage)> = reader
         .messages_by_time()?

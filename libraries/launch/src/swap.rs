@@ -9,12 +9,11 @@
 //! A swap starts the new instance as generation (highest generation of the node seen + 1),
 //! waits until it is ready ([`Readiness`]), then stops the old one. Consumers drop an older
 //! generation's samples once the newer one has spoken, so nobody acts on both; each
-//! generation numbers its samples from [`runtime::first_seq`], so seqs never repeat.
+//! generation numbers its samples from [`msg::first_seq`], so seqs never repeat.
 //! If the new instance exits or is not ready within the timeout it is killed, the old one
 //! keeps running, and the reply names the reason.
 use crate::{query_node_status, LaunchError, Launched, NodeProcess, TempGraph};
-use graph::keys;
-use graph::{Graph, LoadedGraph, NodeSpec, EXTERNAL};
+use graph::{keys, Graph, LoadedGraph, NodeSpec, EXTERNAL};
 use runtime::status::NodeStatus;
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, BTreeSet};
@@ -167,17 +166,18 @@ impl Launched {
     ) -> Result<SwapOutcome, SwapError> {
         let started = Instant::now();
         let g = &self.graph.graph;
-        let Some(i) = self.nodes.iter().position(|n| n.id == req.node) else {
+        let Some(running) = self.instance(&req.node) else {
             return Err(SwapError::UnknownNode {
                 node: req.node.clone(),
                 graph: g.graph.clone(),
                 nodes: self.node_ids().join(", "),
             });
         };
+        let (old_generation, old_pid) = (running.generation, running.child.id());
         // Swaps apply to what runs now, so a second swap keeps the first one's changes.
         let mut current = g.clone();
         if let Some(spec) = current.nodes.iter_mut().find(|n| n.id == req.node) {
-            *spec = self.nodes[i].spec.clone();
+            *spec = running.spec.clone();
         }
         let swapped = apply(&current, req)?;
         let spec = swapped
@@ -186,7 +186,6 @@ impl Launched {
             .cloned()
             .expect("apply keeps the node");
         let seen = query_node_status(&self.session, &g.graph, &req.node, STATUS_TIMEOUT).await;
-        let old_generation = self.nodes[i].generation;
         let generation = seen
             .iter()
             .map(|s| s.generation)
@@ -194,17 +193,14 @@ impl Launched {
             .max()
             .unwrap_or(0)
             + 1;
-        let (file, temp) = if g.node(&req.node) == Some(&spec) {
-            (self.spawner.graph_path.clone(), None)
+        let own_graph = if g.node(&req.node) == Some(&spec) {
+            None
         } else {
             let name = format!("{}-{}-g{generation}", g.graph, req.node);
-            let temp = TempGraph::write(&name, &swapped.text)?;
-            (temp.0.clone(), Some(temp))
+            Some(TempGraph::write(&name, &swapped.text)?)
         };
         info!(node = %req.node, generation, "starting the new instance");
-        let mut new = self.spawner.spawn(&spec, &file, generation)?;
-        new._graph_file = temp;
-        let old_pid = self.nodes[i].child.id();
+        let mut new = self.spawn_instance(&spec, own_graph, generation)?;
         let timeout = Duration::from_millis(req.timeout_ms);
         let ready = Readiness {
             session: &self.session,
@@ -222,7 +218,7 @@ impl Launched {
             }
         };
         let ready_ms = ms(started.elapsed());
-        let mut old = std::mem::replace(&mut self.nodes[i], new);
+        let mut old = self.replace_instance(new);
         old.terminate();
         old.reap().await;
         let duration_ms = ms(started.elapsed());

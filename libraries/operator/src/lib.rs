@@ -31,7 +31,7 @@ impl Port {
 }
 
 /// When the launcher stops a node, relative to the others.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum StopStage {
     /// Actuators whose stop puts a device at rest (the wheelchair): before anything else goes.
     First,
@@ -56,6 +56,11 @@ impl Traits {
         device: false,
         records_all: false,
         stop: StopStage::Normal,
+    };
+    /// A device bridge.
+    pub const DEVICE: Traits = Traits {
+        device: true,
+        ..Traits::COMPUTE
     };
 }
 

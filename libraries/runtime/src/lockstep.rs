@@ -1,8 +1,7 @@
 //! Lockstep replay: a node processes its inputs epoch by epoch, in stamp order, once every
 //! port has passed the epoch's barrier, then forwards the barrier and acknowledges. So every
 //! run of a recording, at any rate, computes the same outputs.
-use crate::core::Core;
-use crate::core::Pending;
+use crate::core::{Core, Pending};
 use msg::{Ack, Barrier, Body, Sample};
 use operator::{Event, Operator};
 use tracing::error;

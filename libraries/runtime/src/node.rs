@@ -107,7 +107,7 @@ where
     F: FnOnce(&NodeInit) -> Result<O, StepError>,
 {
     // The rest of the graph is checked for structure; this node against its own kind.
-    let loaded = LoadedGraph::load_default(args.graph.as_deref(), Catalog::partial(&[]))?;
+    let loaded = LoadedGraph::load_default(args.graph.as_deref(), Catalog::default())?;
     let graph = &loaded.graph;
     let spec = graph.node(&args.node).ok_or_else(|| {
         format!(

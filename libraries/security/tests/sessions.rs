@@ -271,60 +271,56 @@ fn peers_with_another_graph_ca_cannot_connect_either_way() -> Result<()> {
     Ok(())
 }
 
-#[test]
-fn only_the_producer_reaches_the_consumer() -> Result<()> {
-    let (dir, store) = keys("producer")?;
+/// `listener` subscribes to `key`; `legit` and a rogue session holding `intruder`'s valid
+/// certificate (but not the policy) both put on it: only `legit`'s puts may arrive.
+fn only_legit_puts_arrive(
+    tag: &str,
+    listener: Principal,
+    key: &str,
+    legit: (&str, Principal),
+    intruder: &str,
+) -> Result<()> {
+    let (dir, store) = keys(tag)?;
     let port = free_port()?;
-    let bridge = member(&store, Principal::Node("bridge".into()), &[tls(port)], &[])?;
-    let got = collect(&bridge, "dressflow/g/gate/cmd")?;
-    let gate = member(&store, Principal::Node("gate".into()), &[], &[tls(port)])?;
-    let a = rogue(
+    let sink = member(&store, listener, &[tls(port)], &[])?;
+    let got = collect(&sink, key)?;
+    let good = member(&store, legit.1, &[], &[tls(port)])?;
+    let bad = rogue(
         &store,
         &store,
-        Principal::Node("a".into()),
+        Principal::Node(intruder.into()),
         &[],
         &[tls(port)],
     )?;
 
-    wait_linked(&bridge, &gate)?;
-    wait_linked(&bridge, &a)?;
-    put_until(
-        &[("a", &a), ("gate", &gate)],
-        "dressflow/g/gate/cmd",
-        &got,
-        "gate",
-    )?;
-    assert_eq!(count(&got, "a"), 0, "{:?}", got.lock().unwrap());
+    wait_linked(&sink, &good)?;
+    wait_linked(&sink, &bad)?;
+    put_until(&[(intruder, &bad), (legit.0, &good)], key, &got, legit.0)?;
+    assert_eq!(count(&got, intruder), 0, "{:?}", got.lock().unwrap());
     std::fs::remove_dir_all(dir)?;
     Ok(())
 }
 
 #[test]
-fn only_the_operator_puts_external_inputs() -> Result<()> {
-    let (dir, store) = keys("external")?;
-    let port = free_port()?;
-    let gate = member(&store, Principal::Node("gate".into()), &[tls(port)], &[])?;
-    let got = collect(&gate, "dressflow/g/external/control")?;
-    let operator = member(&store, Principal::Operator, &[], &[tls(port)])?;
-    let a = rogue(
-        &store,
-        &store,
-        Principal::Node("a".into()),
-        &[],
-        &[tls(port)],
-    )?;
+fn only_the_producer_reaches_the_consumer() -> Result<()> {
+    only_legit_puts_arrive(
+        "producer",
+        Principal::Node("bridge".into()),
+        "dressflow/g/gate/cmd",
+        ("gate", Principal::Node("gate".into())),
+        "a",
+    )
+}
 
-    wait_linked(&gate, &operator)?;
-    wait_linked(&gate, &a)?;
-    put_until(
-        &[("a", &a), ("operator", &operator)],
+#[test]
+fn only_the_operator_puts_external_inputs() -> Result<()> {
+    only_legit_puts_arrive(
+        "external",
+        Principal::Node("gate".into()),
         "dressflow/g/external/control",
-        &got,
-        "operator",
-    )?;
-    assert_eq!(count(&got, "a"), 0, "{:?}", got.lock().unwrap());
-    std::fs::remove_dir_all(dir)?;
-    Ok(())
+        ("operator", Principal::Operator),
+        "a",
+    )
 }
 
 /// Replies to a query on the launchers' swap keys, as the CLI asks them.

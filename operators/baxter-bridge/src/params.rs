@@ -1,6 +1,6 @@
 //! The Baxter bridge's ports and params.
 use msg::MsgType;
-use operator::{positive, OperatorKind, Params, Port, StopStage, Traits};
+use operator::{positive, OperatorKind, Params, Port, Traits};
 use serde::{Deserialize, Serialize};
 
 /// Input `command`.
@@ -13,11 +13,7 @@ pub static KIND: OperatorKind = OperatorKind::new::<BaxterBridgeParams>(
     "baxter-bridge",
     &[COMMAND],
     &[JOINT_STATE],
-    Traits {
-        device: true,
-        records_all: false,
-        stop: StopStage::Normal,
-    },
+    Traits::DEVICE,
 );
 
 /// Which Baxter the bridge drives.

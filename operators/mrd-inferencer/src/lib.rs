@@ -7,8 +7,7 @@
 //! tilt is the mean over the model's WHILL columns.
 mod params;
 use dressing_model::LoadedModel;
-use mrd::cross_view::ARD_THRESHOLD;
-use mrd::cross_view::{CrossView, PaperStream};
+use mrd::cross_view::{CrossView, PaperStream, ARD_THRESHOLD};
 use mrd::matrix::Matrix;
 use mrd::posterior::Posterior;
 use msg::{Body, JointVector, PredictionMethod, WheelchairPrediction};

@@ -1,5 +1,5 @@
 //! Preprocessor: a causal median filter over the joint stream and, with `rate_hz`, resampling
-//! onto the control rate — the same code (`dressflow::signal`) that prepares recordings for
+//! onto the control rate — the same code (the `signal` crate) that prepares recordings for
 //! training.
 mod params;
 use msg::{Body, JointState, JointVector};

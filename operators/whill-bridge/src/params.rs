@@ -14,10 +14,9 @@ pub static KIND: OperatorKind = OperatorKind::new::<WhillBridgeParams>(
     &[COMMAND],
     &[STATE],
     Traits {
-        device: true,
-        records_all: false,
         // Its stop commands the chair to zero: before anything else goes.
         stop: StopStage::First,
+        ..Traits::DEVICE
     },
 );
 

@@ -18,8 +18,8 @@
 //! The link is write-only, as whillpy's: speed and distance travelled in the published state
 //! are estimated from the commands sent (the chair model), and the distance to the robot is
 //! unknown (`None`) for a real chair.
-use crate::WhillBridgeParams;
 use crate::COMMAND_WATCHDOG_NS;
+use crate::{WhillBridgeParams, STATE};
 use msg::{Body, WheelchairCommand, WheelchairState};
 use operator::{lock, Context, Event, Operator, StepError};
 use std::collections::BTreeMap;
@@ -214,7 +214,7 @@ impl Operator for SerialWhill {
             Event::Tick => {
                 self.watchdog(ctx.now_ns());
                 self.advance(ctx.now_ns());
-                ctx.emit(crate::STATE, Body::WheelchairState(self.state()))?;
+                ctx.emit(STATE, Body::WheelchairState(self.state()))?;
             }
             _ => {}
         }
@@ -230,7 +230,7 @@ impl Operator for SerialWhill {
         if finished.recv_timeout(SHUTDOWN_WAIT).is_err() {
             error!(port = %self.port, "the WHILL shutdown sequence did not finish within {SHUTDOWN_WAIT:?}");
         }
-        let _ = ctx.emit(crate::STATE, Body::WheelchairState(self.state()));
+        let _ = ctx.emit(STATE, Body::WheelchairState(self.state()));
     }
 
     fn status(&self) -> serde_json::Value {

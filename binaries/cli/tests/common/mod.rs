@@ -141,7 +141,7 @@ pub fn wait_ready(session: &zenoh::Session, g: &LoadedGraph, nodes: &[&str], tim
 /// The status of every live node of the graph.
 pub fn statuses(session: &zenoh::Session, g: &LoadedGraph) -> Vec<NodeStatus> {
     let replies = session
-        .get(format!("{}/*/_status/*", g.graph.prefix()))
+        .get(graph::keys::status_of(&g.graph.graph, "*"))
         .timeout(Duration::from_secs(1))
         .wait()
         .expect("status query");

@@ -10,7 +10,7 @@ pub mod msgs;
 
 pub use link::pick_arm_joints;
 
-use crate::{check_master_uri, BaxterBridgeParams};
+use crate::{check_master_uri, BaxterBridgeParams, JOINT_STATE};
 use link::{LimbCommands, LinkConfig, LinkStatus, Shared};
 use msg::{ArmCommand, Body, CommandMode, JointCommand};
 use operator::{lock, Context, Event, Operator, StepError};
@@ -168,7 +168,7 @@ impl Operator for RosBaxter {
             }
             Event::Tick => {
                 if let Some(state) = lock(&self.shared.latest).take() {
-                    ctx.emit(crate::JOINT_STATE, Body::JointState(state))?;
+                    ctx.emit(JOINT_STATE, Body::JointState(state))?;
                 }
             }
             _ => {}
