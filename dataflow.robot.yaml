@@ -7,11 +7,14 @@ graph: dressing
 clock: wall
 zenoh:
   mode: peer
-  # Each machine's launcher listens on all its interfaces; its nodes connect to it.
-  listen: [tcp/0.0.0.0:7447]
+  # Each machine's launcher listens on all its interfaces; its nodes connect to it. Every link
+  # is QUIC (TLS 1.3) with the graph's certificates (`dressflow keys init dataflow.robot.yaml`, then copy
+  # each machine's folder to it), and every session enforces `dressflow policy`.
+  listen: [quic/0.0.0.0:7447]
   # Placeholder: the Baxter PC's address as the Pi reaches it. The Pi's launcher links to it,
-  # and gossip links the nodes of both machines directly.
-  connect: [tcp/baxter-pc.local:7447]
+  # and gossip links the nodes of both machines directly. The PC's launcher sees that this
+  # names itself and does not dial it.
+  connect: [quic/baxter-pc.local:7447]
   multicast_scouting: false
 nodes:
   - id: baxter-bridge

@@ -4,7 +4,9 @@ graph: dressing
 clock: sim
 zenoh:
   mode: peer
-  listen: [tcp/127.0.0.1:7447]
+  # QUIC (TLS 1.3) with one certificate per process from the graph's own CA, which `launch` creates on
+  # first use in .dressflow/keys/dressing/ (git-ignored); `dressflow policy` shows who may do what.
+  listen: [quic/127.0.0.1:7447]
   multicast_scouting: false
 nodes:
   - id: baxter-bridge

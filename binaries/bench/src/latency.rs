@@ -341,7 +341,7 @@ pub fn hop(a: HopArgs) -> anyhow::Result<()> {
     rt.block_on(async move {
         let port = free_port()?;
         let text = format!(
-            "graph: bench\nzenoh:\n  listen: [tcp/127.0.0.1:{port}]\nnodes:\n  - id: relay\n    operator: preprocessor\n    inputs: {{joints: external/joints}}\n    outputs: [joint_state]\n    params: {{median_window: 1}}\n"
+            "graph: bench\nsecurity: off\nzenoh:\n  listen: [tcp/127.0.0.1:{port}]\nnodes:\n  - id: relay\n    operator: preprocessor\n    inputs: {{joints: external/joints}}\n    outputs: [joint_state]\n    params: {{median_window: 1}}\n"
         );
         let g = LoadedGraph::from_text(Path::new("<bench graph>"), text, CATALOG)?;
         let launched = Launched::start(g.clone(), &LaunchOptions { echo_logs: false, ..Default::default() }).await?;
@@ -515,6 +515,7 @@ pub fn e2e(a: E2eArgs) -> anyhow::Result<()> {
         let port = free_port()?;
         let text = format!(
             "graph: bench-e2e
+security: off
 zenoh:
   listen: [tcp/127.0.0.1:{port}]
 nodes:

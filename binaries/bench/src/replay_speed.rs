@@ -26,7 +26,7 @@ pub fn replay(a: ReplayBenchArgs) -> anyhow::Result<()> {
     std::fs::write(
         &graph,
         format!(
-            "graph: bench-replay\nclock: sim\nzenoh:\n  listen: [tcp/127.0.0.1:{port}]\nnodes:\n  - id: baxter-bridge\n    operator: baxter-bridge\n    outputs: [joint_state]\n  - id: whill-bridge\n    operator: whill-bridge\n    inputs: {{command: safety-gate/wheelchair_command}}\n    outputs: [state]\n  - id: preprocessor\n    operator: preprocessor\n    inputs: {{joints: baxter-bridge/joint_state}}\n    outputs: [joint_state]\n  - id: safety-gate\n    operator: safety-gate\n    inputs: {{joints: preprocessor/joint_state, wheelchair_state: whill-bridge/state}}\n    outputs: [wheelchair_command, status, arm_command]\n  - id: recorder\n    operator: recorder\n    params: {{file: {}}}\n",
+            "graph: bench-replay\nclock: sim\nsecurity: off\nzenoh:\n  listen: [tcp/127.0.0.1:{port}]\nnodes:\n  - id: baxter-bridge\n    operator: baxter-bridge\n    outputs: [joint_state]\n  - id: whill-bridge\n    operator: whill-bridge\n    inputs: {{command: safety-gate/wheelchair_command}}\n    outputs: [state]\n  - id: preprocessor\n    operator: preprocessor\n    inputs: {{joints: baxter-bridge/joint_state}}\n    outputs: [joint_state]\n  - id: safety-gate\n    operator: safety-gate\n    inputs: {{joints: preprocessor/joint_state, wheelchair_state: whill-bridge/state}}\n    outputs: [wheelchair_command, status, arm_command]\n  - id: recorder\n    operator: recorder\n    params: {{file: {}}}\n",
             rec.display()
         ),
     )?;

@@ -9,6 +9,7 @@ use launch::{LaunchOptions, Launched};
 use msg::Sample;
 use runtime::lock;
 use runtime::net::{self, Role};
+use runtime::secure;
 use safety_gate::SafetyGateParams;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
@@ -61,7 +62,11 @@ pub fn bench(a: BenchSwapArgs) -> anyhow::Result<()> {
     let port = std::net::TcpListener::bind("127.0.0.1:0")?
         .local_addr()?
         .port();
-    g.zenoh.listen = vec![format!("tcp/127.0.0.1:{port}")];
+    let protocol = match g.security {
+        graph::SecurityMode::On => "tls",
+        graph::SecurityMode::Off => "tcp",
+    };
+    g.zenoh.listen = vec![format!("{protocol}/127.0.0.1:{port}")];
     g.zenoh.connect.clear();
     let (Some(inferencer), Some(gate)) = (
         g.nodes.iter().find(|n| n.operator == "mrd-inferencer"),
@@ -90,7 +95,7 @@ pub fn bench(a: BenchSwapArgs) -> anyhow::Result<()> {
         if launch::uses_sim_clock(&g) {
             launched.start_sim_clock(1.0);
         }
-        let mut service = SwapService::declare(&launched, None).await?;
+        let mut service = SwapService::declare(&launched).await?;
         let (stop, mut stopped) = tokio::sync::oneshot::channel::<()>();
         let launcher = tokio::spawn(async move {
             loop {
@@ -100,7 +105,7 @@ pub fn bench(a: BenchSwapArgs) -> anyhow::Result<()> {
                 }
             }
         });
-        let client = net::open(&g.graph, Role::Peer, &[])?;
+        let client = net::open(&g.graph, Role::Peer, &[], &secure::console_transport(&g)?)?;
         let arrivals: Arrivals = Arc::default();
         let sink = arrivals.clone();
         let _sub = client

@@ -14,6 +14,12 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 use zenoh::Wait;
 
+/// A session of the person at the console, with the `operator` identity when security is on.
+pub fn console_session(g: &LoadedGraph) -> anyhow::Result<zenoh::Session> {
+    let transport = runtime::secure::console_transport(g)?;
+    Ok(net::open(&g.graph, Role::Peer, &[], &transport)?)
+}
+
 #[derive(Args)]
 pub struct ValidateArgs {
     /// Graph file (default ./dataflow.yaml, else the embedded default).
@@ -75,7 +81,7 @@ pub fn launch(a: LaunchArgs) -> anyhow::Result<()> {
         if sim {
             launched.start_sim_clock(a.speed);
         }
-        let mut swaps = SwapService::declare(&launched, a.machine.as_deref()).await?;
+        let mut swaps = SwapService::declare(&launched).await?;
         tracing::info!(graph = %name, nodes = ?launched.node_ids(), "graph running; Ctrl-C stops it");
         let start = launched.graph_now_ns();
         let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
@@ -144,7 +150,7 @@ pub struct PsArgs {
 
 pub fn ps(a: PsArgs) -> anyhow::Result<()> {
     let g = LoadedGraph::load_default(a.graph.as_deref(), CATALOG)?;
-    let session = net::open(&g.graph, Role::Peer, &[])?;
+    let session = console_session(&g)?;
     let rt = tokio::runtime::Runtime::new()?;
     // Peers do not forward queries for each other, so `ps` must be linked to every node
     // itself: ask until every node of the graph answers, or for 3 s (some may not run).
@@ -228,7 +234,7 @@ pub struct EchoArgs {
 pub fn echo(a: EchoArgs) -> anyhow::Result<()> {
     let g = LoadedGraph::load_default(a.graph.as_deref(), CATALOG)?;
     let key = keys::absolute(&g.graph, &a.key);
-    let session = net::open(&g.graph, Role::Peer, &[])?;
+    let session = console_session(&g)?;
     let sub = session
         .declare_subscriber(&key)
         .wait()
@@ -309,7 +315,7 @@ pub fn publish(a: PubArgs) -> anyhow::Result<()> {
     let tagged = format!("{{\"{}\": {}}}", snake(ty.name()), a.body);
     let body: Body = serde_json::from_str(&tagged)
         .with_context(|| format!("`{}` is not a valid {ty} body", a.body))?;
-    let session = net::open(&g.graph, Role::Peer, &[])?;
+    let session = console_session(&g)?;
     let key = keys::absolute(&g.graph, rel);
     let publisher = session
         .declare_publisher(key.clone())

@@ -2,8 +2,7 @@
 use anyhow::Context as _;
 use clap::{Args, Subcommand};
 use dressing::catalog::CATALOG;
-use graph::{Graph, LoadedGraph};
-use security::{GraphAccess, LauncherPut, NodeAccess, Port};
+use graph::LoadedGraph;
 use std::path::PathBuf;
 
 #[derive(Subcommand)]
@@ -17,9 +16,11 @@ pub enum KeysCommand {
 pub struct KeysInitArgs {
     /// Graph file (default ./dataflow.yaml, else the embedded default).
     pub graph: Option<PathBuf>,
-    /// Folder to write into: `ca/` (keep it offline), `<machine>/`, `operator/`.
+    /// Folder to write into: `ca/` (keep it offline), `<machine>/`, `operator/`. Default: the
+    /// graph's `keys_dir` (`.dressflow/keys/<graph>` beside the graph file), where `launch`
+    /// looks.
     #[arg(long)]
-    pub out: PathBuf,
+    pub out: Option<PathBuf>,
     /// Replace existing keys (a new CA: every machine needs its folder again).
     #[arg(long)]
     pub force: bool,
@@ -34,7 +35,8 @@ pub struct PolicyArgs {
 pub fn keys(command: KeysCommand) -> anyhow::Result<()> {
     let KeysCommand::Init(a) = command;
     let g = LoadedGraph::load_default(a.graph.as_deref(), CATALOG)?;
-    let store = security::init_keys(&access(&g.graph), &a.out, a.force)
+    let out = a.out.unwrap_or_else(|| g.keys_dir());
+    let store = security::init_keys(&runtime::secure::graph_access(&g.graph, &[]), &out, a.force)
         .with_context(|| format!("creating the keys of `{}`", g.graph.graph))?;
     println!(
         "keys of graph `{}` written to {}: copy each machine's folder to that machine only",
@@ -46,45 +48,9 @@ pub fn keys(command: KeysCommand) -> anyhow::Result<()> {
 
 pub fn policy(a: PolicyArgs) -> anyhow::Result<()> {
     let g = LoadedGraph::load_default(a.graph.as_deref(), CATALOG)?;
-    println!("{}", security::policy_json5_pretty(&access(&g.graph))?);
+    println!(
+        "{}",
+        security::policy_json5_pretty(&runtime::secure::graph_access(&g.graph, &[]))?
+    );
     Ok(())
-}
-
-/// Who produces and consumes what, as the graph declares it. The launcher of a device
-/// node's machine may also put on that node's outputs: a replay plays them from a recording.
-fn access(g: &Graph) -> GraphAccess {
-    let kind = |n: &graph::NodeSpec| g.kind_of(n);
-    let nodes = g
-        .nodes
-        .iter()
-        .map(|n| NodeAccess {
-            id: n.id.clone(),
-            machine: n.machine.clone(),
-            outputs: n.outputs.clone(),
-            inputs: n
-                .inputs
-                .values()
-                .filter_map(|s| s.split_once('/'))
-                .map(|(node, output)| Port::new(node, output))
-                .collect(),
-            records_all: kind(n).is_some_and(|k| k.traits.records_all),
-        })
-        .collect();
-    let launcher_puts = g
-        .nodes
-        .iter()
-        .filter(|n| kind(n).is_some_and(|k| k.traits.device))
-        .map(|n| LauncherPut {
-            machine: n
-                .machine
-                .clone()
-                .unwrap_or_else(|| security::access::LOCAL_MACHINE.into()),
-            ports: n.outputs.iter().map(|o| Port::new(&n.id, o)).collect(),
-        })
-        .collect();
-    GraphAccess {
-        graph: g.graph.clone(),
-        nodes,
-        launcher_puts,
-    }
 }

@@ -4,7 +4,6 @@ use clap::Args;
 use dressing::catalog::CATALOG;
 use graph::LoadedGraph;
 use launch::swap::{self, SwapRequest};
-use runtime::net::{self, Role};
 use std::path::{Path, PathBuf};
 
 #[derive(Args)]
@@ -55,7 +54,7 @@ pub fn swap(a: SwapArgs) -> anyhow::Result<()> {
         Some(f) => format!("with params from {}", f.display()),
         None => format!("in {}", g.path.display()),
     })?;
-    let session = net::open(&g.graph, Role::Peer, &[])?;
+    let session = crate::graph_commands::console_session(&g)?;
     let rt = tokio::runtime::Runtime::new()?;
     let outcome = rt.block_on(swap::request(&session, &g.graph, &req))?;
     if a.json {

@@ -75,7 +75,13 @@ impl Rig {
         );
         let name = format!("rec-{tag}");
         let (path, graph) = write_graph(dir.path(), &name, &body, free_port());
-        let session = net::open(&graph.graph, Role::Launcher, &[]).expect("test session");
+        let session = net::open(
+            &graph.graph,
+            Role::Launcher,
+            &[],
+            &runtime::secure::Transport::Plain,
+        )
+        .expect("test session");
         let recorder = Proc(
             Command::new(operator_binary("dressflow-recorder"))
                 .arg("--graph")

@@ -18,6 +18,8 @@ type GateDecision = (Instant, i8, Vec<SafetyReason>);
 
 /// The gate's control period in the default graph (20 Hz).
 const CONTROL_PERIOD: Duration = Duration::from_millis(50);
+/// The safety gate's default `stale_ms`.
+const STALE_LIMIT: Duration = Duration::from_millis(200);
 
 /// Runs `dressflow launch` to its own end (failing after `limit`); returns stdout.
 fn launch_to_end(graph: &Path, args: &[&str], limit: Duration) -> String {
@@ -99,7 +101,7 @@ fn the_session_at_speed_10_completes_and_never_comes_closer_than_the_clearance()
 }
 
 #[test]
-fn killing_the_inferencer_stops_the_chair_within_two_control_periods() {
+fn killing_the_inferencer_stops_the_chair_within_the_staleness_limit() {
     let dir = TempDir::new("kill");
     // A 10 s trajectory: the chair moves from about 4 + 5.5 s on (speed 1: wall time is
     // graph time, so the bound is the one a user sees).
@@ -142,9 +144,11 @@ fn killing_the_inferencer_stops_the_chair_within_two_control_periods() {
             .find(|s| s.0 > killed && s.1 == 0)
             .map(|s| (s.0, s.2.clone()))
     });
+    // Over QUIC a killed process's link ends only with its lease, so what stops the chair is
+    // the stale-prediction rule: within the gate's `stale_ms` and one control period.
     let reaction = stopped_at - killed;
     assert!(
-        reaction <= 2 * CONTROL_PERIOD,
+        reaction <= STALE_LIMIT + CONTROL_PERIOD,
         "the gate stopped the chair {reaction:?} after the inferencer died"
     );
     assert!(

@@ -80,9 +80,10 @@ fn default_graph(dir: &Path, drop: &[&str]) -> (PathBuf, LoadedGraph) {
         .replace("dir: recordings", "dir: rec");
     let mut g: graph::Graph = serde_yaml::from_str(&text).unwrap();
     g.nodes.retain(|n| !drop.contains(&n.id.as_str()));
-    g.zenoh.listen = vec![format!("tcp/127.0.0.1:{}", free_port())];
+    g.zenoh.listen = vec![format!("{}/127.0.0.1:{}", graph::SECURE_LINK, free_port())];
     let path = dir.join("dataflow.yaml");
     std::fs::write(&path, serde_yaml::to_string(&g).unwrap()).unwrap();
+    keys_init(&path);
     let loaded = LoadedGraph::load(&path, CATALOG).unwrap_or_else(|e| panic!("{e}"));
     (path, loaded)
 }
@@ -240,7 +241,13 @@ nodes:
 #[test]
 fn a_swap_to_a_binary_that_fails_leaves_the_old_instance_running() {
     let dir = TempDir::new("swap-crash");
-    let (path, g) = write_graph(dir.path(), "swap-crash", CHAIN, free_port());
+    let (crash, hang) = (dir.path().join("crash.sh"), dir.path().join("hang.sh"));
+    let body = format!(
+        "{CHAIN}machines:\n  local:\n    allow_exec: [{}, {}]\n",
+        crash.display(),
+        hang.display()
+    );
+    let (path, g) = write_graph(dir.path(), "swap-crash", &body, free_port());
     let mut launcher = launch(&path, &[]);
     let session = peer(&g);
     wait_up(&session, &g, &CHAIN_NODES);
@@ -257,6 +264,21 @@ fn a_swap_to_a_binary_that_fails_leaves_the_old_instance_running() {
         "crash.sh",
         "#!/bin/sh\necho 'no such device: /dev/ttyWHILL' >&2\nexit 1\n",
     );
+    // A program the machine does not list is refused before anything runs.
+    let planted = dir.path().join("planted");
+    let shell = format!("sh -c 'id>{}'", planted.display());
+    let out = swap(&path, "preprocessor", &["--exec", &shell]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success(),
+        "a swap to an unlisted program succeeded"
+    );
+    assert!(
+        err.contains("does not allow swap requests to run") && err.contains("allow_exec"),
+        "{err}"
+    );
+    assert!(!planted.exists(), "the unlisted program ran");
+
     let out = swap(&path, "preprocessor", &["--exec", &crash]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success(), "a crashing swap succeeded");
@@ -300,7 +322,12 @@ fn a_swap_to_a_binary_that_fails_leaves_the_old_instance_running() {
 #[test]
 fn an_operator_written_against_the_sdk_alone_is_swapped_into_a_running_graph() {
     let dir = TempDir::new("swap-example");
-    let (path, g) = write_graph(dir.path(), "swap-example", CHAIN, free_port());
+    let example = operator_binary("dressflow-example-moving-average");
+    let body = format!(
+        "{CHAIN}machines:\n  local:\n    allow_exec: [{}]\n",
+        example.display()
+    );
+    let (path, g) = write_graph(dir.path(), "swap-example", &body, free_port());
     let mut launcher = launch(&path, &[]);
     let session = peer(&g);
     wait_up(&session, &g, &CHAIN_NODES);
@@ -309,7 +336,6 @@ fn an_operator_written_against_the_sdk_alone_is_swapped_into_a_running_graph() {
 
     let params = dir.path().join("window.yaml");
     std::fs::write(&params, "window: 1\n").unwrap();
-    let example = operator_binary("dressflow-example-moving-average");
     let out = swap(
         &path,
         "preprocessor",

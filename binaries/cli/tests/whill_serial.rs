@@ -160,7 +160,13 @@ struct Peer {
 
 impl Peer {
     fn start(g: LoadedGraph) -> Peer {
-        let session = net::open(&g.graph, Role::Launcher, &[]).expect("test session");
+        let session = net::open(
+            &g.graph,
+            Role::Launcher,
+            &[],
+            &runtime::secure::Transport::Plain,
+        )
+        .expect("test session");
         let publisher = session
             .declare_publisher(format!("{}/external/wheelchair_command", g.graph.prefix()))
             .wait()

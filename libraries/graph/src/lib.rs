@@ -52,12 +52,50 @@ impl Default for ZenohSettings {
     fn default() -> Self {
         Self {
             mode: ZenohMode::Peer,
-            listen: vec!["tcp/127.0.0.1:7447".into()],
+            listen: vec![format!("{SECURE_LINK}/127.0.0.1:7447")],
             connect: vec![],
             multicast_scouting: false,
         }
     }
 }
+
+impl ZenohSettings {
+    /// Every listen and connect endpoint.
+    pub fn endpoints(&self) -> impl Iterator<Item = &String> {
+        self.listen.iter().chain(&self.connect)
+    }
+}
+
+/// Whether the graph's links are authenticated and its keys guarded.
+#[derive(Serialize, Deserialize, Clone, Copy, Debug, PartialEq, Eq, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum SecurityMode {
+    /// TLS with a certificate per process from the graph's CA, and the access policy derived
+    /// from the graph: only a key's declared producer may put it. Endpoints are
+    /// [`SECURE_LINK`] (`quic/`: TLS 1.3 over UDP).
+    #[default]
+    On,
+    /// Plain TCP, anyone reaching an endpoint may put anything: loopback endpoints only.
+    Off,
+}
+
+/// What one machine's launcher allows.
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct MachineSettings {
+    /// Programs (absolute paths) a hot-swap request may run with `--exec`; none by default, so
+    /// a swap request can only start the built-in operator binaries.
+    pub allow_exec: Vec<PathBuf>,
+}
+
+/// The link protocol of a graph whose security is on (the security crate's `PROTOCOL`).
+pub const SECURE_LINK: &str = "quic";
+
+/// The machine name of nodes without `machine:` (the whole graph on one computer).
+pub const LOCAL_MACHINE: &str = "local";
+
+/// The keys folder when the graph names none, relative to the graph file's folder.
+pub const DEFAULT_KEYS_DIR: &str = ".dressflow/keys";
 
 /// One node of the graph.
 #[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
@@ -91,6 +129,15 @@ pub struct Graph {
     pub clock: ClockSource,
     #[serde(default)]
     pub zenoh: ZenohSettings,
+    #[serde(default)]
+    pub security: SecurityMode,
+    /// Where the graph's certificates are (one folder per machine, `dressflow keys init`);
+    /// relative to the graph file's folder. Default `.dressflow/keys/<graph>`.
+    #[serde(default)]
+    pub keys_dir: Option<PathBuf>,
+    /// Per machine (`local` for nodes without `machine:`).
+    #[serde(default)]
+    pub machines: BTreeMap<String, MachineSettings>,
     pub nodes: Vec<NodeSpec>,
     /// The kinds the graph was checked against (not part of the file).
     #[serde(skip)]
@@ -250,6 +297,26 @@ impl LoadedGraph {
     }
 }
 
+impl LoadedGraph {
+    /// The folder relative paths of the graph file are resolved against: the file's own, or
+    /// the working directory for the embedded default.
+    pub fn dir(&self) -> PathBuf {
+        self.path
+            .parent()
+            .filter(|p| !p.as_os_str().is_empty() && self.path.is_file())
+            .map_or_else(|| PathBuf::from("."), Path::to_path_buf)
+    }
+
+    /// The graph's keys folder (`keys_dir:`, default `.dressflow/keys/<graph>`).
+    pub fn keys_dir(&self) -> PathBuf {
+        match &self.graph.keys_dir {
+            Some(d) if d.is_absolute() => d.clone(),
+            Some(d) => self.dir().join(d),
+            None => self.dir().join(DEFAULT_KEYS_DIR).join(&self.graph.graph),
+        }
+    }
+}
+
 /// serde_yaml appends " at line L column C"; the location is printed in front instead.
 fn describe_serde_error(msg: &str) -> String {
     let msg = match msg.find(" at line ") {
@@ -281,6 +348,7 @@ fn validate(g: &Graph) -> Vec<(String, String)> {
             ),
         ));
     }
+    out.extend(check_security(g));
     let mut seen = HashSet::new();
     for (i, n) in g.nodes.iter().enumerate() {
         let at = format!("nodes[{i}]");
@@ -315,6 +383,73 @@ fn validate(g: &Graph) -> Vec<(String, String)> {
             continue;
         };
         out.extend(check_node(g, &at, n, kind));
+    }
+    out
+}
+
+/// Whether an endpoint (`proto/host:port`) can only be reached from this computer.
+pub fn is_loopback_endpoint(endpoint: &str) -> bool {
+    let addr = endpoint.split_once('/').map_or(endpoint, |(_, a)| a);
+    let addr = addr.split(['?', '#']).next().unwrap_or(addr);
+    let host = match addr.rsplit_once(':') {
+        Some((h, _)) => h.trim_start_matches('[').trim_end_matches(']'),
+        None => addr,
+    };
+    host == "localhost"
+        || host
+            .parse::<std::net::IpAddr>()
+            .is_ok_and(|ip| ip.is_loopback())
+}
+
+/// Security on needs TLS endpoints; off is only allowed where nobody else can connect.
+fn check_security(g: &Graph) -> Vec<(String, String)> {
+    let mut out = Vec::new();
+    let lists = [("listen", &g.zenoh.listen), ("connect", &g.zenoh.connect)];
+    for (field, list) in lists {
+        for (i, e) in list.iter().enumerate() {
+            let at = format!("zenoh.{field}[{i}]");
+            let proto = e.split_once('/').map_or("", |(p, _)| p);
+            match g.security {
+                SecurityMode::On if proto != SECURE_LINK => out.push((
+                    at,
+                    format!(
+                        "endpoint `{e}` is not {SECURE_LINK}, but the graph's security is on: write it as `{SECURE_LINK}/<host>:<port>` (TLS 1.3 with the graph's certificates; zenoh's `tls/` link is unsound, zenoh issue #2557), or set `security: off` (loopback only)"
+                    ),
+                )),
+                SecurityMode::Off if proto != "tcp" => out.push((
+                    at,
+                    format!("endpoint `{e}`: with `security: off` endpoints are `tcp/<host>:<port>`"),
+                )),
+                SecurityMode::Off if !is_loopback_endpoint(e) => out.push((
+                    "security".into(),
+                    format!(
+                        "`security: off` lets anyone who reaches `{e}` command the wheelchair; it is allowed only when every endpoint is loopback. Remove it and create the graph's keys with `dressflow keys init <graph file>`"
+                    ),
+                )),
+                _ => {}
+            }
+        }
+    }
+    let machines: HashSet<&str> = g
+        .nodes
+        .iter()
+        .map(|n| n.machine.as_deref().unwrap_or(LOCAL_MACHINE))
+        .collect();
+    for (m, settings) in &g.machines {
+        if !machines.contains(m.as_str()) {
+            out.push((
+                format!("machines.{m}"),
+                format!("no node runs on machine `{m}`: fix the name or remove the entry"),
+            ));
+        }
+        for (i, p) in settings.allow_exec.iter().enumerate() {
+            if !p.is_absolute() {
+                out.push((
+                    format!("machines.{m}.allow_exec[{i}]"),
+                    format!("`{}` is not an absolute path: swap requests name programs by absolute path", p.display()),
+                ));
+            }
+        }
     }
     out
 }
@@ -472,6 +607,25 @@ impl Graph {
     /// The message type carried by `node/output` (external keys take the consumer's type).
     pub fn output_type(&self, node: &str, output: &str) -> Option<MsgType> {
         self.kind_of(self.node(node)?)?.output(output)
+    }
+
+    /// The machine a node runs on ([`LOCAL_MACHINE`] when it names none).
+    pub fn machine_of<'a>(&self, node: &'a NodeSpec) -> &'a str {
+        node.machine.as_deref().unwrap_or(LOCAL_MACHINE)
+    }
+
+    /// Every machine a node runs on, sorted.
+    pub fn machines(&self) -> Vec<&str> {
+        let set: std::collections::BTreeSet<&str> =
+            self.nodes.iter().map(|n| self.machine_of(n)).collect();
+        set.into_iter().collect()
+    }
+
+    /// Whether a swap on `machine` may run `program` with `--exec`.
+    pub fn allows_exec(&self, machine: &str, program: &Path) -> bool {
+        self.machines
+            .get(machine)
+            .is_some_and(|m| m.allow_exec.iter().any(|p| p == program))
     }
 
     /// The nodes a launcher with `--machine NAME` starts (all, when no machine is named).

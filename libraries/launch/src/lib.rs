@@ -3,12 +3,14 @@
 pub mod replay;
 pub mod swap;
 
-use graph::{keys, Catalog, ClockSource, LoadedGraph, NodeSpec};
+use graph::{keys, Catalog, ClockSource, LoadedGraph, NodeSpec, SecurityMode};
 use msg::{Body, Clock, Header, Sample};
 use operator::{OperatorKind, StopStage};
 use runtime::net::{self, Role, SessionError};
+use runtime::secure::{self, GraphSecurity, SecureError, Transport};
 use runtime::status::NodeStatus;
 use runtime::{lock, wall_ns};
+use security::Principal;
 use std::collections::{BTreeSet, HashMap, VecDeque};
 use std::path::{Path, PathBuf};
 use std::process::Stdio;
@@ -54,6 +56,16 @@ pub enum LaunchError {
     },
     #[error(transparent)]
     Session(#[from] SessionError),
+    #[error(transparent)]
+    Secure(#[from] SecureError),
+    #[error("graph `{graph}` places its nodes on machines {machines}: pass `--machine NAME` to the launch on each (each launcher has its own certificate)")]
+    MachineNeeded { graph: String, machines: String },
+    #[error("no node of graph `{graph}` runs on machine `{machine}`; its machines: {machines}")]
+    UnknownMachine {
+        graph: String,
+        machine: String,
+        machines: String,
+    },
     #[error("{0}")]
     Zenoh(String),
     #[error("cannot write the graph for the nodes to {path}: {source}")]
@@ -68,7 +80,8 @@ pub enum LaunchError {
 pub struct LaunchOptions {
     /// Start only the nodes placed on this machine.
     pub machine: Option<String>,
-    /// Node ids not to start (replay stands in for them).
+    /// Node ids not to start (replay stands in for them: the policy lets this launcher put
+    /// their outputs).
     pub skip: Vec<String>,
     /// Extra flags for every node process (`--lockstep`, `--follow-clock`).
     pub node_flags: Vec<String>,
@@ -137,6 +150,8 @@ impl NodeProcess {
 pub struct Launched {
     pub graph: Arc<LoadedGraph>,
     pub session: zenoh::Session,
+    /// The machine this launcher stands for (`local` in a one-machine graph).
+    machine: String,
     nodes: Vec<NodeProcess>,
     /// How node processes are started (kept for hot-swaps).
     spawner: Spawner,
@@ -145,13 +160,18 @@ pub struct Launched {
     _graph_file: Option<TempGraph>,
 }
 
-/// A graph file written out for node processes; removed when the launch (or instance) ends.
+/// A file written out for node processes (a graph, the access policy); removed when the
+/// launch (or instance) ends.
 pub(crate) struct TempGraph(PathBuf);
 impl TempGraph {
     /// Writes `text` to `<temp dir>/dressflow-<name>-<pid>.yaml`.
     pub(crate) fn write(name: &str, text: &str) -> Result<TempGraph, LaunchError> {
-        let path =
-            std::env::temp_dir().join(format!("dressflow-{name}-{}.yaml", std::process::id()));
+        Self::write_as(&format!("{name}.yaml"), text)
+    }
+
+    /// Writes `text` to `<temp dir>/dressflow-<pid>-<file>`.
+    pub(crate) fn write_as(file: &str, text: &str) -> Result<TempGraph, LaunchError> {
+        let path = std::env::temp_dir().join(format!("dressflow-{}-{file}", std::process::id()));
         std::fs::write(&path, text).map_err(|source| LaunchError::GraphFile {
             path: path.clone(),
             source,
@@ -203,12 +223,68 @@ pub fn resolve_program(
     })
 }
 
+/// The machine a launch stands for: `--machine`, or the graph's only one.
+fn launcher_machine(graph: &LoadedGraph, machine: Option<&str>) -> Result<String, LaunchError> {
+    let g = &graph.graph;
+    let machines = g.machines();
+    let list = || machines.join(", ");
+    match machine {
+        Some(m) if machines.contains(&m) => Ok(m.to_string()),
+        Some(m) => Err(LaunchError::UnknownMachine {
+            graph: g.graph.clone(),
+            machine: m.to_string(),
+            machines: list(),
+        }),
+        None if machines.len() <= 1 => Ok(machines
+            .first()
+            .map_or(graph::LOCAL_MACHINE, |m| m)
+            .to_string()),
+        // Without security one launcher may stand for all (a test bench on one computer).
+        None if g.security == SecurityMode::Off => Ok(graph::LOCAL_MACHINE.to_string()),
+        None => Err(LaunchError::MachineNeeded {
+            graph: g.graph.clone(),
+            machines: list(),
+        }),
+    }
+}
+
+/// The graph's keys and the launcher's transport. Keys are created on first use only where
+/// this launch runs every machine of the graph.
+fn launcher_security(
+    graph: &LoadedGraph,
+    machine: &str,
+    stand_ins: &[String],
+) -> Result<(Option<GraphSecurity>, Transport), LaunchError> {
+    let create = graph.graph.machines().len() <= 1;
+    let security = secure::prepare(graph, Some(machine), create, stand_ins)?;
+    let transport = match &security {
+        Some(s) => s.transport(&Principal::Launcher(machine.to_string()))?,
+        None => Transport::Plain,
+    };
+    Ok((security, transport))
+}
+
 impl Launched {
     /// Starts the nodes and waits until every one is live and linked to every other.
     pub async fn start(graph: LoadedGraph, opts: &LaunchOptions) -> Result<Launched, LaunchError> {
+        let machine = launcher_machine(&graph, opts.machine.as_deref())?;
+        let (security, transport) = launcher_security(&graph, &machine, &opts.skip)?;
         let graph = Arc::new(graph);
         let g = &graph.graph;
-        let session = net::open(g, Role::Launcher, &[])?;
+        let session = net::open(g, Role::Launcher, &[], &transport)?;
+        let node_keys = match &security {
+            Some(s) => {
+                let policy = TempGraph::write_as(
+                    &format!("{}-policy.json", g.graph),
+                    &s.policy().to_string(),
+                )?;
+                Some(NodeKeys {
+                    dir: s.machine_dir(&machine),
+                    policy,
+                })
+            }
+            None => None,
+        };
         let (graph_path, temp) = if graph.path.is_file() {
             (
                 std::fs::canonicalize(&graph.path).unwrap_or(graph.path.clone()),
@@ -254,6 +330,7 @@ impl Launched {
             echo_logs: opts.echo_logs,
             session_id: format!("{:016x}", wall_ns() ^ u64::from(std::process::id()) << 40),
             catalog: g.catalog,
+            keys: node_keys,
         };
         let mut nodes = Vec::new();
         for spec in g.nodes_for(opts.machine.as_deref()) {
@@ -266,6 +343,7 @@ impl Launched {
         let mut launched = Launched {
             graph: graph.clone(),
             session,
+            machine,
             nodes,
             spawner,
             clock: None,
@@ -399,6 +477,11 @@ impl Launched {
         }
     }
 
+    /// The machine this launcher stands for: its swap queryable's name and its certificate's.
+    pub fn machine(&self) -> &str {
+        &self.machine
+    }
+
     /// Where the nodes resolve relative params.
     pub fn base_dir(&self) -> &Path {
         &self.spawner.base_dir
@@ -490,6 +573,14 @@ pub(crate) struct Spawner {
     session_id: String,
     /// The kinds the nodes' programs are found by.
     catalog: Catalog,
+    /// What the nodes present and enforce (security on).
+    keys: Option<NodeKeys>,
+}
+
+/// Handed to every node of a secured graph: its machine's keys folder and the policy.
+pub(crate) struct NodeKeys {
+    dir: PathBuf,
+    policy: TempGraph,
 }
 
 impl Spawner {
@@ -522,6 +613,14 @@ impl Spawner {
         ]);
         if let Some(m) = &self.machine {
             args.extend(["--machine".into(), m.clone()]);
+        }
+        if let Some(k) = &self.keys {
+            args.extend([
+                "--keys".into(),
+                k.dir.display().to_string(),
+                "--policy".into(),
+                k.policy.0.display().to_string(),
+            ]);
         }
         args.extend(self.node_flags.iter().cloned());
         spawn(spec, &program, &args, self.echo_logs, generation)

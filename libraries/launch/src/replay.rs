@@ -9,7 +9,7 @@
 //! outputs; `--max` only removes the pacing, and a window of epochs in flight keeps the
 //! pipeline full without ever overrunning a node (no sample is dropped).
 use crate::{LaunchError, LaunchOptions, Launched};
-use graph::{keys, Catalog, Graph, LoadedGraph};
+use graph::{keys, Catalog, Graph, LoadedGraph, SecurityMode};
 use msg::{Ack, Barrier, Body, Header, Sample};
 use record::{
     GraphMeta, MessageEncoding, RecordError, RecordedMessage, RecordingReader, RecordingWriter,
@@ -126,7 +126,23 @@ fn replay_graph(
     let port = std::net::TcpListener::bind("127.0.0.1:0")?
         .local_addr()?
         .port();
-    graph.zenoh.listen = vec![format!("tcp/127.0.0.1:{port}")];
+    let protocol = match graph.security {
+        SecurityMode::On => graph::SECURE_LINK,
+        SecurityMode::Off => "tcp",
+    };
+    graph.zenoh.listen = vec![format!("{protocol}/127.0.0.1:{port}")];
+    // The replay graph is written to a temporary folder: its keys stay the original graph's
+    // (beside the given graph file, or in the working directory for the recorded graph).
+    let keys_base = match &opts.graph {
+        Some(p) => std::fs::canonicalize(p)?
+            .parent()
+            .map_or_else(|| PathBuf::from("."), Path::to_path_buf),
+        None => std::env::current_dir()?,
+    };
+    graph.keys_dir = Some(match &graph.keys_dir {
+        Some(d) => keys_base.join(d),
+        None => keys_base.join(graph::DEFAULT_KEYS_DIR).join(&graph.graph),
+    });
     graph.zenoh.connect.clear();
     graph.zenoh.multicast_scouting = false;
     let path = dir.join(format!(

@@ -98,6 +98,8 @@ pub enum SwapError {
         key: String,
         hint: String,
     },
+    #[error("machine `{machine}` does not allow swap requests to run `{program}`: a swap may start the built-in operators; to allow this program, list its absolute path under `machines: {{{machine}: {{allow_exec: [...]}}}}` in the graph file on that machine")]
+    ExecNotAllowed { machine: String, program: String },
     #[error("swap of `{node}` failed: {reason}")]
     Failed { node: String, reason: String },
     #[error("zenoh: {0}")]
@@ -151,11 +153,6 @@ fn node_list(g: &Graph) -> String {
         .join(", ")
 }
 
-/// The name a launcher answers swaps under.
-pub fn launcher_name(machine: Option<&str>) -> &str {
-    machine.unwrap_or("local")
-}
-
 impl Launched {
     /// Replaces the running instance of `req.node`, make-before-break. Errors with
     /// [`SwapError::UnknownNode`] when this launcher does not run the node.
@@ -173,6 +170,18 @@ impl Launched {
                 nodes: self.node_ids().join(", "),
             });
         };
+        if let Some(program) = req
+            .exec
+            .as_deref()
+            .and_then(|e| e.split_whitespace().next())
+        {
+            if !g.allows_exec(launcher, Path::new(program)) {
+                return Err(SwapError::ExecNotAllowed {
+                    machine: launcher.to_string(),
+                    program: program.to_string(),
+                });
+            }
+        }
         let (old_generation, old_pid) = (running.generation, running.child.id());
         // Swaps apply to what runs now, so a second swap keeps the first one's changes.
         let mut current = g.clone();
@@ -386,12 +395,9 @@ pub struct SwapService {
 }
 
 impl SwapService {
-    /// Declares the swap queryable of the launcher started with `--machine machine`.
-    pub async fn declare(
-        launched: &Launched,
-        machine: Option<&str>,
-    ) -> Result<SwapService, SwapError> {
-        let name = launcher_name(machine).to_string();
+    /// Declares the swap queryable of the launcher.
+    pub async fn declare(launched: &Launched) -> Result<SwapService, SwapError> {
+        let name = launched.machine().to_string();
         let key = keys::launcher_swap(&launched.graph.graph, &name);
         let (tx, queries) = tokio::sync::mpsc::unbounded_channel();
         let queryable = launched

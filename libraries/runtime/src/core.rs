@@ -171,6 +171,11 @@ impl<O: Operator> Core<O> {
                     self.generations.gone(node, instance);
                 }
                 if was != is {
+                    if is {
+                        tracing::info!(upstream = node, "upstream node live");
+                    } else {
+                        tracing::warn!(upstream = node, "upstream node gone");
+                    }
                     if !self.follows_clock {
                         self.ctx.set_now_ns(wall_ns());
                     }

@@ -7,6 +7,7 @@ mod generations;
 mod lockstep;
 pub mod net;
 mod node;
+pub mod secure;
 pub mod status;
 
 pub use node::{run_node, NodeArgs, NodeInit};
@@ -24,7 +25,9 @@ pub fn wall_ns() -> u64 {
 /// overrides the level. Every dressflow process starts its logging here.
 pub fn init_tracing() {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
-        tracing_subscriber::EnvFilter::new("info,zenoh=warn,zenoh_transport=warn")
+        tracing_subscriber::EnvFilter::new(
+            "info,zenoh=warn,zenoh_transport=warn,zenoh_link_tls=error",
+        )
     });
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)

@@ -3,6 +3,7 @@
 use crate::core::{Core, InputPort, Msg};
 use crate::generations::Generations;
 use crate::net::{self, Role};
+use crate::secure;
 use crate::status::{NodeStatus, StepTimes};
 use crate::wall_ns;
 use graph::{keys, Catalog, ClockSource, Graph, LoadedGraph, NodeSpec, EXTERNAL};
@@ -46,6 +47,13 @@ pub struct NodeArgs {
     /// Machine name reported in status.
     #[arg(long)]
     pub machine: Option<String>,
+    /// Folder holding this node's certificate and key (`<id>.crt`, `<id>.key`) and the
+    /// graph's CA (`ca.crt`): the machine's folder of `dressflow keys init`.
+    #[arg(long)]
+    pub keys: Option<PathBuf>,
+    /// The access policy (zenoh `access_control` JSON) this node's session enforces.
+    #[arg(long)]
+    pub policy: Option<PathBuf>,
     /// Id of the launch this instance belongs to, the same for every generation of a node
     /// (a recorder names it in each file of a session it records across swaps).
     #[arg(long)]
@@ -150,7 +158,13 @@ where
         rand_instance()
     };
 
-    let session = net::open(graph, Role::Peer, &args.connect)?;
+    let transport = secure::node_transport(
+        graph,
+        &spec.id,
+        args.keys.as_deref(),
+        args.policy.as_deref(),
+    )?;
+    let session = net::open(graph, Role::Peer, &args.connect, &transport)?;
 
     // Outputs.
     let outputs: Vec<Port> = kind.outputs.to_vec();

@@ -99,6 +99,30 @@ pub struct Identity {
     pub private_key: PathBuf,
 }
 
+impl Identity {
+    /// The files of `who` in a machine's folder as `dressflow keys init` lays it out (the
+    /// launcher hands its nodes their folder).
+    pub fn in_folder(folder: &Path, who: &Principal) -> Identity {
+        let [certificate, private_key] = leaf_files(folder, who);
+        Identity {
+            principal: who.clone(),
+            ca_certificate: folder.join(CA_CERT),
+            certificate,
+            private_key,
+        }
+    }
+
+    /// Checks the three files exist.
+    pub fn check_present(&self) -> Result<(), KeyError> {
+        for path in [&self.ca_certificate, &self.certificate, &self.private_key] {
+            if !path.is_file() {
+                return Err(KeyError::Missing { path: path.clone() });
+            }
+        }
+        Ok(())
+    }
+}
+
 /// A validated keys folder of one graph.
 #[derive(Debug, Clone)]
 pub struct KeyStore {
@@ -113,6 +137,11 @@ impl KeyStore {
         &self.dir
     }
 
+    /// The folder of a machine's launcher and nodes.
+    pub fn machine_dir(&self, machine: &str) -> PathBuf {
+        self.dir.join(machine)
+    }
+
     /// The identity of `who`; its folder was validated when the store was opened.
     pub fn identity(&self, who: &Principal) -> Result<Identity, KeyError> {
         let folder = match who {
@@ -123,18 +152,8 @@ impl KeyStore {
             Principal::Launcher(machine) => self.dir.join(machine),
             Principal::Operator => self.dir.join(OPERATOR),
         };
-        let [certificate, private_key] = leaf_files(&folder, who);
-        let id = Identity {
-            principal: who.clone(),
-            ca_certificate: folder.join(CA_CERT),
-            certificate,
-            private_key,
-        };
-        for path in [&id.ca_certificate, &id.certificate, &id.private_key] {
-            if !path.is_file() {
-                return Err(KeyError::Missing { path: path.clone() });
-            }
-        }
+        let id = Identity::in_folder(&folder, who);
+        id.check_present()?;
         Ok(id)
     }
 }
@@ -205,6 +224,13 @@ fn store(access: &GraphAccess, dir: PathBuf) -> KeyStore {
     }
 }
 
+/// The validity window of certificates made now: from a day back, so a peer whose clock is a
+/// little behind still accepts fresh certificates.
+fn validity() -> (OffsetDateTime, OffsetDateTime) {
+    let now = OffsetDateTime::now_utc();
+    (now - Duration::days(1), now + Duration::days(VALIDITY_DAYS))
+}
+
 /// Creates the CA and every principal's certificate under `dir`. Existing keys are an error
 /// unless `force`, which replaces all of them (a new CA: every machine needs its folder again).
 pub fn init_keys(access: &GraphAccess, dir: &Path, force: bool) -> Result<KeyStore, KeyError> {
@@ -223,13 +249,9 @@ pub fn init_keys(access: &GraphAccess, dir: &Path, force: bool) -> Result<KeySto
         }
     }
 
-    let now = OffsetDateTime::now_utc();
-    // A day back so a peer whose clock is a little behind still accepts fresh certificates.
-    let not_before = now - Duration::days(1);
-    let not_after = now + Duration::days(VALIDITY_DAYS);
+    let (not_before, not_after) = validity();
     let ca_cn = ca_common_name(&access.graph);
-    let generate = |cn: &str| KeyPair::generate().map_err(|source| gen_error(cn, source));
-    let ca_key = generate(&ca_cn)?;
+    let ca_key = KeyPair::generate().map_err(|source| gen_error(&ca_cn, source))?;
     let mut ca_params = CertificateParams::default();
     ca_params
         .distinguished_name
@@ -242,53 +264,69 @@ pub fn init_keys(access: &GraphAccess, dir: &Path, force: bool) -> Result<KeySto
         .self_signed(&ca_key)
         .map_err(|source| gen_error(&ca_cn, source))?
         .pem();
+    write_dir(&dir)?;
+    // The folder holds private keys: keep it out of any git repository it lands in.
+    write_file(&dir.join(".gitignore"), "*\n", 0o644)?;
     write_dir(&ca_dir)?;
     write_file(&ca_dir.join(CA_CERT), &ca_pem, 0o644)?;
     write_file(&ca_dir.join(CA_KEY), &ca_key.serialize_pem(), 0o600)?;
     let issuer = Issuer::new(ca_params, ca_key);
-
     for f in &folders {
         write_dir(&f.path)?;
         write_file(&f.path.join(CA_CERT), &ca_pem, 0o644)?;
         for w in &f.who {
-            let cn = w.common_name();
-            let mut names = vec!["localhost".to_string(), "127.0.0.1".into(), "::1".into()];
-            names.extend(f.machine.clone());
-            let mut params =
-                CertificateParams::new(names).map_err(|source| gen_error(&cn, source))?;
-            params
-                .distinguished_name
-                .push(DnType::CommonName, cn.as_str());
-            params.is_ca = IsCa::ExplicitNoCa;
-            params.key_usages = vec![KeyUsagePurpose::DigitalSignature];
-            params.extended_key_usages = vec![
-                ExtendedKeyUsagePurpose::ServerAuth,
-                ExtendedKeyUsagePurpose::ClientAuth,
-            ];
-            params.use_authority_key_identifier_extension = true;
-            params.not_before = not_before;
-            params.not_after = not_after;
-            let key = generate(&cn)?;
-            let cert = params
-                .signed_by(&key, &issuer)
-                .map_err(|source| gen_error(&cn, source))?;
-            let [cert_path, key_path] = leaf_files(&f.path, w);
-            write_file(&cert_path, &cert.pem(), 0o644)?;
-            write_file(&key_path, &key.serialize_pem(), 0o600)?;
+            issue(f, w, &ca_pem, &issuer)?;
         }
     }
     Ok(store(access, dir))
 }
 
-/// Opens the keys under `dir`, creating them when there are none yet. Every folder present is
-/// validated in full; folders of other machines may be absent (each machine keeps its own).
+/// Writes the certificate and key of `who` (and the folder's trust anchor) into `folder`.
+fn issue(
+    folder: &Folder,
+    who: &Principal,
+    ca_pem: &str,
+    issuer: &Issuer<'_, KeyPair>,
+) -> Result<(), KeyError> {
+    write_dir(&folder.path)?;
+    let anchor = folder.path.join(CA_CERT);
+    if !anchor.exists() {
+        write_file(&anchor, ca_pem, 0o644)?;
+    }
+    let cn = who.common_name();
+    let mut names = vec!["localhost".to_string(), "127.0.0.1".into(), "::1".into()];
+    names.extend(folder.machine.clone());
+    let mut params = CertificateParams::new(names).map_err(|source| gen_error(&cn, source))?;
+    params
+        .distinguished_name
+        .push(DnType::CommonName, cn.as_str());
+    params.is_ca = IsCa::ExplicitNoCa;
+    params.key_usages = vec![KeyUsagePurpose::DigitalSignature];
+    params.extended_key_usages = vec![
+        ExtendedKeyUsagePurpose::ServerAuth,
+        ExtendedKeyUsagePurpose::ClientAuth,
+    ];
+    params.use_authority_key_identifier_extension = true;
+    (params.not_before, params.not_after) = validity();
+    let key = KeyPair::generate().map_err(|source| gen_error(&cn, source))?;
+    let cert = params
+        .signed_by(&key, issuer)
+        .map_err(|source| gen_error(&cn, source))?;
+    let [cert_path, key_path] = leaf_files(&folder.path, who);
+    write_file(&cert_path, &cert.pem(), 0o644)?;
+    write_file(&key_path, &key.serialize_pem(), 0o600)
+}
+
+/// Opens the keys under `dir`, creating them when there are none yet. Where the CA's private
+/// key is present (the machine that ran `keys init`), certificates the graph needs but the
+/// folder lacks (a node added since) are issued from it; elsewhere every folder present is
+/// validated in full, and folders of other machines may be absent (each keeps its own).
 pub fn ensure_keys(access: &GraphAccess, dir: &Path) -> Result<KeyStore, KeyError> {
     access.validate()?;
     let dir = absolute(dir)?;
     let folders = layout(access, &dir);
     let ca_dir = dir.join(CA_DIR);
-    let present: Vec<&Folder> = folders.iter().filter(|f| f.path.exists()).collect();
-    if present.is_empty() && !ca_dir.exists() {
+    if !ca_dir.exists() && !folders.iter().any(|f| f.path.exists()) {
         return init_keys(access, &dir, false);
     }
     let ca_cn = ca_common_name(&access.graph);
@@ -300,14 +338,42 @@ pub fn ensure_keys(access: &GraphAccess, dir: &Path) -> Result<KeyStore, KeyErro
     } else {
         None
     };
-    for f in present {
+    let ca_key = ca_dir.join(CA_KEY);
+    let issuer = match &root_pem {
+        Some(pem) if ca_key.exists() => {
+            let key_pem = String::from_utf8(read(&ca_key)?).unwrap_or_default();
+            let key = KeyPair::from_pem(&key_pem).map_err(|e| KeyError::BadKey {
+                path: ca_key.clone(),
+                reason: e.to_string(),
+            })?;
+            let pem = String::from_utf8_lossy(pem).into_owned();
+            let issuer =
+                Issuer::from_ca_cert_pem(&pem, key).map_err(|e| KeyError::BadCertificate {
+                    path: root.clone(),
+                    reason: e.to_string(),
+                })?;
+            Some((pem, issuer))
+        }
+        _ => None,
+    };
+    for f in &folders {
+        if !f.path.exists() && issuer.is_none() {
+            continue;
+        }
+        if let Some((pem, issuer)) = &issuer {
+            for w in &f.who {
+                if leaf_files(&f.path, w).iter().any(|p| !p.exists()) {
+                    issue(f, w, pem, issuer)?;
+                }
+            }
+        }
         let ca_path = f.path.join(CA_CERT);
         let ca_pem = read(&ca_path)?;
         check_certificate(&ca_path, &ca_pem, &ca_cn, None)?;
         if root_pem.as_ref().is_some_and(|r| *r != ca_pem) {
             return Err(KeyError::NotSignedByCa {
                 path: ca_path,
-                ca: root,
+                ca: root.clone(),
                 reason: "a different CA".into(),
             });
         }
@@ -518,7 +584,11 @@ mod tests {
         let dir = tempdir("layout");
         let g = dressflow_graph();
         init_keys(&g, &dir, false).unwrap();
-        assert_eq!(files(&dir), ["baxter-pc", "ca", "operator", "whill-pi"]);
+        assert_eq!(
+            files(&dir),
+            [".gitignore", "baxter-pc", "ca", "operator", "whill-pi"]
+        );
+        assert_eq!(fs::read_to_string(dir.join(".gitignore")).unwrap(), "*\n");
         assert_eq!(files(&dir.join("ca")), ["ca.crt", "ca.key"]);
         assert_eq!(
             files(&dir.join("whill-pi")),
@@ -600,10 +670,8 @@ mod tests {
         // A key readable by others, or from another run, is refused.
         init_keys(&g, &dir, true).unwrap();
         fs::set_permissions(&gate.private_key, fs::Permissions::from_mode(0o644)).unwrap();
-        assert!(matches!(
-            ensure_keys(&g, &dir),
-            Err(KeyError::KeyReadable { .. })
-        ));
+        let err = ensure_keys(&g, &dir).unwrap_err();
+        assert!(matches!(err, KeyError::KeyReadable { .. }), "{err}");
         fs::set_permissions(&gate.private_key, fs::Permissions::from_mode(0o600)).unwrap();
         let other = tempdir("ensure-other");
         init_keys(&g, &other, false).unwrap();

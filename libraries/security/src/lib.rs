@@ -20,4 +20,4 @@ pub mod tls;
 pub use access::{AccessError, GraphAccess, LauncherPut, NodeAccess, Port, Principal};
 pub use keys::{ensure_keys, init_keys, Identity, KeyError, KeyStore};
 pub use policy::{policy, policy_json5_pretty};
-pub use tls::{secure, tls_config, ConfigError};
+pub use tls::{secure, tls_config, ConfigError, PROTOCOL};

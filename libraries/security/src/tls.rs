@@ -1,5 +1,11 @@
-//! zenoh session settings: TLS links only, with a certificate from the graph's CA on both ends,
-//! and the graph's access policy.
+//! zenoh session settings: QUIC links only (TLS 1.3), with a certificate from the graph's CA on
+//! both ends, and the graph's access policy.
+//!
+//! Why QUIC and not zenoh's `tls/` link: zenoh-link-tls 1.10 reads and writes one rustls
+//! connection from two tasks at once through an `UnsafeCell` (zenoh issue #2557), which rustls
+//! does not support; a dressflow session on it aborted within seconds (`memory allocation of
+//! 139861449761984 bytes failed` in `rustls::Error::clone`) or lost links. The QUIC link takes
+//! the same `transport/link/tls` settings and gives the policy the same certificate CN.
 //!
 //! What is checked on a link: the listener accepts only clients whose certificate chains to the
 //! graph CA (`enable_mtls`); the connector accepts a server certificate chaining to the graph CA
@@ -11,6 +17,9 @@
 use serde_json::{json, Value};
 
 use crate::keys::Identity;
+
+/// The zenoh link protocol of secured sessions.
+pub const PROTOCOL: &str = "quic";
 
 /// A path or policy zenoh's config refused.
 #[derive(Debug, thiserror::Error)]
@@ -49,7 +58,7 @@ pub fn tls_config(identity: &Identity) -> Result<Value, ConfigError> {
 }
 
 /// Makes `config` speak TLS only (plain `tcp/` endpoints are refused), present `identity`, and
-/// enforce `policy` (from [`crate::policy()`]). Endpoints must be `tls/<host>:<port>`.
+/// enforce `policy` (from [`crate::policy()`]). Endpoints must be `quic/<host>:<port>`.
 pub fn secure(
     config: &mut zenoh::Config,
     identity: &Identity,
@@ -58,7 +67,7 @@ pub fn secure(
     let tls = tls_config(identity)?;
     for (key, value) in [
         ("transport/link/tls", tls.to_string()),
-        ("transport/link/protocols", json!(["tls"]).to_string()),
+        ("transport/link/protocols", json!([PROTOCOL]).to_string()),
         ("access_control", policy.to_string()),
     ] {
         config

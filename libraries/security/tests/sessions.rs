@@ -119,7 +119,7 @@ fn rogue(
 }
 
 fn tls(port: u16) -> String {
-    format!("tls/127.0.0.1:{port}")
+    format!("{}/127.0.0.1:{port}", security::PROTOCOL)
 }
 
 fn wait_until(what: &str, mut done: impl FnMut() -> bool) -> Result<()> {

@@ -64,7 +64,8 @@ impl Drop for TempDir {
 
 /// Writes a graph file whose launcher listens on `port`, and loads it.
 pub fn write_graph(dir: &Path, name: &str, body: &str, port: u16) -> (PathBuf, LoadedGraph) {
-    let text = format!("graph: {name}\nzenoh:\n  listen: [tcp/127.0.0.1:{port}]\n{body}");
+    let text =
+        format!("graph: {name}\nsecurity: off\nzenoh:\n  listen: [tcp/127.0.0.1:{port}]\n{body}");
     let path = dir.join(format!("{name}.yaml"));
     std::fs::write(&path, text).expect("write graph");
     let g = LoadedGraph::load(&path, CATALOG).unwrap_or_else(|e| panic!("test graph invalid: {e}"));
@@ -117,7 +118,8 @@ pub fn launch(graph: &Path, extra: &[&str]) -> Proc {
 
 /// A test-side zenoh peer of the graph.
 pub fn peer(g: &LoadedGraph) -> zenoh::Session {
-    net::open(&g.graph, Role::Peer, &[]).expect("open test session")
+    let transport = runtime::secure::console_transport(g).expect("the console's keys");
+    net::open(&g.graph, Role::Peer, &[], &transport).expect("open test session")
 }
 
 /// Polls the status queryables until `nodes` all answer and `session` is linked to each.
@@ -176,8 +178,8 @@ pub fn default_graph_copy(dir: &Path, edits: &[(&str, &str)]) -> PathBuf {
     let mut text = std::fs::read_to_string(root.join("dataflow.yaml"))
         .expect("dataflow.yaml")
         .replace(
-            "tcp/127.0.0.1:7447",
-            &format!("tcp/127.0.0.1:{}", free_port()),
+            "quic/127.0.0.1:7447",
+            &format!("quic/127.0.0.1:{}", free_port()),
         )
         .replace(
             "model: models/demo.mrd",
@@ -191,5 +193,21 @@ pub fn default_graph_copy(dir: &Path, edits: &[(&str, &str)]) -> PathBuf {
     std::fs::create_dir_all(dir.join("rec")).expect("recording dir");
     let graph = dir.join("dataflow.yaml");
     std::fs::write(&graph, text).expect("write graph");
+    keys_init(&graph);
     graph
+}
+
+/// `dressflow keys init GRAPH`: the graph's keys where `launch` and the console look, so a
+/// test's console session does not race the launcher creating them.
+pub fn keys_init(graph: &Path) {
+    let out = Command::new(dressflow())
+        .args(["keys", "init"])
+        .arg(graph)
+        .output()
+        .expect("run dressflow keys init");
+    assert!(
+        out.status.success(),
+        "keys init failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }
