@@ -171,10 +171,23 @@ pub fn ps(a: PsArgs) -> anyhow::Result<()> {
         }
         std::thread::sleep(Duration::from_millis(50));
     };
+    let clocks = if runtime::clocks::spans_clocks(&g.graph) {
+        rt.block_on(launch::clocks::query_clocks(
+            &session,
+            &g.graph,
+            Duration::from_millis(500),
+        ))
+    } else {
+        vec![]
+    };
     let mut out = std::io::stdout().lock();
     if a.json {
         for s in &statuses {
             writeln!(out, "{}", serde_json::to_string(s)?)?;
+        }
+        for (report, offset) in &clocks {
+            let line = serde_json::json!({ "clock": report, "against_console": offset });
+            writeln!(out, "{line}")?;
         }
         return Ok(());
     }
@@ -205,6 +218,39 @@ pub fn ps(a: PsArgs) -> anyhow::Result<()> {
             s.pid,
             s.uptime_s,
             rates.join(" ")
+        )?;
+    }
+    if !clocks.is_empty() {
+        writeln!(
+            out,
+            "\n{:<10} {:>12} {:>8}  offsets it measured (other clock minus its own)",
+            "CLOCK", "VS CONSOLE", "RTT"
+        )?;
+    }
+    let ms = |ns: i64| ns as f64 * 1e-6;
+    for (report, offset) in &clocks {
+        let measured: Vec<String> = report
+            .offsets
+            .iter()
+            .map(|(m, o)| {
+                format!(
+                    "{m} {:+.1} ms (rtt {:.1} ms)",
+                    ms(o.offset_ns),
+                    ms(o.rtt_ns as i64)
+                )
+            })
+            .collect();
+        writeln!(
+            out,
+            "{:<10} {:>+9.1} ms {:>5.1} ms  {}",
+            report.machine,
+            ms(offset.offset_ns),
+            ms(offset.rtt_ns as i64),
+            if measured.is_empty() {
+                "none yet".to_string()
+            } else {
+                measured.join(", ")
+            }
         )?;
     }
     if statuses.is_empty() {

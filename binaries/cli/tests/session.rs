@@ -4,17 +4,12 @@ mod common;
 
 use common::*;
 use dressing::catalog::CATALOG;
-use msg::{Body, SafetyReason, Sample};
+use msg::{Body, SafetyReason};
 use record::RecordingReader;
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
-use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
-use zenoh::Wait;
-
-/// A gate status as the test received it: (arrival, forward, reasons).
-type GateDecision = (Instant, i8, Vec<SafetyReason>);
 
 /// The gate's control period in the default graph (20 Hz).
 const CONTROL_PERIOD: Duration = Duration::from_millis(50);
@@ -109,23 +104,7 @@ fn killing_the_inferencer_stops_the_chair_within_the_staleness_limit() {
     let g = graph::LoadedGraph::load(&graph, CATALOG).unwrap();
     let mut session = launch(&graph, &[]);
     let peer = peer(&g);
-    let seen: Arc<Mutex<Vec<GateDecision>>> = Arc::default();
-    let sink = seen.clone();
-    let _sub = peer
-        .declare_subscriber(g.graph.key("safety-gate", "status"))
-        .callback(move |z| {
-            if let Ok(Sample {
-                body: Body::SafetyStatus(st),
-                ..
-            }) = Sample::decode(&z.payload().to_bytes())
-            {
-                sink.lock()
-                    .unwrap()
-                    .push((Instant::now(), st.forward, st.reasons));
-            }
-        })
-        .wait()
-        .unwrap();
+    let (seen, _sub) = gate_decisions(&peer, &g);
     eventually(Duration::from_secs(60), "the chair moving", || {
         seen.lock().unwrap().iter().any(|s| s.1 > 0).then_some(())
     });

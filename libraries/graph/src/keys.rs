@@ -97,6 +97,12 @@ pub fn is_data_key(key: &str) -> bool {
     !key.split('/').any(|c| c.starts_with('_'))
 }
 
+/// The clock of the launcher of `machine` (`*`: every launcher): a queryable answering its
+/// wall time, and the key on which it tells its own nodes the other machines' clock offsets.
+pub fn launcher_clock(g: &Graph, machine: &str) -> String {
+    format!("{}/_launcher/{machine}/clock", g.prefix())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -1,5 +1,6 @@
 //! The launcher: starts a machine's nodes as OS processes, waits until they are live, owns the
 //! simulated clock, and stops them wheelchair-first.
+pub mod clocks;
 pub mod replay;
 pub mod swap;
 
@@ -156,6 +157,8 @@ pub struct Launched {
     /// How node processes are started (kept for hot-swaps).
     spawner: Spawner,
     clock: Option<tokio::task::JoinHandle<()>>,
+    /// Measures the other machines' clocks (live graphs on several machines).
+    _clock_sync: Option<clocks::ClockSync>,
     sim_now: Arc<Mutex<u64>>,
     _graph_file: Option<TempGraph>,
 }
@@ -272,6 +275,7 @@ impl Launched {
         let graph = Arc::new(graph);
         let g = &graph.graph;
         let session = net::open(g, Role::Launcher, &[], &transport)?;
+        let clock_sync = clocks::ClockSync::start(&session, g, &machine).await?;
         let node_keys = match &security {
             Some(s) => {
                 let policy = TempGraph::write_as(
@@ -347,6 +351,7 @@ impl Launched {
             nodes,
             spawner,
             clock: None,
+            _clock_sync: clock_sync,
             sim_now: Arc::new(Mutex::new(wall_ns())),
             _graph_file: temp,
         };

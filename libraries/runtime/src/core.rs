@@ -3,6 +3,7 @@
 //! its own, and a sample costs no thread hand-off on its way through. A slow operator holds the
 //! callback, which with `CongestionControl::Block` publishers pushes back to the producer
 //! instead of dropping. Ticks fire here too, at their deadline on the graph clock.
+use crate::clocks::{ClockReport, RemoteClocks};
 use crate::generations::Generations;
 use crate::status::{InputCounts, NodeStatus, StepTimes};
 use crate::wall_ns;
@@ -25,6 +26,8 @@ pub(crate) enum Msg<'a> {
         bytes: &'a [u8],
     },
     Clock(&'a [u8]),
+    /// The machine's launcher on the other machines' clocks.
+    ClockReport(&'a [u8]),
     Live {
         node: &'a str,
         instance: u64,
@@ -69,6 +72,8 @@ pub(crate) struct Core<O: Operator> {
     pub(crate) last_snapshot: Instant,
     /// Lockstep: epochs announced on the clock key, waiting for all ports to align.
     pub(crate) clock_barriers: VecDeque<Barrier>,
+    /// Offsets of the clocks of other machines whose nodes feed this one (live graphs).
+    pub(crate) clocks: Option<RemoteClocks>,
 }
 
 impl<O: Operator> Core<O> {
@@ -79,9 +84,13 @@ impl<O: Operator> Core<O> {
         }
         match msg {
             Msg::Data { port, bytes } => {
-                let Some(sample) = self.decode(port, bytes) else {
+                let Some(mut sample) = self.decode(port, bytes) else {
                     return;
                 };
+                if let Some(clocks) = &self.clocks {
+                    sample.header.stamp_ns =
+                        clocks.to_local(port, sample.header.stamp_ns, wall_ns());
+                }
                 if let Body::Barrier(b) = sample.body {
                     if self.lockstep {
                         self.ports[port].reached = Some(b.epoch);
@@ -153,6 +162,14 @@ impl<O: Operator> Core<O> {
                 }
                 Ok(_) => {}
                 Err(e) => warn!("bad clock sample: {e}"),
+            },
+            Msg::ClockReport(bytes) => match serde_json::from_slice::<ClockReport>(bytes) {
+                Ok(report) => {
+                    if let Some(c) = &mut self.clocks {
+                        c.update(report);
+                    }
+                }
+                Err(e) => warn!("bad clock report from the launcher: {e}"),
             },
             Msg::Live {
                 node,

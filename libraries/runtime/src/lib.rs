@@ -2,6 +2,7 @@
 //! function (the SDK, `dressflow-operator`, re-exported here so an operator crate outside the
 //! workspace needs only `dressflow-msg` and this crate); the runtime owns everything else:
 //! zenoh, time, liveliness, status, decoding, generations.
+pub mod clocks;
 mod core;
 mod generations;
 mod lockstep;
@@ -13,12 +14,21 @@ pub mod status;
 pub use node::{run_node, NodeArgs, NodeInit};
 pub use operator::*;
 
-/// The wall clock in ns since the Unix epoch: the graph clock of `clock: wall` graphs.
+/// The wall clock in ns since the Unix epoch: the graph clock of `clock: wall` graphs (shifted
+/// by [`clocks::TEST_OFFSET_VAR`] when a test sets it).
 pub fn wall_ns() -> u64 {
-    std::time::SystemTime::now()
+    static OFFSET_NS: std::sync::OnceLock<i64> = std::sync::OnceLock::new();
+    let offset = *OFFSET_NS.get_or_init(|| {
+        std::env::var(clocks::TEST_OFFSET_VAR)
+            .ok()
+            .and_then(|v| v.trim().parse::<i64>().ok())
+            .map_or(0, |ms| ms.saturating_mul(1_000_000))
+    });
+    let now = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map(|d| d.as_nanos() as u64)
-        .unwrap_or(0)
+        .unwrap_or(0);
+    now.saturating_add_signed(offset)
 }
 
 /// Logs go to stderr so that stdout stays machine-readable (CSV, JSON lines); `RUST_LOG`

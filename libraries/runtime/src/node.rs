@@ -1,5 +1,6 @@
 //! One node process's wiring: its command line, the operator's construction, and the zenoh
 //! publishers, subscribers, liveliness and status queryable that connect it to the graph.
+use crate::clocks;
 use crate::core::{Core, InputPort, Msg};
 use crate::generations::Generations;
 use crate::net::{self, Role};
@@ -251,6 +252,7 @@ where
         next_tick: None,
         last_snapshot: Instant::now(),
         clock_barriers: VecDeque::new(),
+        clocks: None,
         pending: Vec::new(),
         stopped: false,
         step_times: StepTimes::default(),
@@ -296,6 +298,25 @@ where
                 })
                 .wait()?,
         );
+    }
+    // Stamps from other machines' clocks are read in this one's (live graphs only: replays
+    // and simulated time have one clock).
+    let machine = args
+        .machine
+        .clone()
+        .or_else(|| spec.machine.clone())
+        .unwrap_or_else(|| graph::LOCAL_MACHINE.to_string());
+    if !follows_clock && clocks::spans_clocks(graph) {
+        if let Some(remote) = clocks::RemoteClocks::new(graph, &spec.id, &machine) {
+            lock(&core).clocks = Some(remote);
+            let deliver = deliver.clone();
+            subscribers.push(
+                session
+                    .declare_subscriber(keys::launcher_clock(graph, &machine))
+                    .callback(move |s| deliver(Msg::ClockReport(&s.payload().to_bytes())))
+                    .wait()?,
+            );
+        }
     }
     if follows_clock {
         let deliver = deliver.clone();

@@ -206,6 +206,28 @@ fn grants(access: &GraphAccess) -> Grants {
             g.allow(LivelinessQuery, &key, &me, &up);
         }
     }
+    // Clocks: each launcher answers time queries from the other launchers and the operator
+    // (`ps`), and tells its own machine's nodes the offsets it measured.
+    g.allow(
+        Query,
+        &format!("{p}/_launcher/*/clock"),
+        &watchers,
+        &launchers,
+    );
+    for m in access.machines() {
+        let key = format!("{p}/_launcher/{m}/clock");
+        let me = [Principal::Launcher(m.clone())];
+        let own_nodes: Vec<Principal> = access
+            .nodes
+            .iter()
+            .filter(|n| n.machine() == m)
+            .map(|n| Principal::Node(n.id.clone()))
+            .collect();
+        g.allow(DeclareQueryable, &key, &me, &watchers);
+        g.allow(Reply, &key, &me, &watchers);
+        g.allow(Put, &key, &me, &own_nodes);
+        g.allow(DeclareSubscriber, &key, &own_nodes, &me);
+    }
     // Swap: each launcher serves its own queryable, only the operator may ask.
     g.allow(
         Query,
@@ -418,6 +440,25 @@ mod tests {
         );
         assert!(
             !allowed(&p, "egress", "put", "dressflow/dress/safety-gate/_ack").contains("recorder")
+        );
+    }
+
+    #[test]
+    fn each_launcher_tells_only_its_own_nodes_the_clock_offsets() {
+        let p = policy(&dressflow_graph()).unwrap();
+        let key = "dressflow/dress/_launcher/whill-pi/clock";
+        assert_eq!(
+            allowed(&p, "ingress", "put", key),
+            set(&["launcher@whill-pi"])
+        );
+        assert_eq!(allowed(&p, "egress", "put", key), set(&["whill-bridge"]));
+        assert_eq!(
+            allowed(&p, "ingress", "declare_queryable", key),
+            set(&["launcher@whill-pi"])
+        );
+        assert_eq!(
+            allowed(&p, "ingress", "query", key),
+            set(&["launcher@baxter-pc", "launcher@whill-pi", "operator"])
         );
     }
 

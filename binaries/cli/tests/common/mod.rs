@@ -211,3 +211,34 @@ pub fn keys_init(graph: &Path) {
         String::from_utf8_lossy(&out.stderr)
     );
 }
+
+/// A gate status as the test received it: (arrival, forward, reasons).
+pub type GateDecision = (Instant, i8, Vec<msg::SafetyReason>);
+
+/// Every status the safety gate publishes from now on, stamped with its arrival.
+pub fn gate_decisions(
+    session: &zenoh::Session,
+    g: &LoadedGraph,
+) -> (
+    std::sync::Arc<std::sync::Mutex<Vec<GateDecision>>>,
+    zenoh::pubsub::Subscriber<()>,
+) {
+    let seen: std::sync::Arc<std::sync::Mutex<Vec<GateDecision>>> = Default::default();
+    let sink = seen.clone();
+    let sub = session
+        .declare_subscriber(g.graph.key("safety-gate", "status"))
+        .callback(move |z| {
+            if let Ok(msg::Sample {
+                body: msg::Body::SafetyStatus(st),
+                ..
+            }) = msg::Sample::decode(&z.payload().to_bytes())
+            {
+                sink.lock()
+                    .unwrap()
+                    .push((Instant::now(), st.forward, st.reasons));
+            }
+        })
+        .wait()
+        .expect("subscribe to the gate's status");
+    (seen, sub)
+}
