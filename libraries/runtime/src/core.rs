@@ -38,6 +38,10 @@ pub(crate) struct InputPort {
     pub(crate) reached: Option<u64>,
     /// External keys carry no barriers, so lockstep does not wait for them.
     pub(crate) external: bool,
+    /// The node whose output this port reads: its generations are tracked under this name,
+    /// not the header's `source`, which any producer may write (the access policy vouches
+    /// only for who put on the key).
+    pub(crate) upstream: String,
 }
 
 /// Everything the callbacks share: the operator and the runtime state around it.
@@ -89,7 +93,7 @@ impl<O: Operator> Core<O> {
                     }
                     return;
                 }
-                if !self.fresh_generation(&sample) {
+                if !self.fresh_generation(port, &sample) {
                     self.count(port, |c| c.stale_generation += 1);
                     return;
                 }
@@ -222,9 +226,10 @@ impl<O: Operator> Core<O> {
     }
 
     /// Drops samples from an older generation of a node once a newer one has spoken.
-    fn fresh_generation(&mut self, s: &Sample) -> bool {
+    fn fresh_generation(&mut self, port: usize, s: &Sample) -> bool {
         let h = &s.header;
-        self.generations.fresh(&h.source, h.generation, h.instance)
+        self.generations
+            .fresh(&self.ports[port].upstream, h.generation, h.instance)
     }
 
     pub(crate) fn step(&mut self, event: Event<'_>) {

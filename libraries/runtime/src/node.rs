@@ -224,6 +224,10 @@ where
             port,
             reached: None,
             external: source.split_once('/').is_some_and(|(up, _)| up == EXTERNAL),
+            upstream: source
+                .split_once('/')
+                .map_or(source.as_str(), |(up, _)| up)
+                .to_string(),
         })
         .collect();
     let mut core = Core {
