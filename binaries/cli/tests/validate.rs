@@ -278,3 +278,22 @@ fn keys_init_gives_each_machine_only_its_own_keys() {
         .unwrap();
     assert!(!again.status.success());
 }
+
+#[test]
+fn security_off_is_refused_unless_every_endpoint_is_loopback() {
+    let with = |head: &str| GOOD.replace("graph: v\n", &format!("graph: v\n{head}"));
+    let open = with("security: off\nzenoh:\n  listen: [tcp/0.0.0.0:7447]\n");
+    assert_rejected(&open, 2, "allowed only when every endpoint is loopback");
+    assert_rejected(&open, 2, "dressflow keys init");
+    let (ok, err) = validate(&with(
+        "security: off\nzenoh:\n  listen: [tcp/127.0.0.1:7447]\n  connect: [tcp/localhost:7448]\n",
+    ));
+    assert!(ok, "{err}");
+    // Security on: plain TCP endpoints are refused, naming the link to use.
+    let plain = with("zenoh:\n  listen: [tcp/127.0.0.1:7447]\n");
+    assert_rejected(&plain, 3, "write it as `quic/<host>:<port>`");
+    let machine = with("machines:\n  pi:\n    allow_exec: [bin/gate]\n");
+    assert_rejected(&machine, 3, "no node runs on machine `pi`");
+    let relative = with("machines:\n  local:\n    allow_exec: [bin/gate]\n");
+    assert_rejected(&relative, 4, "is not an absolute path");
+}
