@@ -11,6 +11,8 @@ use msg::{
     Body, Header, JointState, JointVector, SafetyReason, SafetyState, Sample, WheelchairCommand,
     WheelchairState,
 };
+use runtime::net::{self, Role};
+use runtime::secure;
 use runtime::status::NodeStatus;
 use runtime::{lock, wall_ns};
 use std::collections::BTreeSet;
@@ -219,6 +221,14 @@ impl Probe {
     }
 }
 
+/// What a round measures: the session sending into the chain on `keys.0`, and the one watching
+/// its end on `keys.1` (under the policy, the principals allowed to put and to read them).
+struct Chain<'a> {
+    send: &'a zenoh::Session,
+    watch: &'a zenoh::Session,
+    keys: (&'a str, &'a str),
+}
+
 /// A publisher into a chain and a subscriber at its end, measuring up to `n` samples.
 struct Trial {
     probe: Arc<Probe>,
@@ -227,24 +237,22 @@ struct Trial {
 }
 
 impl Trial {
-    async fn open(
-        session: &zenoh::Session,
-        (out_key, in_key): (&str, &str),
-        n: usize,
-        load: &Load,
-    ) -> anyhow::Result<Trial> {
+    async fn open(chain: &Chain<'_>, n: usize, load: &Load) -> anyhow::Result<Trial> {
+        let (out_key, in_key) = chain.keys;
         let probe = Arc::new(Probe {
             sent: Mutex::new(Vec::with_capacity(n)),
             first_reply: Mutex::new(vec![None; n]),
             cause: load.cause,
         });
         let p = probe.clone();
-        let replies = session
+        let replies = chain
+            .watch
             .declare_subscriber(in_key.to_string())
             .callback(move |s| p.on_reply(&s.payload().to_bytes()))
             .await
             .map_err(|e| anyhow::anyhow!("{e}"))?;
-        let publisher = session
+        let publisher = chain
+            .send
             .declare_publisher(out_key.to_string())
             .congestion_control(CongestionControl::Block)
             .express(true)
@@ -276,14 +284,9 @@ impl Trial {
 
 /// Sends a sample every 50 ms until one is answered, so that rounds start only once every
 /// link of the chain is up (`what` names the chain in the error).
-async fn wait_flowing(
-    session: &zenoh::Session,
-    keys: (&str, &str),
-    load: &Load,
-    what: &str,
-) -> anyhow::Result<()> {
+async fn wait_flowing(chain: &Chain<'_>, load: &Load, what: &str) -> anyhow::Result<()> {
     const TRIES: usize = 400;
-    let trial = Trial::open(session, keys, TRIES, load).await?;
+    let trial = Trial::open(chain, TRIES, load).await?;
     for _ in 0..TRIES {
         trial.send(load).await?;
         tokio::time::sleep(Duration::from_millis(50)).await;
@@ -291,19 +294,18 @@ async fn wait_flowing(
             return Ok(());
         }
     }
-    bail!("{what}: nothing came back on {} within 20 s", keys.1)
+    bail!("{what}: nothing came back on {} within 20 s", chain.keys.1)
 }
 
 /// Sends `n` samples (every `period`, or back to back) and returns, per sample, the latency
 /// (µs) to the first reply it caused and that reply (None: none within 5 s of the last send).
 async fn round(
-    session: &zenoh::Session,
-    keys: (&str, &str),
+    chain: &Chain<'_>,
     n: usize,
     period: Option<Duration>,
     load: &Load,
 ) -> anyhow::Result<Vec<Option<(f64, Sample)>>> {
-    let trial = Trial::open(session, keys, n, load).await?;
+    let trial = Trial::open(chain, n, load).await?;
     // Lets the new subscriber's declaration reach the chain's last publisher.
     tokio::time::sleep(Duration::from_millis(500)).await;
     let mut ticker = period.map(|p| {
@@ -336,40 +338,212 @@ fn every_one(replies: Vec<Option<(f64, Sample)>>) -> anyhow::Result<Vec<f64>> {
     Ok(back)
 }
 
+/// The two networks a run compares, each its own launched graph on loopback: plain TCP
+/// (`security: off`) and QUIC with the graph's access policy enforced by every session.
+#[derive(Clone, Copy)]
+enum Link {
+    Tcp,
+    Quic,
+}
+
+impl Link {
+    const BOTH: [Link; 2] = [Link::Tcp, Link::Quic];
+
+    fn name(self) -> &'static str {
+        match self {
+            Link::Tcp => "tcp",
+            Link::Quic => graph::SECURE_LINK,
+        }
+    }
+
+    /// A port nobody listens on, of the transport the link runs over (QUIC is UDP).
+    fn free_port(self) -> std::io::Result<u16> {
+        match self {
+            Link::Tcp => free_port(),
+            Link::Quic => Ok(std::net::UdpSocket::bind("127.0.0.1:0")?
+                .local_addr()?
+                .port()),
+        }
+    }
+}
+
+/// A folder for the secured graphs' keys and policies, removed when the bench ends, so that
+/// a run leaves no `.dressflow/keys` behind.
+struct TempKeys(PathBuf);
+
+impl TempKeys {
+    fn new() -> std::io::Result<TempKeys> {
+        let dir = std::env::temp_dir().join(format!("dressflow-bench-keys-{}", std::process::id()));
+        std::fs::create_dir_all(&dir)?;
+        Ok(TempKeys(dir))
+    }
+}
+
+impl Drop for TempKeys {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// A launched graph, and what the bench's own sessions need to join it.
+struct Network {
+    link: Link,
+    loaded: LoadedGraph,
+    launched: Launched,
+    port: u16,
+    /// With security on: the keys folder the launcher hands its nodes, and the policy file,
+    /// for sessions standing in for a node.
+    node_keys: Option<(PathBuf, PathBuf)>,
+}
+
+impl Network {
+    /// Launches graph `name` of `nodes` (YAML list items) over `link`, but for the
+    /// `stand_ins`, which the bench plays itself.
+    async fn launch(
+        link: Link,
+        name: &str,
+        nodes: &str,
+        stand_ins: &[&str],
+        keys: &TempKeys,
+    ) -> anyhow::Result<Network> {
+        let port = link.free_port()?;
+        let head = match link {
+            Link::Tcp => format!("graph: {name}\nsecurity: off\n"),
+            Link::Quic => format!(
+                "graph: {name}-quic\nkeys_dir: {}\n",
+                serde_json::to_string(&keys.0.join(name).display().to_string())?
+            ),
+        };
+        let text = format!(
+            "{head}zenoh:\n  listen: [{}/127.0.0.1:{port}]\nnodes:\n{nodes}",
+            link.name()
+        );
+        let loaded = LoadedGraph::from_text(Path::new("<bench graph>"), text, CATALOG)?;
+        let skip: Vec<String> = stand_ins.iter().map(|s| s.to_string()).collect();
+        let opts = LaunchOptions {
+            echo_logs: false,
+            skip: skip.clone(),
+            ..Default::default()
+        };
+        let launched = Launched::start(loaded.clone(), &opts).await?;
+        // The launch created the keys; the same policy as the launcher's.
+        let node_keys = match secure::prepare(&loaded, None, false, &skip)? {
+            Some(s) => {
+                let policy = keys.0.join(format!("{name}-policy.json"));
+                std::fs::write(&policy, s.policy().to_string())?;
+                Some((s.machine_dir(graph::LOCAL_MACHINE), policy))
+            }
+            None => None,
+        };
+        Ok(Network {
+            link,
+            loaded,
+            launched,
+            port,
+            node_keys,
+        })
+    }
+
+    /// A peer session of the bench, presenting node `node`'s certificate (`None`: the
+    /// operator's) where security is on. With security off it is plain TCP either way, so
+    /// both networks link the bench to their nodes alike.
+    fn session(&self, node: Option<&str>) -> anyhow::Result<zenoh::Session> {
+        let g = &self.loaded.graph;
+        let transport = match (node, &self.node_keys) {
+            (Some(node), Some((dir, policy))) => {
+                secure::node_transport(g, node, Some(dir), Some(policy))?
+            }
+            _ => secure::console_transport(&self.loaded)?,
+        };
+        Ok(net::open(g, Role::Peer, &[], &transport)?)
+    }
+
+    fn key(&self, node: &str, output: &str) -> String {
+        self.loaded.graph.key(node, output)
+    }
+}
+
+/// Launches `nodes` as graph `name` over each link, with `stand_ins` left to the bench.
+async fn both_networks(
+    name: &str,
+    nodes: &str,
+    stand_ins: &[&str],
+    keys: &TempKeys,
+) -> anyhow::Result<Vec<Network>> {
+    let mut networks = Vec::new();
+    for link in Link::BOTH {
+        networks.push(Network::launch(link, name, nodes, stand_ins, keys).await?);
+    }
+    Ok(networks)
+}
+
+/// `(p50, p99)` of `v`.
+fn p50_p99(v: &mut [f64]) -> (f64, f64) {
+    (percentile(v, 0.5), percentile(v, 0.99))
+}
+
 pub fn hop(a: HopArgs) -> anyhow::Result<()> {
+    let keys = TempKeys::new()?;
     let rt = tokio::runtime::Runtime::new()?;
     rt.block_on(async move {
-        let port = free_port()?;
-        let text = format!(
-            "graph: bench\nsecurity: off\nzenoh:\n  listen: [tcp/127.0.0.1:{port}]\nnodes:\n  - id: relay\n    operator: preprocessor\n    inputs: {{joints: external/joints}}\n    outputs: [joint_state]\n    params: {{median_window: 1}}\n"
+        let relay = "  - id: relay\n    operator: preprocessor\n    inputs: {joints: external/joints}\n    outputs: [joint_state]\n    params: {median_window: 1}\n";
+        let networks = both_networks("bench", relay, &[], &keys).await?;
+        // The operator may put on `external/*` and read every node's data.
+        let sessions = networks
+            .iter()
+            .map(|n| n.session(None))
+            .collect::<anyhow::Result<Vec<_>>>()?;
+        let mut echo = spawn_echo(networks[0].port, "bench/bare/in", "bench/bare/out")?;
+        let ours: Vec<(String, String)> = networks
+            .iter()
+            .map(|n| (n.key("external", "joints"), n.key("relay", "joint_state")))
+            .collect();
+        // bare (through the TCP network's session), then each network's relay.
+        let mut chains = vec![(
+            "the bare zenoh echo",
+            Chain { send: &sessions[0], watch: &sessions[0], keys: ("bench/bare/in", "bench/bare/out") },
+        )];
+        for ((n, s), k) in networks.iter().zip(&sessions).zip(&ours) {
+            chains.push((n.link.name(), Chain { send: s, watch: s, keys: (k.0.as_str(), k.1.as_str()) }));
+        }
+        for (what, chain) in &chains {
+            wait_flowing(chain, &TAGGED, what).await?;
+        }
+        println!("per-hop latency of a {}-byte joint-state sample, loopback (µs); tcp: security off; quic: TLS 1.3, access policy on", tagged_sample(0, 0).len());
+        println!(
+            "{:<9} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>11} {:>11} {:>11} {:>11}",
+            "load", "bare p50", "bare p99", "tcp p50", "tcp p99", "quic p50", "quic p99",
+            "tcp/bare 50", "tcp/bare 99", "quic/tcp 50", "quic/tcp 99"
         );
-        let g = LoadedGraph::from_text(Path::new("<bench graph>"), text, CATALOG)?;
-        let launched = Launched::start(g.clone(), &LaunchOptions { echo_logs: false, ..Default::default() }).await?;
-        let session = launched.session.clone();
-        let mut echo = spawn_echo(port, "bench/bare/in", "bench/bare/out")?;
-        tokio::time::sleep(Duration::from_millis(500)).await;
-        let ours = (g.graph.key("external", "joints"), g.graph.key("relay", "joint_state"));
-        let bare = ("bench/bare/in", "bench/bare/out");
-        println!("per-hop latency of a {}-byte joint-state sample, loopback (µs)", tagged_sample(0, 0).len());
-        println!("{:<22} {:>10} {:>10} {:>10} {:>10} {:>8} {:>8}", "load", "bare p50", "bare p99", "ours p50", "ours p99", "p50 x", "p99 x");
         for (label, n, period) in [
             ("100 Hz", a.paced, Some(Duration::from_millis(10))),
             ("max rate", a.burst, None),
         ] {
-            // Alternate the two so that load from elsewhere on the machine hits both alike.
-            let (mut b, mut o) = (Vec::new(), Vec::new());
+            // Alternate the three so that load from elsewhere on the machine hits all alike.
+            let mut rtt = vec![Vec::new(); chains.len()];
             for _ in 0..a.rounds {
-                b.extend(every_one(round(&session, bare, n, period, &TAGGED).await?)?);
-                o.extend(every_one(round(&session, (ours.0.as_str(), ours.1.as_str()), n, period, &TAGGED).await?)?);
+                for ((_, chain), v) in chains.iter().zip(&mut rtt) {
+                    v.extend(every_one(round(chain, n, period, &TAGGED).await?)?);
+                }
             }
             // A hop is half the round trip.
-            let half = |v: Vec<f64>| -> Vec<f64> { v.into_iter().map(|r| r / 2.0).collect() };
-            let (mut b, mut o) = (half(b), half(o));
-            let (b50, b99, o50, o99) = (percentile(&mut b, 0.5), percentile(&mut b, 0.99), percentile(&mut o, 0.5), percentile(&mut o, 0.99));
-            println!("{label:<22} {b50:>10.1} {b99:>10.1} {o50:>10.1} {o99:>10.1} {:>8.2} {:>8.2}", o50 / b50, o99 / b99);
+            let f: Vec<(f64, f64)> = rtt
+                .into_iter()
+                .map(|v| p50_p99(&mut v.into_iter().map(|r| r / 2.0).collect::<Vec<_>>()))
+                .collect();
+            let ((b50, b99), (t50, t99), (q50, q99)) = (f[0], f[1], f[2]);
+            println!(
+                "{label:<9} {b50:>8.1} {b99:>8.1} {t50:>8.1} {t99:>8.1} {q50:>8.1} {q99:>8.1} {:>11.2} {:>11.2} {:>11.2} {:>11.2}",
+                t50 / b50, t99 / b99, q50 / t50, q99 / t99
+            );
         }
         let _ = echo.kill().await;
-        launched.shutdown().await;
+        for s in sessions {
+            let _ = s.close().await;
+        }
+        for n in networks {
+            n.launched.shutdown().await;
+        }
         anyhow::Ok(())
     })
 }
@@ -427,7 +601,7 @@ async fn node_status(session: &zenoh::Session, graph: &str, node: &str) -> Optio
         .find(|s| s.node == node)
 }
 
-/// One round's figures: bare and graph latencies (µs), samples without a command, the
+/// One round's figures on one network: bare and graph latencies (µs), samples without a command, the
 /// decisions that held the chair (and why), and the inferencer's own step time (p50, p99 µs).
 #[derive(Default)]
 struct E2eRound {
@@ -475,8 +649,8 @@ impl E2eRound {
         self.reasons.extend(&other.reasons);
     }
 
-    /// Prints a table row; returns the graph's p99.
-    fn print(&mut self, label: &str) -> f64 {
+    /// Prints a table row; returns the graph's p50 and p99.
+    fn print(&mut self, label: &str) -> (f64, f64) {
         let (b50, b99) = (
             percentile(&mut self.bare, 0.5),
             percentile(&mut self.bare, 0.99),
@@ -486,19 +660,57 @@ impl E2eRound {
             (format!("{a:.0}"), format!("{b:.0}"))
         });
         println!(
-            "{label:<6} {b50:>9.0} {b99:>9.0} {o50:>9.0} {o99:>9.0} {omax:>9.0} {:>7} {:>8} {:>6.2} {:>6.2} {s50:>10} {s99:>10}",
+            "{label:<10} {b50:>9.0} {b99:>9.0} {o50:>9.0} {o99:>9.0} {omax:>9.0} {:>7} {:>8} {:>6.2} {:>6.2} {s50:>10} {s99:>10}",
             self.missing,
             self.stopped,
             o50 / b50,
             o99 / b99
         );
-        o99
+        (o50, o99)
+    }
+}
+
+/// The bridges `bench e2e` stands in for: under the policy only they may put the joint
+/// states and the chair state the chain reads.
+const BRIDGES: [&str; 2] = ["baxter-bridge", "whill-bridge"];
+
+/// The bench's sessions on one network: as Baxter's bridge (joint states), as the WHILL's
+/// (chair state), and as the operator (the gate's status and the inferencer's).
+struct E2eSessions {
+    joints: zenoh::Session,
+    chair: zenoh::Session,
+    watch: zenoh::Session,
+}
+
+impl E2eSessions {
+    async fn close(self) -> anyhow::Result<()> {
+        for s in [self.joints, self.chair, self.watch] {
+            s.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
+        }
+        Ok(())
+    }
+
+    fn open(n: &Network) -> anyhow::Result<E2eSessions> {
+        Ok(E2eSessions {
+            joints: n.session(Some(BRIDGES[0]))?,
+            chair: n.session(Some(BRIDGES[1]))?,
+            watch: n.session(None)?,
+        })
+    }
+
+    /// Joint states sent on `keys.0`, the end watched on `keys.1`.
+    fn chain<'a>(&'a self, keys: (&'a str, &'a str)) -> Chain<'a> {
+        Chain {
+            send: &self.joints,
+            watch: &self.watch,
+            keys,
+        }
     }
 }
 
 /// Latency from a joint-state sample to the gate decision it causes, through the real
-/// preprocessor, inferencer and gate processes at 100 Hz, against a bare zenoh chain of as
-/// many hops in alternating rounds.
+/// preprocessor, inferencer and gate processes at 100 Hz, over plain TCP and over QUIC with
+/// the policy, against a bare zenoh chain of as many hops, in alternating rounds.
 pub fn e2e(a: E2eArgs) -> anyhow::Result<()> {
     if a.samples == 0 || a.rounds == 0 {
         bail!("--samples and --rounds must be at least 1");
@@ -510,18 +722,22 @@ pub fn e2e(a: E2eArgs) -> anyhow::Result<()> {
         )
     })?;
     let model = serde_json::to_string(&model.display().to_string())?;
+    let keys = TempKeys::new()?;
     let rt = tokio::runtime::Runtime::new()?;
     rt.block_on(async move {
-        let port = free_port()?;
-        let text = format!(
-            "graph: bench-e2e
-security: off
-zenoh:
-  listen: [tcp/127.0.0.1:{port}]
-nodes:
+        let nodes = format!(
+            "  - id: baxter-bridge
+    operator: baxter-bridge
+    outputs: [joint_state]
+    params: {{backend: sim}}
+  - id: whill-bridge
+    operator: whill-bridge
+    inputs: {{command: safety-gate/wheelchair_command}}
+    outputs: [state]
+    params: {{backend: sim}}
   - id: preprocessor
     operator: preprocessor
-    inputs: {{joints: external/joints}}
+    inputs: {{joints: baxter-bridge/joint_state}}
     outputs: [joint_state]
     params: {{median_window: 5}}
   - id: mrd-inferencer
@@ -534,58 +750,76 @@ nodes:
     inputs:
       joints: preprocessor/joint_state
       prediction: mrd-inferencer/prediction
-      wheelchair_state: external/whill
+      wheelchair_state: whill-bridge/state
     outputs: [wheelchair_command, status]
     params: {{require_trajectory: false}}
 "
         );
-        let g = LoadedGraph::from_text(Path::new("<bench e2e graph>"), text, CATALOG)?;
-        let name = g.graph.graph.clone();
-        let opts = LaunchOptions {
-            echo_logs: false,
-            ..Default::default()
-        };
-        let launched = Launched::start(g.clone(), &opts).await?;
-        let session = launched.session.clone();
+        let networks = both_networks("bench-e2e", &nodes, &BRIDGES, &keys).await?;
+        let sessions = networks
+            .iter()
+            .map(E2eSessions::open)
+            .collect::<anyhow::Result<Vec<_>>>()?;
         let mut echoes = BARE_CHAIN
             .windows(2)
-            .map(|hop| spawn_echo(port, hop[0], hop[1]))
+            .map(|hop| spawn_echo(networks[0].port, hop[0], hop[1]))
             .collect::<anyhow::Result<Vec<_>>>()?;
-        let chair = park_chair(&session, g.graph.key("external", "whill")).await?;
-        let keys = (
-            g.graph.key("external", "joints"),
-            g.graph.key("safety-gate", "status"),
-        );
-        let ours = (keys.0.as_str(), keys.1.as_str());
-        let bare = (BARE_CHAIN[0], BARE_CHAIN[3]);
-        wait_flowing(&session, bare, &TRAJECTORY, "the bare zenoh chain").await?;
-        wait_flowing(&session, ours, &TRAJECTORY, "the graph").await?;
+        let mut chairs = Vec::new();
+        for (n, s) in networks.iter().zip(&sessions) {
+            chairs.push(park_chair(&s.chair, n.key(BRIDGES[1], "state")).await?);
+        }
+        let ours: Vec<(String, String)> = networks
+            .iter()
+            .map(|n| {
+                (
+                    n.key(BRIDGES[0], "joint_state"),
+                    n.key("safety-gate", "status"),
+                )
+            })
+            .collect();
+        let bare = sessions[0].chain((BARE_CHAIN[0], BARE_CHAIN[3]));
+        let graphs: Vec<Chain> = sessions
+            .iter()
+            .zip(&ours)
+            .map(|(s, k)| s.chain((k.0.as_str(), k.1.as_str())))
+            .collect();
+        wait_flowing(&bare, &TRAJECTORY, "the bare zenoh chain").await?;
+        for (n, c) in networks.iter().zip(&graphs) {
+            wait_flowing(c, &TRAJECTORY, &format!("the {} graph", n.link.name())).await?;
+        }
 
         let period = Some(Duration::from_millis(10));
-        let mut rounds = Vec::new();
-        // Alternate the two so that load from elsewhere on the machine hits both alike.
+        let mut rounds: Vec<Vec<E2eRound>> = networks.iter().map(|_| Vec::new()).collect();
+        // Alternate the three so that load from elsewhere on the machine hits all alike.
         for _ in 0..a.rounds {
-            let bare = every_one(round(&session, bare, a.samples, period, &TRAJECTORY).await?)?;
-            let ours = round(&session, ours, a.samples, period, &TRAJECTORY).await?;
-            let step_us = node_status(&session, &name, "mrd-inferencer")
-                .await
-                .map(|s| (s.step_us_p50, s.step_us_p99));
-            rounds.push(E2eRound::new(bare, ours, step_us));
+            let bare = every_one(round(&bare, a.samples, period, &TRAJECTORY).await?)?;
+            for ((n, (c, s)), r) in networks
+                .iter()
+                .zip(graphs.iter().zip(&sessions))
+                .zip(&mut rounds)
+            {
+                let ours = round(c, a.samples, period, &TRAJECTORY).await?;
+                let step_us = node_status(&s.watch, &n.loaded.graph.graph, "mrd-inferencer")
+                    .await
+                    .map(|s| (s.step_us_p50, s.step_us_p99));
+                r.push(E2eRound::new(bare.clone(), ours, step_us));
+            }
         }
 
         println!(
             "end-to-end latency at 100 Hz, {} joint-state samples ({} bytes) per round: sent on \
-             external/joints to the gate status it causes, loopback (µs)",
+             baxter-bridge/joint_state to the gate status it causes, loopback (µs)",
             a.samples,
             trajectory_sample(0, wall_ns()).len()
         );
         println!(
-            "ours: preprocessor -> mrd-inferencer (paper, warm start) -> safety-gate; bare: {} \
-             zenoh echoes; infer: the inferencer's own step time",
+            "ours: preprocessor -> mrd-inferencer (paper, warm start) -> safety-gate, over tcp \
+             (security off) and quic (TLS 1.3, access policy on); bare: {} zenoh echoes over \
+             tcp; infer: the inferencer's own step time",
             BARE_CHAIN.len() - 1
         );
         println!(
-            "{:<6} {:>9} {:>9} {:>9} {:>9} {:>9} {:>7} {:>8} {:>6} {:>6} {:>10} {:>10}",
+            "{:<10} {:>9} {:>9} {:>9} {:>9} {:>9} {:>7} {:>8} {:>6} {:>6} {:>10} {:>10}",
             "round",
             "bare p50",
             "bare p99",
@@ -599,24 +833,46 @@ nodes:
             "infer p50",
             "infer p99"
         );
-        let mut all = E2eRound::default();
-        for (i, r) in rounds.iter_mut().enumerate() {
-            r.print(&(i + 1).to_string());
-            all.pool(r);
+        let mut all: Vec<E2eRound> = Vec::new();
+        for (n, rs) in networks.iter().zip(&mut rounds) {
+            let mut pooled = E2eRound::default();
+            for (i, r) in rs.iter_mut().enumerate() {
+                r.print(&format!("{} {}", i + 1, n.link.name()));
+                pooled.pool(r);
+            }
+            all.push(pooled);
         }
-        let p99 = all.print("all");
+        let mut p = Vec::new();
+        for (n, pooled) in networks.iter().zip(&mut all) {
+            p.push(pooled.print(&format!("all {}", n.link.name())));
+        }
+        let ((t50, t99), (q50, q99)) = (p[0], p[1]);
+        println!("quic/tcp: p50 {:.2}x, p99 {:.2}x", q50 / t50, q99 / t99);
+        for (n, (pooled, (_, p99))) in networks.iter().zip(all.iter().zip(&p)) {
+            println!(
+                "{}: goal p99 ≤ 2000 µs: {} (p99 {p99:.0} µs); stopped for {:?}",
+                n.link.name(),
+                if *p99 <= 2000.0 { "met" } else { "not met" },
+                pooled.reasons
+            );
+        }
         println!(
-            "goal p99 ≤ 2000 µs: {} (p99 {p99:.0} µs); no cmd: no status traced back to the \
-             sample within 5 s; stopped: decisions that held the chair, for {:?}",
-            if p99 <= 2000.0 { "met" } else { "not met" },
-            all.reasons
+            "no cmd: no status traced back to the sample within 5 s; stopped: decisions that held \
+             the chair"
         );
 
         for echo in &mut echoes {
             let _ = echo.kill().await;
         }
-        chair.abort();
-        launched.shutdown().await;
+        for chair in chairs {
+            chair.abort();
+        }
+        for s in sessions {
+            s.close().await?;
+        }
+        for n in networks {
+            n.launched.shutdown().await;
+        }
         anyhow::Ok(())
     })
 }
