@@ -9,6 +9,7 @@ use launch::{self, LaunchOptions, Launched};
 use msg::{Body, Header, Sample};
 use recorder::RecorderStatus;
 use runtime::net::{self, Role};
+use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -84,6 +85,8 @@ pub fn launch(a: LaunchArgs) -> anyhow::Result<()> {
         let mut swaps = SwapService::declare(&launched).await?;
         tracing::info!(graph = %name, nodes = ?launched.node_ids(), "graph running; Ctrl-C stops it");
         let start = launched.graph_now_ns();
+        let running = Instant::now();
+        let mut absent = BTreeMap::new();
         let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
         let mut reported = Vec::new();
         loop {
@@ -102,6 +105,9 @@ pub fn launch(a: LaunchArgs) -> anyhow::Result<()> {
             if reported.len() == launched.node_ids().len() {
                 break;
             }
+            if running.elapsed() >= ELSEWHERE_GRACE {
+                report_absent(&mut absent, launched.absent_elsewhere());
+            }
             let now = launched.graph_now_ns();
             if a.duration.is_some_and(|d| now.saturating_sub(start) as f64 >= d * 1e9)
                 || monitor.is_over(now)
@@ -112,7 +118,7 @@ pub fn launch(a: LaunchArgs) -> anyhow::Result<()> {
         // Judged before the shutdown, whose stops are not part of the session.
         let duration_ns = launched.graph_now_ns().saturating_sub(start);
         let recording = recording_file(&launched.session, &name).await;
-        let summary = monitor.summary(duration_ns, recording);
+        let summary = monitor.summary(duration_ns, recording, launched.never_live_elsewhere());
         drop(monitor);
         launched.shutdown().await;
         println!("{summary}");
@@ -122,6 +128,25 @@ pub fn launch(a: LaunchArgs) -> anyhow::Result<()> {
         }
         anyhow::Ok(())
     })
+}
+
+/// How long after its own nodes are live a launch lets the nodes of other machines take to
+/// become live before it says they are not (their launchers may start a little later).
+const ELSEWHERE_GRACE: Duration = Duration::from_secs(5);
+
+/// Warns when nodes of other machines are not live (never were, or went away), and says when
+/// they are back; `reported` is what was said last.
+fn report_absent(reported: &mut BTreeMap<String, Vec<String>>, now: BTreeMap<String, Vec<String>>) {
+    if now == *reported {
+        return;
+    }
+    for (machine, nodes) in &now {
+        tracing::warn!(%machine, ?nodes, "nodes of another machine are not live: is its launcher running, and can it reach this one?");
+    }
+    if now.is_empty() {
+        tracing::info!("the nodes of every other machine are live");
+    }
+    *reported = now;
 }
 
 /// The file the graph's recorder is writing, from its typed status.

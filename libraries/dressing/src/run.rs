@@ -45,6 +45,10 @@ pub struct RunSummary {
     pub recording: Option<PathBuf>,
     /// The trajectory played to its end (false: stopped early, e.g. by Ctrl-C).
     pub completed: bool,
+    /// Declared nodes of other machines that never became live during the session, by
+    /// machine: without them the session ran without, say, the chair (its launcher was not
+    /// started or could not reach this one).
+    pub never_live: BTreeMap<String, Vec<String>>,
 }
 
 impl std::fmt::Display for RunSummary {
@@ -59,6 +63,13 @@ impl std::fmt::Display for RunSummary {
                 "stopped before the trajectory's end"
             }
         )?;
+        for (machine, nodes) in &self.never_live {
+            writeln!(
+                f,
+                "absent     {} on {machine} never became live",
+                nodes.join(", ")
+            )?;
+        }
         writeln!(f, "duration   {:.1} s", self.duration_s)?;
         writeln!(f, "distance   {:.3} m", self.distance_m)?;
         writeln!(
@@ -252,7 +263,13 @@ impl RunMonitor {
         })
     }
 
-    pub fn summary(&self, duration_ns: u64, recording: Option<PathBuf>) -> RunSummary {
+    /// The session's summary; `never_live` comes from the launcher, which watches liveliness.
+    pub fn summary(
+        &self,
+        duration_ns: u64,
+        recording: Option<PathBuf>,
+        never_live: BTreeMap<String, Vec<String>>,
+    ) -> RunSummary {
         let t = lock(&self.tally);
         RunSummary {
             duration_s: duration_ns as f64 * 1e-9,
@@ -268,6 +285,7 @@ impl RunMonitor {
                 .collect(),
             recording,
             completed: t.done_at_ns.is_some(),
+            never_live,
         }
     }
 }
@@ -355,5 +373,28 @@ mod tests {
         t.take(&predict(3.5), &reference);
         assert_eq!(t.tilt_error, (1.0, 1));
         assert!((DemonstratedTilt::new(vec![0.0, 2.0, 4.0]).at(0.75) - 3.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_summary_names_the_nodes_of_other_machines_that_never_came() {
+        let summary = RunSummary {
+            duration_s: 1.0,
+            distance_m: 0.0,
+            min_clearance_m: None,
+            clearance_limit_m: 0.35,
+            max_forward: 0,
+            tilt_mae: None,
+            interventions: BTreeMap::new(),
+            recording: None,
+            completed: true,
+            never_live: BTreeMap::from([("whill-pi".into(), vec!["whill-bridge".into()])]),
+        };
+        let text = summary.to_string();
+        assert!(
+            text.contains("\nabsent     whill-bridge on whill-pi never became live\n"),
+            "{text}"
+        );
+        let json = serde_json::to_value(&summary).unwrap();
+        assert_eq!(json["never_live"]["whill-pi"][0], "whill-bridge");
     }
 }

@@ -11,7 +11,7 @@ use runtime::secure::{self, GraphSecurity, SecureError, Transport};
 use runtime::status::NodeStatus;
 use runtime::{lock, wall_ns};
 use security::Principal;
-use std::collections::{BTreeSet, HashMap, VecDeque};
+use std::collections::{BTreeMap, BTreeSet, HashMap, VecDeque};
 use std::path::{Path, PathBuf};
 use std::process::Stdio;
 use std::sync::{Arc, Mutex};
@@ -146,6 +146,9 @@ impl NodeProcess {
     }
 }
 
+/// The live instances of each node that has ever been live (an empty set: it went away).
+type Liveliness = Arc<Mutex<HashMap<String, BTreeSet<u64>>>>;
+
 /// A running set of nodes on this machine.
 pub struct Launched {
     pub graph: Arc<LoadedGraph>,
@@ -153,6 +156,12 @@ pub struct Launched {
     /// The machine this launcher stands for (`local` in a one-machine graph).
     machine: String,
     nodes: Vec<NodeProcess>,
+    /// Every node's liveliness, watched for the whole launch: the nodes of other machines
+    /// are only known to run while their tokens are seen.
+    live: Liveliness,
+    /// Declared nodes this launch does not start (other machines'), by machine.
+    elsewhere: BTreeMap<String, Vec<String>>,
+    _live_sub: zenoh::pubsub::Subscriber<()>,
     /// How node processes are started (kept for hot-swaps).
     spawner: Spawner,
     clock: Option<tokio::task::JoinHandle<()>>,
@@ -300,7 +309,7 @@ impl Launched {
             _ => std::env::current_dir().unwrap_or_else(|_| PathBuf::from(".")),
         };
 
-        let live = Arc::new(Mutex::new(HashMap::<String, BTreeSet<u64>>::new()));
+        let live: Liveliness = Arc::default();
         let live_sub = {
             let live = live.clone();
             session
@@ -332,8 +341,20 @@ impl Launched {
             catalog: g.catalog,
             keys: node_keys,
         };
+        let here = g.nodes_for(opts.machine.as_deref());
+        let mut elsewhere = BTreeMap::<String, Vec<String>>::new();
+        for n in g
+            .nodes
+            .iter()
+            .filter(|n| !here.iter().any(|h| h.id == n.id))
+        {
+            elsewhere
+                .entry(g.machine_of(n).to_string())
+                .or_default()
+                .push(n.id.clone());
+        }
         let mut nodes = Vec::new();
-        for spec in g.nodes_for(opts.machine.as_deref()) {
+        for spec in here {
             if opts.skip.contains(&spec.id) {
                 continue;
             }
@@ -345,25 +366,23 @@ impl Launched {
             session,
             machine,
             nodes,
+            live,
+            elsewhere,
+            _live_sub: live_sub,
             spawner,
             clock: None,
             sim_now: Arc::new(Mutex::new(wall_ns())),
             _graph_file: temp,
         };
-        if let Err(e) = launched.wait_live(&live, opts.ready_timeout).await {
+        if let Err(e) = launched.wait_live(opts.ready_timeout).await {
             launched.shutdown().await;
             return Err(e);
         }
-        drop(live_sub);
         launched.wait_mesh(Duration::from_secs(5)).await;
         Ok(launched)
     }
 
-    async fn wait_live(
-        &mut self,
-        live: &Mutex<HashMap<String, BTreeSet<u64>>>,
-        timeout: Duration,
-    ) -> Result<(), LaunchError> {
+    async fn wait_live(&mut self, timeout: Duration) -> Result<(), LaunchError> {
         let start = Instant::now();
         loop {
             for n in &mut self.nodes {
@@ -378,7 +397,7 @@ impl Launched {
                 }
             }
             let waiting: Vec<&NodeProcess> = {
-                let l = lock(live);
+                let l = lock(&self.live);
                 self.nodes
                     .iter()
                     .filter(|n| l.get(&n.id).is_none_or(|s| s.is_empty()))
@@ -425,6 +444,32 @@ impl Launched {
             }
             tokio::time::sleep(Duration::from_millis(50)).await;
         }
+    }
+
+    /// The declared nodes of other machines that are not live now, by machine: their
+    /// launcher is not running, or not reachable.
+    pub fn absent_elsewhere(&self) -> BTreeMap<String, Vec<String>> {
+        self.elsewhere_where(|instances| instances.is_none_or(|s| s.is_empty()))
+    }
+
+    /// The declared nodes of other machines that have not been live at any time so far.
+    pub fn never_live_elsewhere(&self) -> BTreeMap<String, Vec<String>> {
+        self.elsewhere_where(|instances| instances.is_none())
+    }
+
+    fn elsewhere_where(
+        &self,
+        pick: impl Fn(Option<&BTreeSet<u64>>) -> bool,
+    ) -> BTreeMap<String, Vec<String>> {
+        let live = lock(&self.live);
+        self.elsewhere
+            .iter()
+            .map(|(m, ids)| {
+                let ids: Vec<String> = ids.iter().filter(|n| pick(live.get(*n))).cloned().collect();
+                (m.clone(), ids)
+            })
+            .filter(|(_, ids)| !ids.is_empty())
+            .collect()
     }
 
     /// Starts publishing simulated time at `speed` times real time (graph `clock: sim`).
