@@ -53,6 +53,11 @@ pub struct WhillBridgeParams {
     pub baud: u32,
     /// 2 as in the WHILL manual and whillpy; 1 as the official drivers' default.
     pub stop_bits: u8,
+    /// Backend serial on a bench (a simulated chair on a pty, a chair on blocks): report the
+    /// distance to the robot as this minus the distance the commands sent have rolled the
+    /// chair, so that the gate lets it move. Unset (the default) the distance is unknown, as
+    /// the link is write-only, and the gate holds the chair: never set it with a person aboard.
+    pub bench_start_distance_m: Option<f64>,
     /// Switch the chair off at shutdown (it is always stopped and handed back to the user).
     pub power_off_at_shutdown: bool,
     /// The node whose wheelchair commands are obeyed; commands from any other are dropped.
@@ -70,6 +75,7 @@ impl Default for WhillBridgeParams {
             port: None,
             baud: 38400,
             stop_bits: 2,
+            bench_start_distance_m: None,
             power_off_at_shutdown: false,
             gate: "safety-gate".into(),
         }
@@ -94,6 +100,15 @@ impl Params for WhillBridgeParams {
         }
         if !(1..=2).contains(&self.stop_bits) {
             return Err(("stop_bits".into(), "must be 1 or 2".into()));
+        }
+        if self
+            .bench_start_distance_m
+            .is_some_and(|d| !(d.is_finite() && d > 0.0))
+        {
+            return Err((
+                "bench_start_distance_m".into(),
+                "must be a positive distance in m".into(),
+            ));
         }
         if self.gate.is_empty() {
             return Err(("gate".into(), "must name the safety gate's node id".into()));

@@ -17,7 +17,8 @@
 //!
 //! The link is write-only, as whillpy's: speed and distance travelled in the published state
 //! are estimated from the commands sent (the chair model), and the distance to the robot is
-//! unknown (`None`) for a real chair.
+//! unknown (`None`) for a real chair, or estimated the same way on a bench
+//! (`bench_start_distance_m`).
 use crate::COMMAND_WATCHDOG_NS;
 use crate::{WhillBridgeParams, STATE};
 use msg::{Body, WheelchairCommand, WheelchairState};
@@ -75,6 +76,7 @@ pub struct SerialWhill {
     port: String,
     period_ns: u64,
     power_off_at_shutdown: bool,
+    bench_start_distance_m: Option<f64>,
     requests: Sender<Request>,
     link: Arc<Mutex<Link>>,
     last_command_ns: Option<u64>,
@@ -121,6 +123,7 @@ impl SerialWhill {
             port,
             period_ns: (1e9 / p.rate_hz) as u64,
             power_off_at_shutdown: p.power_off_at_shutdown,
+            bench_start_distance_m: p.bench_start_distance_m,
             requests,
             link,
             last_command_ns: None,
@@ -180,7 +183,9 @@ impl SerialWhill {
         WheelchairState {
             speed_mps: link.chair.motion.speed_mps,
             travelled_m: link.chair.motion.travelled_m,
-            distance_to_robot_m: None,
+            distance_to_robot_m: self
+                .bench_start_distance_m
+                .map(|d| d - link.chair.motion.travelled_m),
             applied: {
                 let j = link.chair.effective();
                 WheelchairCommand {
