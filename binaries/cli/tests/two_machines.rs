@@ -831,6 +831,11 @@ fn a_killed_gate_has_the_chair_stopped_within_the_watchdog() {
         libc::kill(gate, libc::SIGKILL);
     }
     let (before, stop) = chair.watchdog_stop(killed, Duration::from_secs(5));
+    eprintln!(
+        "measured: the chair stopped {:?} after the gate's kill, {:?} after its last command",
+        stop.0 - killed,
+        stop.0 - before.0
+    );
     assert!(
         before.1 > 0,
         "the chair was not moving when the gate died: {before:?}"
