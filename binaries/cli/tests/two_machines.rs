@@ -487,22 +487,23 @@ impl Launch {
             .join("\n")
     }
 
-    /// No self-connection anywhere in the log, and no error (nor a warning naming its own
-    /// endpoint) among the launcher's own lines (its nodes' come prefixed `[node]`).
+    /// No attempt to link to itself anywhere in the log (zenoh warns "Attempt to establish
+    /// transport to itself" at each retry and closes with CONNECTION_TO_SELF), and no error
+    /// among the launcher's own lines (its nodes' come prefixed `[node]`).
     fn assert_never_dialled_itself(&self) {
         let text = self.text();
-        assert!(
-            !text.contains("CONNECTION_TO_SELF"),
-            "the launcher dialled itself:\n{text}"
-        );
         let own: Vec<&str> = text
             .lines()
-            .filter(|l| !l.starts_with('['))
             .filter(|l| {
-                l.contains("ERROR") || (l.contains(&format!("{PC_IP}:7447")) && l.contains("WARN"))
+                l.contains("to itself")
+                    || l.contains("CONNECTION_TO_SELF")
+                    || (!l.starts_with('[') && l.contains("ERROR"))
             })
             .collect();
-        assert!(own.is_empty(), "the launcher reported errors: {own:#?}");
+        assert!(
+            own.is_empty(),
+            "the launcher dialled itself or failed: {own:#?}"
+        );
     }
 }
 
@@ -613,6 +614,7 @@ fn a_session_over_two_machines_completes_and_the_pc_records_both() {
     assert!(clearance >= s["clearance_limit_m"].as_f64().unwrap(), "{s}");
     assert!(pc.text().contains("session    completed"));
     pc.assert_never_dialled_itself();
+    pi.assert_never_dialled_itself();
 
     // Every output of both machines is in the PC's recording.
     let g = robot.graph();
