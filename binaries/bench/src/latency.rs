@@ -341,7 +341,7 @@ fn every_one(replies: Vec<Option<(f64, Sample)>>) -> anyhow::Result<Vec<f64>> {
 /// The two networks a run compares, each its own launched graph on loopback: plain TCP
 /// (`security: off`) and QUIC with the graph's access policy enforced by every session.
 #[derive(Clone, Copy)]
-enum Link {
+pub(crate) enum Link {
     Tcp,
     Quic,
 }
@@ -349,7 +349,7 @@ enum Link {
 impl Link {
     const BOTH: [Link; 2] = [Link::Tcp, Link::Quic];
 
-    fn name(self) -> &'static str {
+    pub(crate) fn name(self) -> &'static str {
         match self {
             Link::Tcp => "tcp",
             Link::Quic => graph::SECURE_LINK,
@@ -357,7 +357,7 @@ impl Link {
     }
 
     /// A port nobody listens on, of the transport the link runs over (QUIC is UDP).
-    fn free_port(self) -> std::io::Result<u16> {
+    pub(crate) fn free_port(self) -> std::io::Result<u16> {
         match self {
             Link::Tcp => free_port(),
             Link::Quic => Ok(std::net::UdpSocket::bind("127.0.0.1:0")?

@@ -1,4 +1,5 @@
 //! `dressflow-bench swap`: hot-swaps of the inferencer, and what they cost the safety gate.
+use crate::latency::Link;
 use crate::percentile;
 use anyhow::bail;
 use clap::Args;
@@ -59,14 +60,11 @@ pub fn bench(a: BenchSwapArgs) -> anyhow::Result<()> {
     let source = LoadedGraph::load_default(a.graph.as_deref(), CATALOG)?;
     let mut g = source.graph.clone();
     g.nodes.retain(|n| n.operator != "recorder");
-    let port = std::net::TcpListener::bind("127.0.0.1:0")?
-        .local_addr()?
-        .port();
-    let protocol = match g.security {
-        graph::SecurityMode::On => "tls",
-        graph::SecurityMode::Off => "tcp",
+    let link = match g.security {
+        graph::SecurityMode::On => Link::Quic,
+        graph::SecurityMode::Off => Link::Tcp,
     };
-    g.zenoh.listen = vec![format!("{protocol}/127.0.0.1:{port}")];
+    g.zenoh.listen = vec![format!("{}/127.0.0.1:{}", link.name(), link.free_port()?)];
     g.zenoh.connect.clear();
     let (Some(inferencer), Some(gate)) = (
         g.nodes.iter().find(|n| n.operator == "mrd-inferencer"),
