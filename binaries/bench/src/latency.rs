@@ -1,5 +1,6 @@
 //! `dressflow-bench hop` and `e2e`: the runtime's overhead per hop and end to end against
-//! bare zenoh, each against a baseline measured in the same run.
+//! bare zenoh, and QUIC with the access policy against plain TCP, each against a baseline
+//! measured in the same run.
 use crate::percentile;
 use anyhow::{bail, Context as _};
 use clap::Args;
@@ -32,7 +33,7 @@ pub struct HopArgs {
     /// Samples sent back to back per round.
     #[arg(long, default_value_t = 5000)]
     pub burst: usize,
-    /// Alternating rounds of bare zenoh and dressflow.
+    /// Alternating rounds of bare zenoh, the graph over TCP and the graph over QUIC.
     #[arg(long, default_value_t = 3)]
     pub rounds: usize,
 }
@@ -42,7 +43,7 @@ pub struct E2eArgs {
     /// Joint-state samples sent at 100 Hz per round.
     #[arg(long, default_value_t = 1000)]
     pub samples: usize,
-    /// Alternating rounds of the bare zenoh chain and the graph.
+    /// Alternating rounds of the bare zenoh chain, the graph over TCP and over QUIC.
     #[arg(long, default_value_t = 3)]
     pub rounds: usize,
     /// The MRD model the inferencer loads (a relative path is taken from the current directory).
@@ -539,7 +540,7 @@ pub fn hop(a: HopArgs) -> anyhow::Result<()> {
         }
         let _ = echo.kill().await;
         for s in sessions {
-            let _ = s.close().await;
+            s.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
         }
         for n in networks {
             n.launched.shutdown().await;

@@ -23,10 +23,11 @@ struct Cli {
 enum Target {
     /// The HSI2020 recipe on demonstration 3, against GPy 1.13.2 in the same run.
     Mrd(training::BenchMrdArgs),
-    /// Per-hop latency through the runtime, against a bare zenoh pub/sub pair.
+    /// Per-hop latency through the runtime over TCP and over QUIC with the policy, against a
+    /// bare zenoh pub/sub pair.
     Hop(latency::HopArgs),
     /// Joint state to wheelchair command through preprocessor, inferencer and gate at 100 Hz,
-    /// against a bare zenoh chain of as many hops.
+    /// over TCP and over QUIC with the policy, against a bare zenoh chain of as many hops.
     E2e(latency::E2eArgs),
     /// Replay `--max` speed of a recorded simulated session, as a multiple of real time.
     Replay(replay_speed::ReplayBenchArgs),
