@@ -178,20 +178,21 @@ pub fn ps(a: PsArgs) -> anyhow::Result<()> {
     let session = console_session(&g)?;
     let rt = tokio::runtime::Runtime::new()?;
     // Peers do not forward queries for each other, so `ps` must be linked to every node
-    // itself: ask until every node of the graph answers, or for 3 s (some may not run).
-    let deadline = Instant::now() + Duration::from_secs(3);
+    // itself: ask until every node of the graph answers, or, after a second for gossip to
+    // link it to the others, every node whose liveliness token it sees (a machine that died
+    // is gone from them within the lease), or for 3 s.
+    let started = Instant::now();
     let statuses = loop {
         let s = rt.block_on(launch::query_status(
             &session,
             &g.graph.graph,
             Duration::from_millis(500),
         ));
-        let all = g
-            .graph
-            .nodes
-            .iter()
-            .all(|n| s.iter().any(|st| st.node == n.id));
-        if all || Instant::now() > deadline {
+        let answered = |id: &str| s.iter().any(|st| st.node == id);
+        let all = g.graph.nodes.iter().all(|n| answered(&n.id));
+        let live_answered = started.elapsed() > Duration::from_secs(1)
+            && live_nodes(&session, &g.graph).iter().all(|n| answered(n));
+        if all || live_answered || started.elapsed() > Duration::from_secs(3) {
             break s;
         }
         std::thread::sleep(Duration::from_millis(50));
@@ -285,6 +286,29 @@ pub fn ps(a: PsArgs) -> anyhow::Result<()> {
         );
     }
     Ok(())
+}
+
+/// The nodes whose liveliness tokens `session` sees.
+fn live_nodes(session: &zenoh::Session, g: &graph::Graph) -> std::collections::BTreeSet<String> {
+    let Ok(replies) = session
+        .liveliness()
+        .get(keys::live_all(g))
+        .timeout(Duration::from_millis(300))
+        .wait()
+    else {
+        return Default::default();
+    };
+    let mut live = std::collections::BTreeSet::new();
+    while let Ok(reply) = replies.recv() {
+        if let Some((node, _)) = reply
+            .result()
+            .ok()
+            .and_then(|s| keys::parse_live(s.key_expr().as_str()))
+        {
+            live.insert(node);
+        }
+    }
+    live
 }
 
 #[derive(Args)]

@@ -747,6 +747,13 @@ fn the_cable_out_stops_the_chair_by_watchdog_and_a_killed_pi_is_seen_gone() {
         "the PC saw the Pi's nodes gone only after {:?}",
         seen - killed
     );
+    // `ps` asked within 2 s of the kill must list them gone.
+    let asked = Instant::now();
+    assert!(
+        asked - killed < Duration::from_secs(2),
+        "ps asked {:?} after the kill",
+        asked - killed
+    );
     let ps = net
         .dressflow(
             &net.pc,
@@ -760,16 +767,16 @@ fn the_cable_out_stops_the_chair_by_watchdog_and_a_killed_pi_is_seen_gone() {
         String::from_utf8_lossy(&ps.stderr)
     );
     eprintln!(
-        "measured: `dressflow ps` done {:?} after the kill",
-        killed.elapsed()
+        "measured: `dressflow ps` asked {:?} after the kill, answered in {:?}",
+        asked - killed,
+        asked.elapsed()
     );
+    // Node lines; on two machines `ps` also prints each launcher's clock.
     let listed: Vec<String> = String::from_utf8_lossy(&ps.stdout)
         .lines()
-        .map(|l| {
-            serde_json::from_str::<serde_json::Value>(l).unwrap()["node"]
-                .as_str()
-                .unwrap()
-                .to_string()
+        .filter_map(|l| {
+            let v = serde_json::from_str::<serde_json::Value>(l).unwrap();
+            v["node"].as_str().map(str::to_string)
         })
         .collect();
     assert!(
