@@ -115,13 +115,7 @@ fn skewed_pi(skew_ms: i64) {
     let frozen = Instant::now();
     // SAFETY: kill(2) on a process of this test's launcher.
     assert_eq!(unsafe { libc::kill(bridge.pid as i32, libc::SIGSTOP) }, 0);
-    let (stopped_at, reasons) = eventually(Duration::from_secs(5), "the gate to stop", || {
-        seen.lock()
-            .unwrap()
-            .iter()
-            .find(|s| s.0 > frozen && s.1 == 0)
-            .map(|s| (s.0, s.2.clone()))
-    });
+    let (stopped_at, reasons) = first_stop_after(&seen, frozen);
     // SAFETY: as above.
     unsafe { libc::kill(bridge.pid as i32, libc::SIGCONT) };
     let reaction = stopped_at - frozen;

@@ -116,13 +116,7 @@ fn killing_the_inferencer_stops_the_chair_within_the_staleness_limit() {
     let killed = Instant::now();
     // SAFETY: kill(2) on a process this test's launcher started.
     assert_eq!(unsafe { libc::kill(pid as i32, libc::SIGKILL) }, 0);
-    let (stopped_at, reasons) = eventually(Duration::from_secs(5), "a stop", || {
-        seen.lock()
-            .unwrap()
-            .iter()
-            .find(|s| s.0 > killed && s.1 == 0)
-            .map(|s| (s.0, s.2.clone()))
-    });
+    let (stopped_at, reasons) = first_stop_after(&seen, killed);
     // Over QUIC a killed process's link ends only with its lease, so what stops the chair is
     // the stale-prediction rule. The last prediction is stamped before the kill, so it is
     // stale within `stale_ms`; the gate's next decision follows within a control period, and

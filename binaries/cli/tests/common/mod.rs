@@ -242,3 +242,17 @@ pub fn gate_decisions(
         .expect("subscribe to the gate's status");
     (seen, sub)
 }
+
+/// The first decision after `after` that stops the chair (forward 0), waiting up to 5 s.
+pub fn first_stop_after(
+    seen: &std::sync::Mutex<Vec<GateDecision>>,
+    after: Instant,
+) -> (Instant, Vec<msg::SafetyReason>) {
+    eventually(Duration::from_secs(5), "the gate to stop the chair", || {
+        seen.lock()
+            .unwrap()
+            .iter()
+            .find(|s| s.0 > after && s.1 == 0)
+            .map(|s| (s.0, s.2.clone()))
+    })
+}
