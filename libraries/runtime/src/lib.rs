@@ -36,7 +36,7 @@ pub fn wall_ns() -> u64 {
 pub fn init_tracing() {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
         tracing_subscriber::EnvFilter::new(
-            "info,zenoh=warn,zenoh_transport=warn,zenoh_link_tls=error",
+            "info,zenoh=warn,zenoh_transport=warn,zenoh_link_commons::quic::utils=error,zenoh::net::routing::interceptor::access_control=error",
         )
     });
     let _ = tracing_subscriber::fmt()
