@@ -389,16 +389,23 @@ fn validate(g: &Graph) -> Vec<(String, String)> {
 
 /// Whether an endpoint (`proto/host:port`) can only be reached from this computer.
 pub fn is_loopback_endpoint(endpoint: &str) -> bool {
-    let addr = endpoint.split_once('/').map_or(endpoint, |(_, a)| a);
-    let addr = addr.split(['?', '#']).next().unwrap_or(addr);
-    let host = match addr.rsplit_once(':') {
-        Some((h, _)) => h.trim_start_matches('[').trim_end_matches(']'),
-        None => addr,
-    };
-    host == "localhost"
-        || host
-            .parse::<std::net::IpAddr>()
-            .is_ok_and(|ip| ip.is_loopback())
+    endpoint_host_port(endpoint).is_some_and(|(host, _)| {
+        host == "localhost"
+            || host
+                .parse::<std::net::IpAddr>()
+                .is_ok_and(|ip| ip.is_loopback())
+    })
+}
+
+/// `(host, port)` of an endpoint `proto/host:port[?config][#metadata]` (IPv6 hosts unbracketed).
+pub fn endpoint_host_port(endpoint: &str) -> Option<(&str, u16)> {
+    let addr = endpoint.split_once('/')?.1;
+    let addr = addr.split(['?', '#']).next()?;
+    let (host, port) = addr.rsplit_once(':')?;
+    Some((
+        host.trim_start_matches('[').trim_end_matches(']'),
+        port.parse().ok()?,
+    ))
 }
 
 /// Security on needs TLS endpoints; off is only allowed where nobody else can connect.

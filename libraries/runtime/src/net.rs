@@ -1,6 +1,6 @@
 //! Opening the zenoh session of a graph's process (a launcher listens, a node connects).
 use crate::secure::Transport;
-use graph::{is_loopback_endpoint, Graph, ZenohMode};
+use graph::{endpoint_host_port as host_port, is_loopback_endpoint, Graph, ZenohMode};
 use std::net::{IpAddr, ToSocketAddrs, UdpSocket};
 use zenoh::Wait;
 
@@ -22,17 +22,6 @@ pub enum SessionError {
 pub enum Role {
     Launcher,
     Peer,
-}
-
-/// `(host, port)` of `proto/host:port`.
-fn host_port(endpoint: &str) -> Option<(&str, u16)> {
-    let addr = endpoint.split_once('/')?.1;
-    let addr = addr.split(['?', '#']).next()?;
-    let (host, port) = addr.rsplit_once(':')?;
-    Some((
-        host.trim_start_matches('[').trim_end_matches(']'),
-        port.parse().ok()?,
-    ))
 }
 
 /// Whether `ip` is an address of this computer: only those can be bound.
