@@ -1,11 +1,13 @@
 //! Dispatch: every event of a node, from whichever zenoh callback delivers it, through one
 //! [`Core`] under one mutex, so an operator sees a single ordered stream, never needs locks of
 //! its own, and a sample costs no thread hand-off on its way through. A slow operator holds the
-//! callback, which with `CongestionControl::Block` publishers pushes back to the producer
-//! instead of dropping. Ticks fire here too, at their deadline on the graph clock.
+//! callback: in a lockstep replay that pushes back to the producer (its publishers block); live,
+//! the producer's full link drops samples instead (see [`crate::net::congestion`]). Ticks fire
+//! here too, at their deadline on the graph clock.
 use crate::clocks::{ClockReport, RemoteClocks};
 use crate::generations::Generations;
 use crate::status::{InputCounts, NodeStatus, StepTimes};
+use crate::throttle::Throttle;
 use crate::wall_ns;
 use msg::{Barrier, Body, DecodeError, Header, MsgType, Sample};
 use operator::{lock, Context, Event, Operator, Port};
@@ -78,6 +80,8 @@ pub(crate) struct Core<O: Operator> {
     pub(crate) clock_barriers: VecDeque<Barrier>,
     /// Offsets of the clocks of other machines whose nodes feed this one (live graphs).
     pub(crate) clocks: Option<RemoteClocks>,
+    /// Warnings about rejected samples.
+    pub(crate) rejects: Throttle,
 }
 
 impl<O: Operator> Core<O> {
@@ -150,7 +154,7 @@ impl<O: Operator> Core<O> {
                     });
                 }
                 Ok(_) => {}
-                Err(e) => warn!(%key, "not recorded: {e}"),
+                Err(e) => self.warn_rejected("observed", || format!("not recorded ({key}): {e}")),
             },
             Msg::Clock(bytes) => match Sample::decode(bytes) {
                 Ok(Sample {
@@ -165,7 +169,7 @@ impl<O: Operator> Core<O> {
                     self.try_release();
                 }
                 Ok(_) => {}
-                Err(e) => warn!("bad clock sample: {e}"),
+                Err(e) => self.warn_rejected("clock", || format!("bad clock sample: {e}")),
             },
             Msg::ClockReport(bytes) => match serde_json::from_slice::<ClockReport>(bytes) {
                 Ok(report) => {
@@ -173,7 +177,9 @@ impl<O: Operator> Core<O> {
                         c.update(report);
                     }
                 }
-                Err(e) => warn!("bad clock report from the launcher: {e}"),
+                Err(e) => self.warn_rejected("clock report", || {
+                    format!("bad clock report from the launcher: {e}")
+                }),
             },
             Msg::Live {
                 node,
@@ -217,28 +223,39 @@ impl<O: Operator> Core<O> {
     }
 
     /// Decodes and type-checks one input sample; malformed ones are logged, counted, dropped.
-    fn decode(&self, index: usize, bytes: &[u8]) -> Option<Sample> {
-        let port = &self.ports[index];
-        match Sample::decode(bytes) {
-            Ok(s) if s.body.msg_type() == port.port.ty || s.body.msg_type() == MsgType::Barrier => {
+    fn decode(&mut self, index: usize, bytes: &[u8]) -> Option<Sample> {
+        let port = self.ports[index].port;
+        let (kind, why) = match Sample::decode(bytes) {
+            Ok(s) if s.body.msg_type() == port.ty || s.body.msg_type() == MsgType::Barrier => {
                 self.count(index, |c| c.received += 1);
-                Some(s)
+                return Some(s);
             }
             Ok(s) => {
-                warn!(port = %port.port.name, "dropped a {} sample: the port takes {}", s.body.msg_type(), port.port.ty);
                 self.count(index, |c| c.wrong_type += 1);
-                None
+                let why = format!("a {} sample: the port takes {}", s.body.msg_type(), port.ty);
+                ("wrong type", why)
             }
             Err(e @ DecodeError::Version { .. }) => {
-                warn!(port = %port.port.name, "dropped a sample: {e}");
                 self.count(index, |c| c.wrong_version += 1);
-                None
+                ("wrong version", e.to_string())
             }
             Err(e) => {
-                warn!(port = %port.port.name, "dropped a sample: {e}");
                 self.count(index, |c| c.malformed += 1);
-                None
+                ("malformed", e.to_string())
             }
+        };
+        self.warn_rejected(&format!("{}: {kind}", port.name), || {
+            format!("dropped a sample on port `{}`: {why}", port.name)
+        });
+        None
+    }
+
+    /// Logs a rejected sample, at most once a second per `kind`.
+    fn warn_rejected(&mut self, kind: &str, message: impl FnOnce() -> String) {
+        match self.rejects.admit(kind, Instant::now()) {
+            Some(0) => warn!("{}", message()),
+            Some(held) => warn!("{} (and {held} more like it in the last second)", message()),
+            None => {}
         }
     }
 
@@ -308,6 +325,17 @@ impl<O: Operator> Core<O> {
             self.next_tick = Some(now.div_ceil(p) * p);
         }
         if let (Some(period), Some(mut next)) = (period, self.next_tick) {
+            let missed = now.saturating_sub(next) / period;
+            if !self.lockstep && missed > MAX_TICK_BURST {
+                // A live graph clock that leaps ahead (a broken or forged clock sample) must
+                // not keep the node busy firing every tick in between.
+                self.warn_rejected("clock leap", || {
+                    format!(
+                        "the graph clock leapt {missed} tick periods ahead; ticking from now on"
+                    )
+                });
+                next = now - now % period;
+            }
             while next <= now {
                 self.ctx
                     .set_now_ns(if self.follows_clock { next } else { now });
@@ -325,6 +353,10 @@ impl<O: Operator> Core<O> {
         self.ctx.set_now_ns(self.clock_ns);
     }
 }
+
+/// The most ticks a live node fires to catch up with its graph clock; a lockstep replay fires
+/// every one.
+const MAX_TICK_BURST: u64 = 1000;
 
 /// A lockstep input held until its epoch is released.
 pub(crate) struct Pending {

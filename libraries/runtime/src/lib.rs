@@ -10,6 +10,7 @@ pub mod net;
 mod node;
 pub mod secure;
 pub mod status;
+mod throttle;
 
 pub use node::{run_node, NodeArgs, NodeInit};
 pub use operator::*;

@@ -2,10 +2,24 @@
 use crate::secure::Transport;
 use graph::{endpoint_host_port as host_port, is_loopback_endpoint, Graph, ZenohMode};
 use std::net::{IpAddr, ToSocketAddrs, UdpSocket};
+use zenoh::qos::CongestionControl;
 use zenoh::Wait;
 
 /// How long a silent link lives, in ms.
 pub const LEASE_MS: u64 = 1000;
+
+/// What a publisher does when a link's queue is full. A lockstep replay must lose nothing, so
+/// it waits for the slow peer. A live graph must not: a linked peer that stops reading (a
+/// hung process, or a hostile one holding a valid certificate) would stall the producer and,
+/// after zenoh's block timeout, close its links to everyone. Live control values are only
+/// worth their newest sample, so the full link loses the sample and the others get it.
+pub fn congestion(lockstep: bool) -> CongestionControl {
+    if lockstep {
+        CongestionControl::Block
+    } else {
+        CongestionControl::Drop
+    }
+}
 
 /// Why a zenoh session could not be opened.
 #[derive(Debug, thiserror::Error)]

@@ -174,7 +174,7 @@ where
         publishers.push(
             session
                 .declare_publisher(graph.key(&spec.id, port.name))
-                .congestion_control(CongestionControl::Block)
+                .congestion_control(net::congestion(args.lockstep))
                 .express(true)
                 .wait()?,
         );
@@ -257,6 +257,7 @@ where
         last_snapshot: Instant::now(),
         clock_barriers: VecDeque::new(),
         clocks: None,
+        rejects: Default::default(),
         pending: Vec::new(),
         stopped: false,
         step_times: StepTimes::default(),
