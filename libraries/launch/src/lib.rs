@@ -20,7 +20,6 @@ use std::time::{Duration, Instant};
 use tokio::io::{AsyncBufReadExt, BufReader};
 use tokio::process::{Child, Command};
 use tracing::{info, warn};
-use zenoh::qos::CongestionControl;
 
 /// Lines of each node's output kept for error reports.
 const TAIL_LINES: usize = 20;
@@ -107,6 +106,9 @@ impl Default for LaunchOptions {
     }
 }
 
+/// How long a node may take to stop after SIGTERM before it is killed.
+const STOP_GRACE: Duration = Duration::from_secs(5);
+
 pub(crate) struct NodeProcess {
     pub(crate) id: String,
     pub(crate) child: Child,
@@ -130,13 +132,14 @@ impl NodeProcess {
         }
     }
 
-    /// Waits for a terminated process to exit, killing it after 5 s.
-    pub(crate) async fn reap(&mut self) {
-        if tokio::time::timeout(Duration::from_secs(5), self.child.wait())
+    /// Waits for a terminated process to exit, killing it at `deadline` (processes
+    /// terminated together share one: a stage of stuck nodes costs 5 s, not 5 s each).
+    pub(crate) async fn reap(&mut self, deadline: tokio::time::Instant) {
+        if tokio::time::timeout_at(deadline, self.child.wait())
             .await
             .is_err()
         {
-            warn!(node = %self.id, "did not stop within 5 s; killing it");
+            warn!(node = %self.id, "did not stop within {} s; killing it", STOP_GRACE.as_secs());
             let _ = self.child.kill().await;
         }
     }
@@ -487,7 +490,7 @@ impl Launched {
         self.clock = Some(tokio::spawn(async move {
             let Ok(publisher) = session
                 .declare_publisher(key)
-                .congestion_control(CongestionControl::Block)
+                .congestion_control(net::congestion(false))
                 .express(true)
                 .await
             else {
@@ -600,8 +603,9 @@ impl Launched {
             for &i in &group {
                 self.nodes[i].terminate();
             }
+            let deadline = tokio::time::Instant::now() + STOP_GRACE;
             for &i in &group {
-                self.nodes[i].reap().await;
+                self.nodes[i].reap(deadline).await;
             }
         }
         if let Some(c) = self.clock.take() {

@@ -229,7 +229,8 @@ impl Launched {
         let ready_ms = ms(started.elapsed());
         let mut old = self.replace_instance(new);
         old.terminate();
-        old.reap().await;
+        old.reap(tokio::time::Instant::now() + crate::STOP_GRACE)
+            .await;
         let duration_ms = ms(started.elapsed());
         info!(node = %req.node, old_generation, generation, ready_ms, duration_ms, "swapped");
         Ok(SwapOutcome {
