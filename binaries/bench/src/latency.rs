@@ -13,9 +13,10 @@ use msg::{
     WheelchairState,
 };
 use runtime::net::{self, Role};
-use runtime::secure;
+use runtime::secure::{self, Transport};
 use runtime::status::NodeStatus;
 use runtime::{lock, wall_ns};
+use security::{Identity, Principal};
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::process::Stdio;
@@ -60,26 +61,88 @@ pub struct EchoArgs {
     pub input: String,
     #[arg(long)]
     pub out: String,
+    /// QUIC, presenting the certificate of node `--node` from this keys folder (without it:
+    /// plain TCP).
+    #[arg(long, requires = "node")]
+    pub keys: Option<PathBuf>,
+    #[arg(long, requires = "keys")]
+    pub node: Option<String>,
+    /// With `--keys`: the access policy to enforce (without it: none).
+    #[arg(long, requires = "keys")]
+    pub policy: Option<PathBuf>,
 }
 
-/// The baseline: a bare zenoh subscriber that republishes every payload from its callback.
-pub fn bare_echo(a: EchoArgs) -> anyhow::Result<()> {
+/// How a bare baseline session links: plain TCP, or QUIC presenting an identity of the graph,
+/// enforcing the graph's access policy or none.
+enum BareLink<'a> {
+    Tcp,
+    Quic {
+        identity: &'a Identity,
+        policy: Option<&'a serde_json::Value>,
+    },
+}
+
+impl BareLink<'_> {
+    fn protocol(&self) -> &'static str {
+        match self {
+            BareLink::Tcp => "tcp",
+            BareLink::Quic { .. } => security::PROTOCOL,
+        }
+    }
+}
+
+/// A bare zenoh peer session listening on `port` of loopback (0: any), connected to `connect`.
+fn bare_session(
+    port: u16,
+    connect: Option<&str>,
+    link: &BareLink,
+) -> anyhow::Result<zenoh::Session> {
     let mut config = zenoh::Config::default();
     let set = |c: &mut zenoh::Config, k: &str, v: &str| {
         c.insert_json5(k, v)
             .map_err(|e| anyhow::anyhow!("{k}: {e}"))
     };
     set(&mut config, "mode", "\"peer\"")?;
+    let connect: Vec<&str> = connect.into_iter().collect();
     set(
         &mut config,
         "connect/endpoints",
-        &format!("[\"{}\"]", a.connect),
+        &serde_json::to_string(&connect)?,
     )?;
-    set(&mut config, "listen/endpoints", "[\"tcp/127.0.0.1:0\"]")?;
+    let listen = format!("{}/127.0.0.1:{port}", link.protocol());
+    set(
+        &mut config,
+        "listen/endpoints",
+        &serde_json::to_string(&[listen])?,
+    )?;
     set(&mut config, "scouting/multicast/enabled", "false")?;
-    let session = zenoh::open(config)
+    if let BareLink::Quic { identity, policy } = link {
+        let off = serde_json::json!({ "enabled": false });
+        security::secure(&mut config, identity, policy.unwrap_or(&off))?;
+    }
+    zenoh::open(config)
         .wait()
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+        .map_err(|e| anyhow::anyhow!("{e}"))
+}
+
+/// The baseline: a bare zenoh subscriber that republishes every payload from its callback.
+pub fn bare_echo(a: EchoArgs) -> anyhow::Result<()> {
+    let identity = match (&a.keys, &a.node) {
+        (Some(dir), Some(node)) => Some(Identity::in_folder(dir, &Principal::Node(node.clone()))),
+        _ => None,
+    };
+    let policy = match &a.policy {
+        Some(file) => Some(serde_json::from_str(&std::fs::read_to_string(file)?)?),
+        None => None,
+    };
+    let link = match &identity {
+        Some(identity) => BareLink::Quic {
+            identity,
+            policy: policy.as_ref(),
+        },
+        None => BareLink::Tcp,
+    };
+    let session = bare_session(0, Some(&a.connect), &link)?;
     let publisher = session
         .declare_publisher(a.out)
         .congestion_control(CongestionControl::Block)
@@ -99,15 +162,26 @@ pub fn bare_echo(a: EchoArgs) -> anyhow::Result<()> {
     }
 }
 
-/// Starts a bare zenoh echo from `input` to `out`, linked to the graph's endpoint on `port`.
-fn spawn_echo(port: u16, input: &str, out: &str) -> anyhow::Result<tokio::process::Child> {
-    let connect = format!("tcp/127.0.0.1:{port}");
+/// Starts a bare zenoh echo from `input` to `out`, linked to `connect`, with `extra` arguments
+/// (its identity and policy).
+fn spawn_echo(
+    connect: &str,
+    input: &str,
+    out: &str,
+    extra: &[&std::ffi::OsStr],
+) -> anyhow::Result<tokio::process::Child> {
     tokio::process::Command::new(std::env::current_exe()?)
-        .args(["echo", "--connect", &connect, "--in", input, "--out", out])
+        .args(["echo", "--connect", connect, "--in", input, "--out", out])
+        .args(extra)
         .stdout(Stdio::null())
         .kill_on_drop(true)
         .spawn()
         .context("starting the bare zenoh echo")
+}
+
+/// A bare echo over TCP, linked to the graph's endpoint on `port`.
+fn spawn_tcp_echo(port: u16, input: &str, out: &str) -> anyhow::Result<tokio::process::Child> {
+    spawn_echo(&format!("tcp/127.0.0.1:{port}"), input, out, &[])
 }
 
 pub(crate) fn free_port() -> std::io::Result<u16> {
@@ -483,6 +557,45 @@ fn p50_p99(v: &mut [f64]) -> (f64, f64) {
     (percentile(v, 0.5), percentile(v, 0.99))
 }
 
+/// The bare QUIC baselines of `hop`: a session of the bench presenting the `operator`'s
+/// certificate, and an echo linked to it alone presenting `relay`'s, both with the QUIC graph's
+/// policy or both without (so that QUIC's cost and the policy's are told apart).
+struct BareQuic {
+    session: zenoh::Session,
+    _echo: tokio::process::Child,
+}
+
+impl BareQuic {
+    fn start(quic: &Network, with_policy: bool, keys: (&str, &str)) -> anyhow::Result<BareQuic> {
+        let (Some((dir, policy_file)), Transport::Authenticated { identity, policy }) =
+            (&quic.node_keys, secure::console_transport(&quic.loaded)?)
+        else {
+            bail!("the quic network is not secured");
+        };
+        let port = Link::Quic.free_port()?;
+        let link = BareLink::Quic {
+            identity: &identity,
+            policy: with_policy.then_some(&*policy),
+        };
+        let session = bare_session(port, None, &link)?;
+        let mut extra: Vec<&std::ffi::OsStr> = vec![
+            "--keys".as_ref(),
+            dir.as_os_str(),
+            "--node".as_ref(),
+            "relay".as_ref(),
+        ];
+        if with_policy {
+            extra.extend(["--policy".as_ref(), policy_file.as_os_str()]);
+        }
+        let connect = format!("{}/127.0.0.1:{port}", security::PROTOCOL);
+        let echo = spawn_echo(&connect, keys.0, keys.1, &extra)?;
+        Ok(BareQuic {
+            session,
+            _echo: echo,
+        })
+    }
+}
+
 pub fn hop(a: HopArgs) -> anyhow::Result<()> {
     let keys = TempKeys::new()?;
     let rt = tokio::runtime::Runtime::new()?;
@@ -494,36 +607,47 @@ pub fn hop(a: HopArgs) -> anyhow::Result<()> {
             .iter()
             .map(|n| n.session(None))
             .collect::<anyhow::Result<Vec<_>>>()?;
-        let mut echo = spawn_echo(networks[0].port, "bench/bare/in", "bench/bare/out")?;
+        let _echo = spawn_tcp_echo(networks[0].port, "bench/bare/in", "bench/bare/out")?;
         let ours: Vec<(String, String)> = networks
             .iter()
             .map(|n| (n.key("external", "joints"), n.key("relay", "joint_state")))
             .collect();
-        // bare (through the TCP network's session), then each network's relay.
-        let mut chains = vec![(
-            "the bare zenoh echo",
+        let quic_keys = (ours[1].0.as_str(), ours[1].1.as_str());
+        let bare_quic = [
+            BareQuic::start(&networks[1], false, quic_keys)?,
+            BareQuic::start(&networks[1], true, quic_keys)?,
+        ];
+        // The bare baselines, then each network's relay.
+        let mut chains = vec![
             Chain { send: &sessions[0], watch: &sessions[0], keys: ("bench/bare/in", "bench/bare/out") },
-        )];
-        for ((n, s), k) in networks.iter().zip(&sessions).zip(&ours) {
-            chains.push((n.link.name(), Chain { send: s, watch: s, keys: (k.0.as_str(), k.1.as_str()) }));
+            Chain { send: &bare_quic[0].session, watch: &bare_quic[0].session, keys: quic_keys },
+            Chain { send: &bare_quic[1].session, watch: &bare_quic[1].session, keys: quic_keys },
+        ];
+        for (s, k) in sessions.iter().zip(&ours) {
+            chains.push(Chain { send: s, watch: s, keys: (k.0.as_str(), k.1.as_str()) });
         }
-        for (what, chain) in &chains {
+        let names = ["bare tcp", "bare quic", "bare quic+policy", "graph tcp", "graph quic+policy"];
+        for (chain, what) in chains.iter().zip(names) {
             wait_flowing(chain, &TAGGED, what).await?;
         }
-        println!("per-hop latency of a {}-byte joint-state sample, loopback (µs); tcp: security off; quic: TLS 1.3, access policy on", tagged_sample(0, 0).len());
         println!(
-            "{:<9} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>11} {:>11} {:>11} {:>11}",
-            "load", "bare p50", "bare p99", "tcp p50", "tcp p99", "quic p50", "quic p99",
-            "tcp/bare 50", "tcp/bare 99", "quic/tcp 50", "quic/tcp 99"
+            "per-hop latency of a {}-byte joint-state sample, loopback (µs, p50/p99); bare: a zenoh echo; \
+             graph: the runtime's relay node; tcp: security off; quic: TLS 1.3 with certificates; +policy: the access policy on",
+            tagged_sample(0, 0).len()
         );
+        print!("{:<9}", "load");
+        for name in names {
+            print!(" {name:>19}");
+        }
+        println!(" {:>13} {:>13} {:>13}", "quic/tcp bare", "policy/none", "quic/tcp graph");
         for (label, n, period) in [
             ("100 Hz", a.paced, Some(Duration::from_millis(10))),
             ("max rate", a.burst, None),
         ] {
-            // Alternate the three so that load from elsewhere on the machine hits all alike.
+            // Alternate the chains so that load from elsewhere on the machine hits all alike.
             let mut rtt = vec![Vec::new(); chains.len()];
             for _ in 0..a.rounds {
-                for ((_, chain), v) in chains.iter().zip(&mut rtt) {
+                for (chain, v) in chains.iter().zip(&mut rtt) {
                     v.extend(every_one(round(chain, n, period, &TAGGED).await?)?);
                 }
             }
@@ -532,14 +656,20 @@ pub fn hop(a: HopArgs) -> anyhow::Result<()> {
                 .into_iter()
                 .map(|v| p50_p99(&mut v.into_iter().map(|r| r / 2.0).collect::<Vec<_>>()))
                 .collect();
-            let ((b50, b99), (t50, t99), (q50, q99)) = (f[0], f[1], f[2]);
+            print!("{label:<9}");
+            for (p50, p99) in &f {
+                print!(" {:>19}", format!("{p50:.1}/{p99:.1}"));
+            }
+            let ratio = |x: (f64, f64), y: (f64, f64)| format!("{:.2}/{:.2}", x.0 / y.0, x.1 / y.1);
             println!(
-                "{label:<9} {b50:>8.1} {b99:>8.1} {t50:>8.1} {t99:>8.1} {q50:>8.1} {q99:>8.1} {:>11.2} {:>11.2} {:>11.2} {:>11.2}",
-                t50 / b50, t99 / b99, q50 / t50, q99 / t99
+                " {:>13} {:>13} {:>13}",
+                ratio(f[1], f[0]),
+                ratio(f[2], f[1]),
+                ratio(f[4], f[3])
             );
         }
-        let _ = echo.kill().await;
-        for s in sessions {
+        drop(chains);
+        for s in sessions.into_iter().chain(bare_quic.into_iter().map(|b| b.session)) {
             s.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
         }
         for n in networks {
@@ -763,7 +893,7 @@ pub fn e2e(a: E2eArgs) -> anyhow::Result<()> {
             .collect::<anyhow::Result<Vec<_>>>()?;
         let mut echoes = BARE_CHAIN
             .windows(2)
-            .map(|hop| spawn_echo(networks[0].port, hop[0], hop[1]))
+            .map(|hop| spawn_tcp_echo(networks[0].port, hop[0], hop[1]))
             .collect::<anyhow::Result<Vec<_>>>()?;
         let mut chairs = Vec::new();
         for (n, s) in networks.iter().zip(&sessions) {

@@ -8,6 +8,10 @@ use zenoh::Wait;
 /// How long a silent link lives, in ms.
 pub const LEASE_MS: u64 = 1000;
 
+/// How long a live publisher waits for room on a full link, µs: a reader briefly behind (a
+/// burst) loses nothing; samples older than this are worth little to a 100 Hz control loop.
+const DROP_WAIT_US: u64 = 10_000;
+
 /// What a publisher does when a link's queue is full. A lockstep replay must lose nothing, so
 /// it waits for the slow peer. A live graph must not: a linked peer that stops reading (a
 /// hung process, or a hostile one holding a valid certificate) would stall the producer and,
@@ -139,6 +143,14 @@ pub fn open(
     // liveliness of its nodes, within about a second instead of zenoh's default ten.
     set(&mut config, "transport/link/tx/lease", LEASE_MS.to_string())?;
     set(&mut config, "transport/link/tx/keep_alive", "4".into())?;
+    // A live publisher (see `congestion`) waits this long for room on a full link before it
+    // drops; after one such wait zenoh marks the link congested and drops at once until it
+    // drains, so a peer that stopped reading costs its producer one wait, not one per sample.
+    set(
+        &mut config,
+        "transport/link/tx/queue/congestion_control/drop/wait_before_drop",
+        DROP_WAIT_US.to_string(),
+    )?;
     if let Transport::Authenticated { identity, policy } = transport {
         security::secure(&mut config, identity, policy)?;
     }
