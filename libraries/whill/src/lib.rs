@@ -4,7 +4,9 @@
 //!
 //! It lives in the framework rather than in the bridge so that the `dressflow` command line
 //! (`whill frame`, `whill-sim`) and the bridge share one definition of every byte.
+pub mod calibration;
 pub mod chair;
+pub mod reckoning;
 pub mod serial;
 
 use std::fmt;
