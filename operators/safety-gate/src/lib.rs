@@ -140,7 +140,9 @@ impl SafetyGate {
                 } else {
                     f64::INFINITY
                 };
-                let h = (now.saturating_sub(t) + self.period_ns) as f64 * 1e-9;
+                let h = (now.saturating_sub(t) + self.period_ns + self.p.reaction_ms * 1_000_000)
+                    as f64
+                    * 1e-9;
                 let rest = d.map(|d| d - self.p.worst_case_travel(v, h));
                 // Once stopped by the clearance, the chair stays stopped until it is clearly
                 // back out (moved away): no creeping up on the limit a decision at a time,

@@ -57,6 +57,13 @@ pub struct SafetyGateParams {
     pub braking_mps2: f64,
     /// The chair's acceleration limit: how much faster it may be by the next decision (m/s²).
     pub accel_mps2: f64,
+    /// The chair's largest speed under `max_forward` (its calibration's speed per unit × (1 +
+    /// error) × `max_forward`), m/s: how fast the projection lets it get. Unset: no limit.
+    pub max_speed_mps: Option<f64>,
+    /// The chair's largest reaction delay to a command (its calibration's `delay_max_s`): a
+    /// stop takes effect that much after the decision, so the projection looks that much
+    /// further ahead.
+    pub reaction_ms: u64,
     /// Control period of the command output.
     pub rate_hz: f64,
     /// Move the chair only while the latent sampler reports the trajectory playing (input
@@ -74,6 +81,8 @@ impl Default for SafetyGateParams {
             clearance_release_m: 0.05,
             braking_mps2: 0.5,
             accel_mps2: 0.5,
+            max_speed_mps: None,
+            reaction_ms: 0,
             rate_hz: 20.0,
             require_trajectory: true,
         }
@@ -83,9 +92,17 @@ impl SafetyGateParams {
     /// How far a chair moving at `v` may still roll if the decision to stop it takes effect
     /// only `h` seconds from when `v` was measured: accelerating at the limit until then (the
     /// last command may have asked for more), then braking.
+    ///
+    /// With `max_speed_mps` it accelerates only up to that speed (or `v`, if faster).
     pub fn worst_case_travel(&self, v: f64, h: f64) -> f64 {
-        let v_then = v + self.accel_mps2 * h;
-        v * h + 0.5 * self.accel_mps2 * h * h + v_then * v_then / (2.0 * self.braking_mps2)
+        let a = self.accel_mps2;
+        let cap = self.max_speed_mps.unwrap_or(f64::INFINITY).max(v);
+        let accelerating = ((cap - v) / a).min(h);
+        let v_then = v + a * accelerating;
+        v * accelerating
+            + 0.5 * a * accelerating * accelerating
+            + v_then * (h - accelerating)
+            + v_then * v_then / (2.0 * self.braking_mps2)
     }
 }
 impl Params for SafetyGateParams {
@@ -98,6 +115,9 @@ impl Params for SafetyGateParams {
         positive("rate_hz", self.rate_hz)?;
         positive("braking_mps2", self.braking_mps2)?;
         positive("accel_mps2", self.accel_mps2)?;
+        if let Some(v) = self.max_speed_mps {
+            positive("max_speed_mps", v)?;
+        }
         for (name, v) in [
             ("clearance_m", self.clearance_m),
             ("clearance_release_m", self.clearance_release_m),
