@@ -8,40 +8,13 @@ use msg::{Body, SafetyReason};
 use record::RecordingReader;
 use serde_json::Value;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 /// The gate's control period in the default graph (20 Hz).
 const CONTROL_PERIOD: Duration = Duration::from_millis(50);
 /// The safety gate's default `stale_ms`.
 const STALE_LIMIT: Duration = Duration::from_millis(200);
-
-/// Runs `dressflow launch` to its own end (failing after `limit`); returns stdout.
-fn launch_to_end(graph: &Path, args: &[&str], limit: Duration) -> String {
-    let mut child = Command::new(dressflow())
-        .arg("launch")
-        .arg(graph)
-        .args(args)
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .unwrap();
-    let deadline = Instant::now() + limit;
-    let status = loop {
-        if let Some(s) = child.try_wait().unwrap() {
-            break s;
-        }
-        if Instant::now() > deadline {
-            let _ = child.kill();
-            panic!("the session did not end by itself within {limit:?}");
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    };
-    let out = child.wait_with_output().unwrap();
-    assert!(status.success(), "launch failed: {status}");
-    String::from_utf8(out.stdout).unwrap()
-}
 
 #[test]
 fn the_session_at_speed_10_completes_and_never_comes_closer_than_the_clearance() {

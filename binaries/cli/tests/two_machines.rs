@@ -5,21 +5,25 @@
 //! Then the faults a real link has: the cable out, the Pi dying, the gate dying.
 //!
 //! The serial backend cannot measure the distance to the robot (the gate would hold the chair
-//! all session), so the test graph sets `bench_start_distance_m`, as on a bench.
+//! all session), so the test graph gives it a start distance and a calibration for whill-sim's
+//! chair, as a lab would after `dressflow whill calibrate`.
 //!
 //! Needs root and `ip netns` (CI runs as root); elsewhere each test says why it skips.
 mod common;
 
-use common::{dressflow, workspace_root, Proc, TempDir};
+use common::{
+    collect, dressflow, wait_line, workspace_root, write_calibration, Lines, Proc, TempDir,
+    WHILL_SIM_MPS_PER_UNIT,
+};
 use dressing::catalog::CATALOG;
 use graph::LoadedGraph;
 use msg::{Body, SafetyReason, SafetyStatus};
 use record::{RecordedMessage, RecordingReader};
-use std::io::{BufRead, BufReader, Read};
+use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Command, ExitStatus, Stdio};
 use std::sync::atomic::{AtomicU32, Ordering};
-use std::sync::{Arc, Mutex, OnceLock};
+use std::sync::OnceLock;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 /// The PC's address on the link; the Pi is `.2`.
@@ -164,45 +168,6 @@ fn wall_ns(at: Instant) -> u64 {
     }
 }
 
-/// Lines of a child's output, each with the time it was read.
-type Lines = Arc<Mutex<Vec<(Instant, String)>>>;
-
-fn collect(pipe: impl Read + Send + 'static, into: &Lines, tag: String) {
-    let into = into.clone();
-    std::thread::spawn(move || {
-        for line in BufReader::new(pipe).lines().map_while(Result::ok) {
-            eprintln!("{tag}: {line}");
-            into.lock().unwrap().push((Instant::now(), line));
-        }
-    });
-}
-
-/// Waits until a line after `since` satisfies `want`; returns when it was read.
-fn wait_line(
-    lines: &Lines,
-    since: Instant,
-    timeout: Duration,
-    what: &str,
-    want: impl Fn(&str) -> bool,
-) -> Instant {
-    let deadline = Instant::now() + timeout;
-    loop {
-        if let Some((at, _)) = lines
-            .lock()
-            .unwrap()
-            .iter()
-            .find(|(at, l)| *at >= since && want(l))
-        {
-            return *at;
-        }
-        assert!(
-            Instant::now() < deadline,
-            "timed out after {timeout:?} waiting for {what}"
-        );
-        std::thread::sleep(Duration::from_millis(10));
-    }
-}
-
 /// A joystick frame as the simulated chair parsed it: (read at, forward, sideways).
 type Frame = (Instant, i8, i8);
 
@@ -314,7 +279,11 @@ impl Robot {
             ("backend: ros1", "backend: sim".to_string()),
             (
                 "port: /dev/ttyUSB0",
-                format!("port: {}\n      bench_start_distance_m: 1.0", chair.pty),
+                format!(
+                    "port: {}\n      start_distance_m: 1.0\n      calibration: {}",
+                    chair.pty,
+                    write_calibration(dir.path(), WHILL_SIM_MPS_PER_UNIT)
+                ),
             ),
             (
                 "connect: [quic/baxter-pc.local:7447]",

@@ -5,8 +5,10 @@ use dressing::catalog::CATALOG;
 use graph::LoadedGraph;
 use runtime::net::{self, Role};
 use runtime::status::NodeStatus;
+use std::io::{BufRead, BufReader, Read};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use zenoh::Wait;
 
@@ -255,4 +257,94 @@ pub fn first_stop_after(
             .find(|s| s.0 > after && s.1 == 0)
             .map(|s| (s.0, s.2.clone()))
     })
+}
+
+/// Runs `dressflow launch` to its own end (failing after `limit`); returns stdout.
+pub fn launch_to_end(graph: &Path, args: &[&str], limit: Duration) -> String {
+    let mut child = Command::new(dressflow())
+        .arg("launch")
+        .arg(graph)
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .unwrap();
+    let deadline = Instant::now() + limit;
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            panic!("the session did not end by itself within {limit:?}");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let out = child.wait_with_output().unwrap();
+    assert!(status.success(), "launch failed: {status}");
+    String::from_utf8(out.stdout).unwrap()
+}
+
+/// Lines of a child's output, each with the time it was read.
+pub type Lines = Arc<Mutex<Vec<(Instant, String)>>>;
+
+pub fn collect(pipe: impl Read + Send + 'static, into: &Lines, tag: String) {
+    let into = into.clone();
+    std::thread::spawn(move || {
+        for line in BufReader::new(pipe).lines().map_while(Result::ok) {
+            eprintln!("{tag}: {line}");
+            into.lock().unwrap().push((Instant::now(), line));
+        }
+    });
+}
+
+/// Waits until a line after `since` satisfies `want`; returns when it was read.
+pub fn wait_line(
+    lines: &Lines,
+    since: Instant,
+    timeout: Duration,
+    what: &str,
+    want: impl Fn(&str) -> bool,
+) -> Instant {
+    let deadline = Instant::now() + timeout;
+    loop {
+        if let Some((at, _)) = lines
+            .lock()
+            .unwrap()
+            .iter()
+            .find(|(at, l)| *at >= since && want(l))
+        {
+            return *at;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "timed out after {timeout:?} waiting for {what}"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// The speed per tilt unit of `dressflow whill-sim` at its default `--max-speed-mps` (1 m/s at
+/// tilt 100), and its acceleration (0.5 m/s²).
+pub const WHILL_SIM_MPS_PER_UNIT: f64 = 0.01;
+
+/// Writes `whill-calibration.json` into `dir` for a chair of `mps_per_unit` whose speed is
+/// known within 15 % (`whill-sim`'s acceleration and no delay lie within its other bounds);
+/// returns its file name, for the bridge's `calibration` param.
+pub fn write_calibration(dir: &Path, mps_per_unit: f64) -> &'static str {
+    const NAME: &str = "whill-calibration.json";
+    let c = whill::calibration::Calibration {
+        model: whill::reckoning::SpeedModel {
+            mps_per_unit,
+            speed_error: 0.15,
+            accel_min_mps2: 0.3,
+            accel_max_mps2: 1.0,
+            delay_min_s: 0.0,
+            delay_max_s: 0.3,
+        },
+        runs: vec![],
+    };
+    c.save(&dir.join(NAME)).expect("write the calibration");
+    NAME
 }
