@@ -346,7 +346,7 @@ pub fn import_csv_demonstration(
     let mut w = DemonstrationWriter::create(
         out,
         graph,
-        WhillBridgeParams::default().start_distance_m,
+        whill_bridge::SIM_START_DISTANCE_M,
         &format!(
             "demonstration imported from {} and {}",
             joints_csv.display(),

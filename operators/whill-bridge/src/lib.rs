@@ -1,9 +1,14 @@
 //! WHILL bridge. Backend `sim`: joystick forward tilt → target speed, reached under an
 //! acceleration limit, integrated to position; a 300 ms command watchdog zeroes the joystick,
 //! as the real bridge does. Backend `serial`: a real WHILL Model CK (see [`serial`]).
+mod estimate;
 mod params;
 pub use params::*;
 pub mod serial;
+
+use estimate::Estimate;
+use std::path::Path;
+use whill::calibration::Calibration;
 
 use msg::{Body, WheelchairCommand, WheelchairState};
 use operator::{Context, Event, Operator, StepError};
@@ -19,16 +24,31 @@ fn seconds_since(last: &mut Option<u64>, now: u64) -> f64 {
     dt
 }
 
-/// The bridge for the backend its params name.
-pub fn with_backend(p: &WhillBridgeParams) -> Result<Box<dyn Operator>, StepError> {
+/// The simulated world's start distance when the graph gives none.
+pub const SIM_START_DISTANCE_M: f64 = 1.0;
+
+/// The bridge for the backend its params name; a relative `calibration` is taken from
+/// `base_dir` (the graph file's folder).
+pub fn with_backend(
+    p: &WhillBridgeParams,
+    base_dir: &Path,
+) -> Result<Box<dyn Operator>, StepError> {
+    let calibration = match &p.calibration {
+        Some(file) => Some(Calibration::load(&base_dir.join(file))?),
+        None => None,
+    };
     match p.backend {
-        Backend::Sim => Ok(Box::new(SimWhill::new(p))),
-        Backend::Serial => Ok(Box::new(serial::SerialWhill::new(p)?)),
+        Backend::Sim => Ok(Box::new(SimWhill::new(p, calibration.as_ref()))),
+        Backend::Serial => Ok(Box::new(serial::SerialWhill::new(p, calibration)?)),
     }
 }
 
 pub struct SimWhill {
     params: WhillBridgeParams,
+    start_distance_m: f64,
+    /// With a calibration: what the bridge would know of a real chair, published instead of
+    /// the simulated truth.
+    estimate: Option<Estimate>,
     period_ns: u64,
     motion: Motion,
     command: WheelchairCommand,
@@ -39,15 +59,30 @@ pub struct SimWhill {
 }
 
 impl SimWhill {
-    pub fn new(p: &WhillBridgeParams) -> SimWhill {
+    /// With a `calibration`, the simulated chair's true speed is the calibrated one off by
+    /// `sim_speed_error`; without, `max_speed_mps`.
+    pub fn new(p: &WhillBridgeParams, calibration: Option<&Calibration>) -> SimWhill {
+        let start_distance_m = p.start_distance_m.unwrap_or(SIM_START_DISTANCE_M);
+        let max_speed_mps = calibration.map_or(p.max_speed_mps, |c| {
+            c.model.mps_per_unit * 100.0 * (1.0 + p.sim_speed_error)
+        });
         SimWhill {
             params: p.clone(),
+            start_distance_m,
+            estimate: calibration.map(|c| Estimate::new(c, Some(start_distance_m))),
             period_ns: (1e9 / p.rate_hz) as u64,
-            motion: Motion::new(p.max_speed_mps, p.max_accel_mps2),
+            motion: Motion::new(max_speed_mps, p.max_accel_mps2),
             command: WheelchairCommand::default(),
             last_command_ns: None,
             last_step_ns: None,
             collisions: 0,
+        }
+    }
+
+    /// The tilt now applied, for the estimate.
+    fn sent(&mut self, now: u64) {
+        if let Some(e) = &mut self.estimate {
+            e.sent(now as f64 * 1e-9, self.command.forward);
         }
     }
 
@@ -59,7 +94,7 @@ impl SimWhill {
             self.command = WheelchairCommand::default();
         }
         let dt = seconds_since(&mut self.last_step_ns, now);
-        let reach = self.params.start_distance_m - self.params.collision_distance_m;
+        let reach = self.start_distance_m - self.params.collision_distance_m;
         let touching = self.motion.travelled_m >= reach;
         self.motion.advance(self.command.forward, dt);
         if self.motion.travelled_m > reach {
@@ -75,11 +110,23 @@ impl SimWhill {
         }
     }
 
+    /// The state published at `now`: the estimate's with a calibration, else the truth.
+    fn published(&mut self, now: u64) -> WheelchairState {
+        match &mut self.estimate {
+            Some(e) => {
+                let (b, d) = e.at(now as f64 * 1e-9);
+                Estimate::state(&b, d, self.command)
+            }
+            None => self.state(),
+        }
+    }
+
+    /// The simulated chair's true state.
     pub fn state(&self) -> WheelchairState {
         WheelchairState {
             speed_mps: self.motion.speed_mps,
             travelled_m: self.motion.travelled_m,
-            distance_to_robot_m: Some(self.params.start_distance_m - self.motion.travelled_m),
+            distance_to_robot_m: Some(self.start_distance_m - self.motion.travelled_m),
             applied: self.command,
             powered: true,
             host_control: true,
@@ -102,11 +149,17 @@ impl Operator for SimWhill {
                         sideways: c.sideways.clamp(-100, 100),
                     };
                     self.last_command_ns = Some(ctx.now_ns());
+                    self.sent(ctx.now_ns());
                 }
             }
             Event::Tick => {
+                let before = self.command;
                 self.integrate(ctx.now_ns());
-                ctx.emit(STATE, Body::WheelchairState(self.state()))?;
+                if self.command != before {
+                    self.sent(ctx.now_ns());
+                }
+                let state = self.published(ctx.now_ns());
+                ctx.emit(STATE, Body::WheelchairState(state))?;
             }
             _ => {}
         }
@@ -116,11 +169,16 @@ impl Operator for SimWhill {
     fn stop(&mut self, ctx: &mut Context) {
         self.command = WheelchairCommand::default();
         self.last_command_ns = None;
-        let _ = ctx.emit(STATE, Body::WheelchairState(self.state()));
+        self.sent(ctx.now_ns());
+        let state = self.published(ctx.now_ns());
+        let _ = ctx.emit(STATE, Body::WheelchairState(state));
     }
 
     fn status(&self) -> serde_json::Value {
-        serde_json::json!({ "collisions": self.collisions })
+        serde_json::json!({
+            "collisions": self.collisions,
+            "true_distance_to_robot_m": self.start_distance_m - self.motion.travelled_m,
+        })
     }
 }
 
@@ -133,10 +191,10 @@ mod tests {
     #[test]
     fn the_simulated_chair_stops_dead_at_the_robot_base() {
         let p = WhillBridgeParams {
-            start_distance_m: 0.3,
+            start_distance_m: Some(0.3),
             ..Default::default()
         };
-        let mut chair = SimWhill::new(&p);
+        let mut chair = SimWhill::new(&p, None);
         let mut ctx = Context::new(KIND.outputs);
         let full = Sample {
             header: Header {

@@ -37,8 +37,18 @@ pub struct WhillBridgeParams {
     pub backend: Backend,
     /// Wheelchair-state publication rate (and the command watchdog's resolution).
     pub rate_hz: f64,
-    /// Simulated distance from the chair's front to the robot base at start (m).
-    pub start_distance_m: f64,
+    /// Distance from the chair's front to the robot base at start (m), as the person setting up
+    /// measured it. Backend sim: the simulated world's, 1.0 when unset. Backend serial: without
+    /// it the distance is unknown and the bridge holds the chair.
+    pub start_distance_m: Option<f64>,
+    /// The chair's calibration file (`dressflow whill calibrate`), relative to the graph file:
+    /// the speed model the distance is dead-reckoned with. Backend serial: without it the
+    /// bridge holds the chair. Backend sim: the distance published is dead-reckoned with it,
+    /// and the simulated chair's true speed is off by `sim_speed_error`.
+    pub calibration: Option<String>,
+    /// Backend sim with a calibration: the simulated chair's true speed relative to the
+    /// calibrated one (0.1: 10 % faster); keep it within the calibration's bound.
+    pub sim_speed_error: f64,
     /// Simulated distance at which the chair (its occupant's knees) hits the robot base and
     /// stops dead (m): what the gate's clearance exists to prevent.
     pub collision_distance_m: f64,
@@ -53,11 +63,6 @@ pub struct WhillBridgeParams {
     pub baud: u32,
     /// 2 as in the WHILL manual and whillpy; 1 as the official drivers' default.
     pub stop_bits: u8,
-    /// Backend serial on a bench (a simulated chair on a pty, a chair on blocks): report the
-    /// distance to the robot as this minus the distance the commands sent have rolled the
-    /// chair, so that the gate lets it move. Unset (the default) the distance is unknown, as
-    /// the link is write-only, and the gate holds the chair: never set it with a person aboard.
-    pub bench_start_distance_m: Option<f64>,
     /// Switch the chair off at shutdown (it is always stopped and handed back to the user).
     pub power_off_at_shutdown: bool,
     /// The node whose wheelchair commands are obeyed; commands from any other are dropped.
@@ -68,14 +73,15 @@ impl Default for WhillBridgeParams {
         Self {
             backend: Backend::Sim,
             rate_hz: 50.0,
-            start_distance_m: 1.0,
+            start_distance_m: None,
+            calibration: None,
+            sim_speed_error: 0.0,
             collision_distance_m: 0.15,
             max_speed_mps: 0.5,
             max_accel_mps2: 0.5,
             port: None,
             baud: 38400,
             stop_bits: 2,
-            bench_start_distance_m: None,
             power_off_at_shutdown: false,
             gate: "safety-gate".into(),
         }
@@ -102,12 +108,18 @@ impl Params for WhillBridgeParams {
             return Err(("stop_bits".into(), "must be 1 or 2".into()));
         }
         if self
-            .bench_start_distance_m
+            .start_distance_m
             .is_some_and(|d| !(d.is_finite() && d > 0.0))
         {
             return Err((
-                "bench_start_distance_m".into(),
+                "start_distance_m".into(),
                 "must be a positive distance in m".into(),
+            ));
+        }
+        if !(self.sim_speed_error.is_finite() && self.sim_speed_error.abs() < 1.0) {
+            return Err((
+                "sim_speed_error".into(),
+                "must be a fraction within -1..1".into(),
             ));
         }
         if self.gate.is_empty() {

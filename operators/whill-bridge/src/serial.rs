@@ -15,10 +15,12 @@
 //! * Joystick (0, 0) when no command came for [`COMMAND_WATCHDOG_NS`] (a tick checks), when
 //!   the line is lost, and at shutdown; then control goes back to the user's joystick.
 //!
-//! The link is write-only, as whillpy's: speed and distance travelled in the published state
-//! are estimated from the commands sent (the chair model), and the distance to the robot is
-//! unknown (`None`) for a real chair, or estimated the same way on a bench
-//! (`bench_start_distance_m`).
+//! The link is write-only, as whillpy's: the published state is dead-reckoned from the frames
+//! sent, when they left, with the chair's calibration (`calibration`) from the measured start
+//! distance (`start_distance_m`): the largest speed the chair can have and the smallest
+//! distance to the robot it can be at ([`crate::estimate`]). Without either the distance is
+//! unknown, and the bridge holds the chair whatever the gate commands, and says why.
+use crate::estimate::Estimate;
 use crate::COMMAND_WATCHDOG_NS;
 use crate::{WhillBridgeParams, STATE};
 use msg::{Body, WheelchairCommand, WheelchairState};
@@ -29,6 +31,7 @@ use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender, SyncSender};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use tracing::{debug, error, info, warn};
+use whill::calibration::Calibration;
 use whill::chair::{Motion, SimChair};
 use whill::serial::{LineSettings, SerialPort};
 use whill::{Command, JOYSTICK_RANGE};
@@ -57,6 +60,10 @@ struct Link {
     frames_sent: u64,
     connects: u64,
     last_error: Option<String>,
+    /// The dead reckoning of the frames sent, on the clock of `origin` (`None`: the chair's
+    /// distance cannot be known and it is held).
+    estimate: Option<Estimate>,
+    origin: Instant,
 }
 
 enum Request {
@@ -76,7 +83,10 @@ pub struct SerialWhill {
     port: String,
     period_ns: u64,
     power_off_at_shutdown: bool,
-    bench_start_distance_m: Option<f64>,
+    /// Why the bridge holds the chair whatever the gate says (`None`: it may move).
+    holding: Option<String>,
+    /// Gate commands replaced by (0, 0) because of `holding`.
+    held_commands: u64,
     requests: Sender<Request>,
     link: Arc<Mutex<Link>>,
     last_command_ns: Option<u64>,
@@ -91,17 +101,38 @@ pub struct SerialWhill {
 
 impl SerialWhill {
     /// Starts the writer thread; a missing port is retried there, never an error here.
-    pub fn new(p: &WhillBridgeParams) -> Result<SerialWhill, StepError> {
+    pub fn new(
+        p: &WhillBridgeParams,
+        calibration: Option<Calibration>,
+    ) -> Result<SerialWhill, StepError> {
         let port = p
             .port
             .clone()
             .ok_or("backend serial needs `port`, e.g. `port: /dev/ttyUSB0`")?;
+        let holding = match (&calibration, p.start_distance_m) {
+            (None, _) => Some(
+                "no calibration: the distance to the robot cannot be estimated; run `dressflow whill calibrate --port … -o whill-calibration.json` and name the file in the bridge's `calibration` param"
+                    .to_string(),
+            ),
+            (Some(_), None) => Some(
+                "no start distance: measure the distance from the chair's front to the robot base and set the bridge's `start_distance_m` param"
+                    .to_string(),
+            ),
+            _ => None,
+        };
+        if let Some(why) = &holding {
+            error!(%port, "holding the chair: {why}");
+        }
         let link = Arc::new(Mutex::new(Link {
             connected: false,
             chair: SimChair::new(Motion::new(p.max_speed_mps, p.max_accel_mps2)),
             frames_sent: 0,
             connects: 0,
             last_error: None,
+            estimate: calibration
+                .filter(|_| holding.is_none())
+                .map(|c| Estimate::new(&c, p.start_distance_m)),
+            origin: Instant::now(),
         }));
         let (requests, rx) = mpsc::channel();
         let writer = Writer {
@@ -123,7 +154,8 @@ impl SerialWhill {
             port,
             period_ns: (1e9 / p.rate_hz) as u64,
             power_off_at_shutdown: p.power_off_at_shutdown,
-            bench_start_distance_m: p.bench_start_distance_m,
+            holding,
+            held_commands: 0,
             requests,
             link,
             last_command_ns: None,
@@ -163,7 +195,15 @@ impl SerialWhill {
         }
         self.last_command_ns = Some(now);
         self.watchdog_fired = false;
-        self.request(Request::Joystick(*c));
+        let c = if self.holding.is_some() {
+            if *c != WheelchairCommand::default() {
+                self.held_commands += 1;
+            }
+            WheelchairCommand::default()
+        } else {
+            *c
+        };
+        self.request(Request::Joystick(c));
     }
 
     fn watchdog(&mut self, now: u64) {
@@ -179,22 +219,35 @@ impl SerialWhill {
     }
 
     fn state(&self) -> WheelchairState {
-        let link = lock(&self.link);
-        WheelchairState {
-            speed_mps: link.chair.motion.speed_mps,
-            travelled_m: link.chair.motion.travelled_m,
-            distance_to_robot_m: self
-                .bench_start_distance_m
-                .map(|d| d - link.chair.motion.travelled_m),
-            applied: {
-                let j = link.chair.effective();
-                WheelchairCommand {
-                    forward: j.forward,
-                    sideways: j.sideways,
+        let mut link = lock(&self.link);
+        let j = link.chair.effective();
+        let applied = WheelchairCommand {
+            forward: j.forward,
+            sideways: j.sideways,
+        };
+        let online = link.connected;
+        let (powered, host_control) = (
+            online && link.chair.powered,
+            online && link.chair.host_control,
+        );
+        let now_s = link.origin.elapsed().as_secs_f64();
+        match &mut link.estimate {
+            Some(e) => {
+                let (b, d) = e.at(now_s);
+                WheelchairState {
+                    powered,
+                    host_control,
+                    ..Estimate::state(&b, d, applied)
                 }
+            }
+            None => WheelchairState {
+                speed_mps: link.chair.motion.speed_mps,
+                travelled_m: link.chair.motion.travelled_m,
+                distance_to_robot_m: None,
+                applied,
+                powered,
+                host_control,
             },
-            powered: link.connected && link.chair.powered,
-            host_control: link.connected && link.chair.host_control,
         }
     }
 
@@ -239,8 +292,16 @@ impl Operator for SerialWhill {
     }
 
     fn status(&self) -> serde_json::Value {
-        let link = lock(&self.link);
+        let mut link = lock(&self.link);
+        let now_s = link.origin.elapsed().as_secs_f64();
+        let estimate = link.estimate.as_mut().map(|e| {
+            let (b, d) = e.at(now_s);
+            Estimate::status(&b, d)
+        });
         serde_json::json!({
+            "holding": self.holding,
+            "held_commands": self.held_commands,
+            "estimate": estimate,
             "port": self.port,
             "connected": link.connected,
             "connects": link.connects,
@@ -470,6 +531,13 @@ impl Writer {
         let mut link = lock(&self.link);
         link.frames_sent += 1;
         link.chair.apply(command);
+        // What the chair now follows, from when the frame left. A lost line sends nothing
+        // more: the last tilt sent stays in force for the estimate, as it may for the chair.
+        let forward = link.chair.effective().forward;
+        let t = now.duration_since(link.origin).as_secs_f64();
+        if let Some(e) = &mut link.estimate {
+            e.sent(t, forward);
+        }
         Ok(())
     }
 }
