@@ -713,6 +713,7 @@ async fn park_chair(
                     speed_mps: 0.0,
                     travelled_m: 0.0,
                     distance_to_robot_m: Some(1.0),
+                    distance_uncertainty_m: None,
                     applied: WheelchairCommand::default(),
                     powered: true,
                     host_control: true,

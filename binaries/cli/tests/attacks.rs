@@ -571,6 +571,7 @@ fn flood_round(noise: &mut Noise) -> Vec<Vec<u8>> {
             speed_mps: absurd,
             travelled_m: -absurd,
             distance_to_robot_m: Some(absurd),
+            distance_uncertainty_m: None,
             applied: WheelchairCommand {
                 forward: 100,
                 sideways: 100,

@@ -286,6 +286,7 @@ impl DemonstrationWriter {
                 speed_mps: self.chair.speed_mps,
                 travelled_m: self.chair.travelled_m,
                 distance_to_robot_m: Some(self.start_distance_m - self.chair.travelled_m),
+                distance_uncertainty_m: None,
                 applied: WheelchairCommand {
                     forward,
                     sideways: 0,

@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 /// First two bytes of every dressflow sample ("DF").
 pub const MAGIC: [u8; 2] = *b"DF";
 /// Bumped whenever any message type below changes shape.
-pub const WIRE_VERSION: u16 = 2;
+pub const WIRE_VERSION: u16 = 3;
 
 /// Joints per arm.
 pub const ARM_JOINTS: usize = 7;
@@ -166,13 +166,27 @@ pub struct WheelchairState {
     pub speed_mps: f64,
     /// Distance travelled forward since start (m).
     pub travelled_m: f64,
-    /// Estimated distance from the chair's front to the robot base (m), when known.
+    /// Estimated distance from the chair's front to the robot base (m), when known: for a
+    /// chair without a sensor of it, the smallest distance consistent with what it was sent.
     pub distance_to_robot_m: Option<f64>,
+    /// How far apart the largest and smallest estimates of the distance are (m); `None` when
+    /// the distance is measured (the simulator's) or unknown.
+    pub distance_uncertainty_m: Option<f64>,
     /// Joystick values last sent to the chair.
     pub applied: WheelchairCommand,
     pub powered: bool,
     /// True while the host (not the user's joystick) has control.
     pub host_control: bool,
+}
+
+/// A distance measured by a range sensor the lab mounts between the chair and the robot base
+/// (as ROS 1 `sensor_msgs/Range` has it).
+#[derive(Serialize, Deserialize, JsonSchema, Clone, Copy, Debug, PartialEq)]
+pub struct Range {
+    pub distance_m: f64,
+    /// The sensor's valid range: readings outside it are not distances.
+    pub min_m: f64,
+    pub max_m: f64,
 }
 
 /// The safety gate's verdict.
@@ -253,6 +267,7 @@ pub enum Body {
     Control(Control),
     /// Flow-control punctuation of lockstep replay; handled by the runtime, never by operators.
     Barrier(Barrier),
+    Range(Range),
 }
 
 /// "Everything up to epoch `epoch` (graph time `until_ns`) has been sent on this key."
@@ -277,10 +292,11 @@ pub enum MsgType {
     Clock,
     Control,
     Barrier,
+    Range,
 }
 
 impl MsgType {
-    pub const ALL: [MsgType; 10] = [
+    pub const ALL: [MsgType; 11] = [
         MsgType::JointState,
         MsgType::JointCommand,
         MsgType::LatentPoint,
@@ -291,6 +307,7 @@ impl MsgType {
         MsgType::Clock,
         MsgType::Control,
         MsgType::Barrier,
+        MsgType::Range,
     ];
 
     pub fn name(self) -> &'static str {
@@ -305,6 +322,7 @@ impl MsgType {
             MsgType::Clock => "Clock",
             MsgType::Control => "Control",
             MsgType::Barrier => "Barrier",
+            MsgType::Range => "Range",
         }
     }
 
@@ -331,6 +349,7 @@ impl MsgType {
             MsgType::Clock => schemars::schema_for!(Clock),
             MsgType::Control => schemars::schema_for!(Control),
             MsgType::Barrier => schemars::schema_for!(Barrier),
+            MsgType::Range => schemars::schema_for!(Range),
         };
         let header = schemars::schema_for!(Header);
         serde_json::json!({
@@ -363,6 +382,7 @@ impl Body {
             Body::Clock(_) => MsgType::Clock,
             Body::Control(_) => MsgType::Control,
             Body::Barrier(_) => MsgType::Barrier,
+            Body::Range(_) => MsgType::Range,
         }
     }
 

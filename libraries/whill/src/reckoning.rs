@@ -114,11 +114,6 @@ pub struct Bounds {
 }
 
 impl Bounds {
-    /// The distance of the bounds apart (m): how much is not known.
-    pub fn uncertainty_m(&self) -> f64 {
-        self.travelled_max_m - self.travelled_min_m
-    }
-
     /// The best single guess of the distance rolled (m).
     pub fn travelled_m(&self) -> f64 {
         0.5 * (self.travelled_max_m + self.travelled_min_m)
@@ -205,37 +200,54 @@ impl Reckoner {
 }
 
 /// The distance to the robot: the measured start distance and the latest range reading, each
-/// carried forward by the largest distance rolled since, and the smaller of the two taken, so
-/// the estimate is never more optimistic than either.
+/// carried forward by what the chair can have rolled since. Its lower bound is the smaller of
+/// the two carried forward by the *largest* distance, so it is never more optimistic than
+/// either; its upper bound the smaller of the two carried forward by the *smallest*, so a
+/// reading tightens the interval from above.
 #[derive(Clone, Debug)]
 pub struct DistanceEstimate {
-    /// Each: a distance to the robot, and how far the fast envelope had rolled when it was
+    /// Each: a distance to the robot, and the bounds of the distance rolled when it was
     /// measured.
-    start: Option<(f64, f64)>,
-    range: Option<(f64, f64)>,
+    start: Option<(f64, Bounds)>,
+    range: Option<(f64, Bounds)>,
 }
+
+const AT_REST: Bounds = Bounds {
+    travelled_max_m: 0.0,
+    travelled_min_m: 0.0,
+    speed_max_mps: 0.0,
+};
 
 impl DistanceEstimate {
     /// `start_m`: the distance measured at the start, if any.
     pub fn new(start_m: Option<f64>) -> DistanceEstimate {
         DistanceEstimate {
-            start: start_m.map(|d| (d, 0.0)),
+            start: start_m.map(|d| (d, AT_REST)),
             range: None,
         }
     }
 
-    /// A fresh range reading of `distance_m`, taken when the reckoning stood at `at`: it
+    /// A fresh range reading of `distance_m`, taken when the reckoning stood at `then`: it
     /// supersedes the sensor's earlier ones.
-    pub fn reading(&mut self, distance_m: f64, at: &Bounds) {
-        self.range = Some((distance_m, at.travelled_max_m));
+    pub fn reading(&mut self, distance_m: f64, then: Bounds) {
+        self.range = Some((distance_m, then));
+    }
+
+    fn anchors(&self) -> impl Iterator<Item = &(f64, Bounds)> {
+        self.start.iter().chain(self.range.iter())
     }
 
     /// The smallest distance to the robot consistent with both, m (`None`: neither yet).
     pub fn distance_m(&self, now: &Bounds) -> Option<f64> {
-        [self.start, self.range]
-            .into_iter()
-            .flatten()
-            .map(|(d, at)| d - (now.travelled_max_m - at))
+        self.anchors()
+            .map(|(d, at)| d - (now.travelled_max_m - at.travelled_max_m))
+            .reduce(f64::min)
+    }
+
+    /// The largest distance to the robot consistent with both, m.
+    pub fn farthest_m(&self, now: &Bounds) -> Option<f64> {
+        self.anchors()
+            .map(|(d, at)| d - (now.travelled_min_m - at.travelled_min_m))
             .reduce(f64::min)
     }
 }
@@ -287,14 +299,19 @@ mod tests {
         let b = r.bounds();
         let dead = d.distance_m(&b).unwrap();
         assert!((dead - (1.0 - b.travelled_max_m)).abs() < 1e-12);
-        d.reading(dead + 0.2, &b);
+        d.reading(dead + 0.2, b);
         assert_eq!(
             d.distance_m(&b),
             Some(dead),
             "a more optimistic reading is not taken"
         );
-        d.reading(dead - 0.1, &b);
+        d.reading(dead - 0.1, b);
         assert!((d.distance_m(&b).unwrap() - (dead - 0.1)).abs() < 1e-12);
+        // The reading also bounds the far side: the chair is no farther than it says.
+        let far_before = 1.0 - b.travelled_min_m;
+        assert!(
+            (d.farthest_m(&b).unwrap() - (dead - 0.1)).abs() < 1e-12 && dead - 0.1 < far_before
+        );
         r.advance_to(6.0);
         let later = r.bounds();
         let rolled = later.travelled_max_m - b.travelled_max_m;
@@ -302,7 +319,7 @@ mod tests {
         // Without a start distance, a reading alone gives one.
         let mut alone = DistanceEstimate::new(None);
         assert_eq!(alone.distance_m(&later), None);
-        alone.reading(0.8, &b);
+        alone.reading(0.8, b);
         assert!((alone.distance_m(&later).unwrap() - (0.8 - rolled)).abs() < 1e-12);
     }
 

@@ -128,6 +128,7 @@ fn run(start_m: f64, speed: f64, accel: f64, delay: f64, tilts: &[(f64, u32)]) -
                     speed_mps: b.speed_max_mps,
                     travelled_m: b.travelled_m(),
                     distance_to_robot_m: estimate.distance_m(&b),
+                    distance_uncertainty_m: None,
                     applied: WheelchairCommand::default(),
                     powered: true,
                     host_control: true,

@@ -150,7 +150,7 @@ proptest! {
                     keep(&mut newest.wheelchair, t, (t, distance, speed), |o| o.0);
                     port = WHEELCHAIR_STATE;
                     event_sample = Some(sample(t, Body::WheelchairState(WheelchairState {
-                        speed_mps: speed, travelled_m: 0.0, distance_to_robot_m: distance,
+                        speed_mps: speed, travelled_m: 0.0, distance_to_robot_m: distance, distance_uncertainty_m: None,
                         applied: WheelchairCommand::default(), powered: true, host_control: true,
                     })));
                 }
@@ -254,7 +254,7 @@ proptest! {
                 (TRAJECTORY, Body::LatentPoint(LatentPoint { mean: vec![], variance: vec![], progress: 0.5, phase: TrajectoryPhase::Playing })),
                 (JOINTS, Body::JointState(JointState { positions: [0.1; 14], velocities: None })),
                 (PREDICTION, Body::WheelchairPrediction(WheelchairPrediction { tilt_mean: 8.0, tilt_variance: 0.1, method: PredictionMethod::Paper, input_stamp_ns: now })),
-                (WHEELCHAIR_STATE, Body::WheelchairState(WheelchairState { speed_mps: 0.0, travelled_m: 0.0, distance_to_robot_m: Some(1.0), applied: WheelchairCommand::default(), powered: true, host_control: true })),
+                (WHEELCHAIR_STATE, Body::WheelchairState(WheelchairState { speed_mps: 0.0, travelled_m: 0.0, distance_to_robot_m: Some(1.0), distance_uncertainty_m: None, applied: WheelchairCommand::default(), powered: true, host_control: true })),
             ] {
                 gate.step(ctx, Event::Input { port, sample: &sample(now, body) }).unwrap();
             }
@@ -304,6 +304,7 @@ fn a_clearance_stop_holds_until_the_chair_is_back_out() {
                     speed_mps: 0.0,
                     travelled_m: 0.0,
                     distance_to_robot_m: Some(d),
+                    distance_uncertainty_m: None,
                     applied: WheelchairCommand::default(),
                     powered: true,
                     host_control: true,

@@ -6,7 +6,7 @@ mod params;
 pub use params::*;
 pub mod serial;
 
-use estimate::Estimate;
+use estimate::{Estimate, RangeCounts};
 use std::path::Path;
 use whill::calibration::Calibration;
 
@@ -56,6 +56,7 @@ pub struct SimWhill {
     last_step_ns: Option<u64>,
     /// Times the chair ran into the robot base.
     collisions: u64,
+    ranges: RangeCounts,
 }
 
 impl SimWhill {
@@ -76,6 +77,7 @@ impl SimWhill {
             last_command_ns: None,
             last_step_ns: None,
             collisions: 0,
+            ranges: RangeCounts::default(),
         }
     }
 
@@ -114,7 +116,7 @@ impl SimWhill {
     fn published(&mut self, now: u64) -> WheelchairState {
         match &mut self.estimate {
             Some(e) => {
-                let (b, d) = e.at(now as f64 * 1e-9);
+                let (b, d) = e.interval(now as f64 * 1e-9);
                 Estimate::state(&b, d, self.command)
             }
             None => self.state(),
@@ -127,6 +129,7 @@ impl SimWhill {
             speed_mps: self.motion.speed_mps,
             travelled_m: self.motion.travelled_m,
             distance_to_robot_m: Some(self.start_distance_m - self.motion.travelled_m),
+            distance_uncertainty_m: None,
             applied: self.command,
             powered: true,
             host_control: true,
@@ -142,6 +145,13 @@ impl Operator for SimWhill {
     fn step(&mut self, ctx: &mut Context, event: Event<'_>) -> Result<(), StepError> {
         match event {
             Event::Input { sample, .. } => {
+                if let Body::Range(r) = &sample.body {
+                    let now = ctx.now_ns();
+                    let age = now.saturating_sub(sample.header.stamp_ns);
+                    let stale = self.params.range_stale_ms;
+                    self.ranges
+                        .take(self.estimate.as_mut(), r, age, stale, now as f64 * 1e-9);
+                }
                 if let Body::WheelchairCommand(c) = &sample.body {
                     self.integrate(ctx.now_ns());
                     self.command = WheelchairCommand {
@@ -157,6 +167,16 @@ impl Operator for SimWhill {
                 self.integrate(ctx.now_ns());
                 if self.command != before {
                     self.sent(ctx.now_ns());
+                }
+                if self.params.sim_range_sensor {
+                    let reading = msg::Range {
+                        distance_m: self.start_distance_m - self.motion.travelled_m,
+                        min_m: 0.0,
+                        max_m: f64::INFINITY,
+                    };
+                    let now = ctx.now_ns();
+                    self.ranges
+                        .take(self.estimate.as_mut(), &reading, 0, 0, now as f64 * 1e-9);
                 }
                 let state = self.published(ctx.now_ns());
                 ctx.emit(STATE, Body::WheelchairState(state))?;
@@ -178,6 +198,7 @@ impl Operator for SimWhill {
         serde_json::json!({
             "collisions": self.collisions,
             "true_distance_to_robot_m": self.start_distance_m - self.motion.travelled_m,
+            "range_readings": self.ranges,
         })
     }
 }
@@ -224,5 +245,148 @@ mod tests {
         assert_eq!(state.speed_mps, 0.0);
         assert_eq!(chair.collisions, 1, "one collision, however long it pushes");
         assert_eq!(chair.status()["collisions"], chair.collisions);
+    }
+
+    fn calibrated() -> Calibration {
+        Calibration {
+            model: whill::reckoning::SpeedModel {
+                mps_per_unit: 0.005,
+                speed_error: 0.15,
+                accel_min_mps2: 0.3,
+                accel_max_mps2: 1.0,
+                delay_min_s: 0.0,
+                delay_max_s: 0.3,
+            },
+            runs: vec![],
+        }
+    }
+
+    /// Drives the calibrated sim chair at tilt 10 for `s` seconds of 20 ms ticks, feeding it
+    /// `range(t)` each tick; returns the last state published and the status.
+    fn drive(
+        p: &WhillBridgeParams,
+        seconds: u64,
+        range: impl Fn(u64, f64) -> Option<Sample>,
+    ) -> (WheelchairState, serde_json::Value) {
+        let mut chair = SimWhill::new(p, Some(&calibrated()));
+        let mut ctx = Context::new(KIND.outputs);
+        let go = Sample {
+            header: Header::default(),
+            body: Body::WheelchairCommand(WheelchairCommand {
+                forward: 10,
+                sideways: 0,
+            }),
+        };
+        let mut last = None;
+        for i in 1..=seconds * 50 {
+            let now = i * 20_000_000;
+            ctx.set_now_ns(now);
+            let truth = chair.state().distance_to_robot_m.unwrap();
+            chair
+                .step(
+                    &mut ctx,
+                    Event::Input {
+                        port: COMMAND,
+                        sample: &go,
+                    },
+                )
+                .unwrap();
+            if let Some(r) = range(now, truth) {
+                chair
+                    .step(
+                        &mut ctx,
+                        Event::Input {
+                            port: RANGE,
+                            sample: &r,
+                        },
+                    )
+                    .unwrap();
+            }
+            chair.step(&mut ctx, Event::Tick).unwrap();
+            for (_, body) in ctx.take_emitted() {
+                if let Body::WheelchairState(s) = body {
+                    last = Some(s);
+                }
+            }
+        }
+        (last.unwrap(), chair.status())
+    }
+
+    fn reading(stamp_ns: u64, distance_m: f64) -> Sample {
+        Sample {
+            header: Header {
+                stamp_ns,
+                ..Default::default()
+            },
+            body: Body::Range(msg::Range {
+                distance_m,
+                min_m: 0.05,
+                max_m: 2.0,
+            }),
+        }
+    }
+
+    /// With a calibration the sim publishes the dead-reckoned distance, below the truth; a
+    /// fresh reading closer than that lowers it, and stale, out-of-range or more optimistic
+    /// readings change nothing.
+    #[test]
+    fn range_readings_only_ever_lower_the_published_distance() {
+        let p = WhillBridgeParams::default();
+        let (dead, status) = drive(&p, 4, |_, _| None);
+        let truth = status["true_distance_to_robot_m"].as_f64().unwrap();
+        let d = dead.distance_to_robot_m.unwrap();
+        assert!(
+            d < truth && dead.distance_uncertainty_m.unwrap() > 0.0,
+            "{dead:?} {status}"
+        );
+
+        let (closer, status) = drive(&p, 4, |now, truth| Some(reading(now, truth - 0.2)));
+        assert!(closer.distance_to_robot_m.unwrap() < d - 0.05, "{closer:?}");
+        assert_eq!(status["range_readings"]["used"], 200, "{status}");
+
+        let (ignored, status) = drive(&p, 4, |now, truth| {
+            Some(match now / 20_000_000 % 3 {
+                0 => reading(now.saturating_sub(500_000_000), truth - 0.2),
+                1 => reading(now, 5.0),
+                _ => reading(now, truth + 0.3),
+            })
+        });
+        assert_eq!(
+            ignored.distance_to_robot_m, dead.distance_to_robot_m,
+            "{status}"
+        );
+        assert!(
+            status["range_readings"]["stale"].as_u64() > Some(50),
+            "{status}"
+        );
+        assert!(
+            status["range_readings"]["out_of_range"].as_u64() > Some(50),
+            "{status}"
+        );
+    }
+
+    /// The simulated range sensor narrows the interval from above; the published distance
+    /// stays the dead reckoning's, below the truth.
+    #[test]
+    fn the_simulated_range_sensor_narrows_the_estimate() {
+        let (dead, _) = drive(&WhillBridgeParams::default(), 4, |_, _| None);
+        let p = WhillBridgeParams {
+            sim_range_sensor: true,
+            ..Default::default()
+        };
+        let (s, status) = drive(&p, 4, |_, _| None);
+        let truth = status["true_distance_to_robot_m"].as_f64().unwrap();
+        let (d, gap) = (
+            s.distance_to_robot_m.unwrap(),
+            s.distance_uncertainty_m.unwrap(),
+        );
+        assert!(
+            d <= truth && d + gap >= truth - 1e-9,
+            "{s:?} against {truth}"
+        );
+        assert!(
+            gap < 0.5 * dead.distance_uncertainty_m.unwrap(),
+            "{s:?} {dead:?}"
+        );
     }
 }

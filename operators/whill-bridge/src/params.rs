@@ -5,13 +5,15 @@ use serde::{Deserialize, Serialize};
 
 /// Input `command`.
 pub const COMMAND: Port = Port::new("command", MsgType::WheelchairCommand);
+/// Input `range`: a distance to the robot measured by a sensor the lab mounts (optional).
+pub const RANGE: Port = Port::new("range", MsgType::Range);
 /// Output `state`.
 pub const STATE: Port = Port::new("state", MsgType::WheelchairState);
 
 /// The `whill-bridge` kind as dataflow.yaml names it.
 pub static KIND: OperatorKind = OperatorKind::new::<WhillBridgeParams>(
     "whill-bridge",
-    &[COMMAND],
+    &[COMMAND, RANGE],
     &[STATE],
     Traits {
         // Its stop commands the chair to zero: before anything else goes.
@@ -49,6 +51,12 @@ pub struct WhillBridgeParams {
     /// Backend sim with a calibration: the simulated chair's true speed relative to the
     /// calibrated one (0.1: 10 % faster); keep it within the calibration's bound.
     pub sim_speed_error: f64,
+    /// Backend sim with a calibration: a simulated range sensor reads the true distance at
+    /// every tick, as input `range` would.
+    pub sim_range_sensor: bool,
+    /// Range readings (input `range`) older than this are ignored, as are readings outside
+    /// the sensor's own range; a usable one can only lower the distance published.
+    pub range_stale_ms: u64,
     /// Simulated distance at which the chair (its occupant's knees) hits the robot base and
     /// stops dead (m): what the gate's clearance exists to prevent.
     pub collision_distance_m: f64,
@@ -76,6 +84,8 @@ impl Default for WhillBridgeParams {
             start_distance_m: None,
             calibration: None,
             sim_speed_error: 0.0,
+            sim_range_sensor: false,
+            range_stale_ms: 200,
             collision_distance_m: 0.15,
             max_speed_mps: 0.5,
             max_accel_mps2: 0.5,

@@ -20,7 +20,7 @@
 //! distance (`start_distance_m`): the largest speed the chair can have and the smallest
 //! distance to the robot it can be at ([`crate::estimate`]). Without either the distance is
 //! unknown, and the bridge holds the chair whatever the gate commands, and says why.
-use crate::estimate::Estimate;
+use crate::estimate::{Estimate, RangeCounts};
 use crate::COMMAND_WATCHDOG_NS;
 use crate::{WhillBridgeParams, STATE};
 use msg::{Body, WheelchairCommand, WheelchairState};
@@ -51,6 +51,9 @@ const CHECK_EVERY: Duration = Duration::from_secs(1);
 const SHUTDOWN_WAIT: Duration = Duration::from_secs(4);
 /// At shutdown, the longest wait for the power rule before giving up on powering off.
 const POWER_OFF_WAIT: Duration = Duration::from_secs(2);
+
+const NO_CALIBRATION: &str = "no calibration: the distance to the robot cannot be estimated; run `dressflow whill calibrate --port … -o whill-calibration.json` and name the file in the bridge's `calibration` param";
+const NO_DISTANCE: &str = "no distance to the robot yet: measure it from the chair's front to the robot base and set the bridge's `start_distance_m` param, or wire a range sensor to its `range` input";
 
 /// What the writer thread knows, shared with the operator.
 struct Link {
@@ -83,10 +86,13 @@ pub struct SerialWhill {
     port: String,
     period_ns: u64,
     power_off_at_shutdown: bool,
-    /// Why the bridge holds the chair whatever the gate says (`None`: it may move).
+    /// Why the bridge holds the chair whatever the gate says, for good (`None`: it may move
+    /// once it knows a distance).
     holding: Option<String>,
     /// Gate commands replaced by (0, 0) because of `holding`.
     held_commands: u64,
+    range_stale_ms: u64,
+    ranges: RangeCounts,
     requests: Sender<Request>,
     link: Arc<Mutex<Link>>,
     last_command_ns: Option<u64>,
@@ -109,19 +115,11 @@ impl SerialWhill {
             .port
             .clone()
             .ok_or("backend serial needs `port`, e.g. `port: /dev/ttyUSB0`")?;
-        let holding = match (&calibration, p.start_distance_m) {
-            (None, _) => Some(
-                "no calibration: the distance to the robot cannot be estimated; run `dressflow whill calibrate --port … -o whill-calibration.json` and name the file in the bridge's `calibration` param"
-                    .to_string(),
-            ),
-            (Some(_), None) => Some(
-                "no start distance: measure the distance from the chair's front to the robot base and set the bridge's `start_distance_m` param"
-                    .to_string(),
-            ),
-            _ => None,
-        };
+        let holding = calibration.is_none().then(|| NO_CALIBRATION.to_string());
         if let Some(why) = &holding {
             error!(%port, "holding the chair: {why}");
+        } else if p.start_distance_m.is_none() {
+            warn!(%port, "holding the chair until a range reading comes: {NO_DISTANCE}");
         }
         let link = Arc::new(Mutex::new(Link {
             connected: false,
@@ -129,9 +127,7 @@ impl SerialWhill {
             frames_sent: 0,
             connects: 0,
             last_error: None,
-            estimate: calibration
-                .filter(|_| holding.is_none())
-                .map(|c| Estimate::new(&c, p.start_distance_m)),
+            estimate: calibration.map(|c| Estimate::new(&c, p.start_distance_m)),
             origin: Instant::now(),
         }));
         let (requests, rx) = mpsc::channel();
@@ -156,6 +152,8 @@ impl SerialWhill {
             power_off_at_shutdown: p.power_off_at_shutdown,
             holding,
             held_commands: 0,
+            range_stale_ms: p.range_stale_ms,
+            ranges: RangeCounts::default(),
             requests,
             link,
             last_command_ns: None,
@@ -195,7 +193,7 @@ impl SerialWhill {
         }
         self.last_command_ns = Some(now);
         self.watchdog_fired = false;
-        let c = if self.holding.is_some() {
+        let c = if self.holding_now().is_some() {
             if *c != WheelchairCommand::default() {
                 self.held_commands += 1;
             }
@@ -204,6 +202,20 @@ impl SerialWhill {
             *c
         };
         self.request(Request::Joystick(c));
+    }
+
+    /// Why the chair must be held now, whatever the gate says.
+    fn holding_now(&self) -> Option<&str> {
+        if let Some(why) = &self.holding {
+            return Some(why);
+        }
+        let mut link = lock(&self.link);
+        let now_s = link.origin.elapsed().as_secs_f64();
+        let known = link
+            .estimate
+            .as_mut()
+            .is_some_and(|e| e.at(now_s).1.is_some());
+        (!known).then_some(NO_DISTANCE)
     }
 
     fn watchdog(&mut self, now: u64) {
@@ -233,7 +245,7 @@ impl SerialWhill {
         let now_s = link.origin.elapsed().as_secs_f64();
         match &mut link.estimate {
             Some(e) => {
-                let (b, d) = e.at(now_s);
+                let (b, d) = e.interval(now_s);
                 WheelchairState {
                     powered,
                     host_control,
@@ -244,6 +256,7 @@ impl SerialWhill {
                 speed_mps: link.chair.motion.speed_mps,
                 travelled_m: link.chair.motion.travelled_m,
                 distance_to_robot_m: None,
+                distance_uncertainty_m: None,
                 applied,
                 powered,
                 host_control,
@@ -264,11 +277,20 @@ impl Operator for SerialWhill {
 
     fn step(&mut self, ctx: &mut Context, event: Event<'_>) -> Result<(), StepError> {
         match event {
-            Event::Input { sample, .. } => {
-                if let Body::WheelchairCommand(c) = &sample.body {
+            Event::Input { sample, .. } => match &sample.body {
+                Body::WheelchairCommand(c) => {
                     self.command(ctx.now_ns(), &sample.header.source, c);
                 }
-            }
+                Body::Range(r) => {
+                    let age = ctx.now_ns().saturating_sub(sample.header.stamp_ns);
+                    let mut link = lock(&self.link);
+                    let now_s = link.origin.elapsed().as_secs_f64();
+                    let stale = self.range_stale_ms;
+                    self.ranges
+                        .take(link.estimate.as_mut(), r, age, stale, now_s);
+                }
+                _ => {}
+            },
             Event::Tick => {
                 self.watchdog(ctx.now_ns());
                 self.advance(ctx.now_ns());
@@ -292,15 +314,17 @@ impl Operator for SerialWhill {
     }
 
     fn status(&self) -> serde_json::Value {
+        let holding = self.holding_now().map(str::to_string);
         let mut link = lock(&self.link);
         let now_s = link.origin.elapsed().as_secs_f64();
         let estimate = link.estimate.as_mut().map(|e| {
-            let (b, d) = e.at(now_s);
+            let (b, d) = e.interval(now_s);
             Estimate::status(&b, d)
         });
         serde_json::json!({
-            "holding": self.holding,
+            "holding": holding,
             "held_commands": self.held_commands,
+            "range_readings": self.ranges,
             "estimate": estimate,
             "port": self.port,
             "connected": link.connected,
