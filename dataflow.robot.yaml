@@ -44,6 +44,11 @@ nodes:
       port: /dev/ttyUSB0
       baud: 38400
       stop_bits: 2
+      # Measured before each session, from the chair's front to the robot base (m).
+      start_distance_m: 1.0
+      # `dressflow whill calibrate --port /dev/ttyUSB0 -o whill-calibration.json` on the Pi,
+      # beside this file. Without it the bridge holds the chair.
+      calibration: whill-calibration.json
 
   - id: preprocessor
     operator: preprocessor
@@ -86,6 +91,15 @@ nodes:
       control: external/control
       trajectory: latent-sampler/latent
     outputs: [wheelchair_command, arm_command, status]
+    params:
+      # The chair calibration's worst case (README, "The distance to the robot"): its largest
+      # acceleration, smallest braking, largest delay, and speed per unit × (1 + error) × 15
+      # (max_forward). These are `whill calibrate`'s stated defaults and 0.005 m/s per unit
+      # ± 15 %: put your calibration's figures here.
+      accel_mps2: 1.0
+      braking_mps2: 0.3
+      reaction_ms: 300
+      max_speed_mps: 0.08625
 
   - id: recorder
     operator: recorder

@@ -277,13 +277,21 @@ impl Robot {
             std::fs::read_to_string(root.join("dataflow.robot.yaml")).expect("dataflow.robot.yaml");
         for (from, to) in [
             ("backend: ros1", "backend: sim".to_string()),
+            ("port: /dev/ttyUSB0", format!("port: {}", chair.pty)),
             (
-                "port: /dev/ttyUSB0",
+                "calibration: whill-calibration.json",
+                // Absolute: each machine's graph copy is in a folder of its own.
                 format!(
-                    "port: {}\n      start_distance_m: 1.0\n      calibration: {}",
-                    chair.pty,
-                    write_calibration(dir.path(), WHILL_SIM_MPS_PER_UNIT)
+                    "calibration: {}",
+                    dir.path()
+                        .join(write_calibration(dir.path(), WHILL_SIM_MPS_PER_UNIT))
+                        .display()
                 ),
+            ),
+            (
+                // The cap for whill-sim's chair: 0.01 m/s per unit × 1.15 × 15.
+                "max_speed_mps: 0.08625",
+                "max_speed_mps: 0.1725".to_string(),
             ),
             (
                 "connect: [quic/baxter-pc.local:7447]",

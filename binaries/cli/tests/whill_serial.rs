@@ -248,7 +248,12 @@ fn assert_paced(frames: &[(Instant, Command)]) {
 fn the_bridge_sends_exactly_the_gates_commands_paced_with_watchdog_and_shutdown() {
     let dir = TempDir::new("whill-serial");
     let device = Device::start();
-    let (path, g) = bridge_graph(dir.path(), "whillserial", device.path(), "");
+    // Calibrated and with a start distance: the bridge passes the gate's commands on.
+    let calibrated = format!(
+        ", start_distance_m: 1.0, calibration: {}",
+        write_calibration(dir.path(), WHILL_SIM_MPS_PER_UNIT)
+    );
+    let (path, g) = bridge_graph(dir.path(), "whillserial", device.path(), &calibrated);
     let (mut bridge, _log) = start_bridge(&path);
     let peer = Peer::start(g);
 
