@@ -22,9 +22,13 @@ nodes:
     machine: baxter-pc
     inputs:
       command: safety-gate/arm_command
+    # With a range sensor: outputs [joint_state, range], and range_topic below.
     outputs: [joint_state]
     params:
       backend: ros1
+      # A sensor_msgs/Range topic of a distance sensor the lab mounts between the chair and
+      # the robot base, if any: its readings tighten the WHILL bridge's estimate.
+      # range_topic: /chair_range
       # The master and this PC's address come from ROS_MASTER_URI and ROS_IP (as Baxter's
       # baxter.sh sets them); ros_master_uri / ros_ip here would override them.
       rate_hz: 100
@@ -37,6 +41,8 @@ nodes:
     machine: whill-pi
     inputs:
       command: safety-gate/wheelchair_command
+      # With a range sensor on the Baxter bridge:
+      # range: baxter-bridge/range
     outputs: [state]
     params:
       backend: serial

@@ -210,8 +210,9 @@ nodes:
     operator: baxter-bridge
     inputs:
       command: external/arm_command
-    outputs: [joint_state]
+    outputs: [joint_state, range]
     params:
+      range_topic: {RANGE_TOPIC}
       backend: ros1
       ros_master_uri: {master_uri}
       ros_ip: 127.0.0.1
@@ -223,6 +224,9 @@ nodes:
     );
     write_graph(dir, "baxter-ros1", &body, free_port())
 }
+
+/// The lab's range sensor, as the test graph names it.
+const RANGE_TOPIC: &str = "/chair_range";
 
 /// A command for both arms: joint `j` at `base - j / 100`.
 fn arm_command(base: f64) -> Vec<u8> {
@@ -449,4 +453,57 @@ nodes:
         err.contains("ros_master_uri") && err.contains("ROS_MASTER_URI"),
         "{err}"
     );
+}
+
+/// A `sensor_msgs/Range` topic, as a lab's sensor publishes it, arrives on the bridge's `range`
+/// output: what the WHILL bridge takes to tighten its distance estimate.
+#[test]
+fn range_readings_from_ros_arrive_on_zenoh() {
+    require_ros_tools();
+    operator_binary("dressflow-baxter-bridge");
+    let dir = TempDir::new("ros1-range");
+    let ros = RosEnv {
+        port: free_port(),
+        home: dir.path().join("ros-home"),
+    };
+    std::fs::create_dir_all(&ros.home).unwrap();
+    let (path, g) = bridge_graph(dir.path(), &ros.uri());
+    let _master = ros.master();
+    let _launcher = launch(&path, &[]);
+    let session = peer(&g);
+    let seen = Arc::new(Mutex::new(None));
+    let sink = seen.clone();
+    let _sub = session
+        .declare_subscriber(format!("{}/baxter-bridge/range", g.graph.prefix()))
+        .callback(move |s| {
+            if let Ok(Sample {
+                body: Body::Range(r),
+                ..
+            }) = Sample::decode(&s.payload().to_bytes())
+            {
+                *sink.lock().unwrap() = Some(r);
+            }
+        })
+        .wait()
+        .unwrap();
+    let _publisher = Proc(
+        ros.command("/usr/bin/rostopic")
+            .args(["pub", "-r", "20", RANGE_TOPIC, "sensor_msgs/Range"])
+            .arg("{radiation_type: 1, field_of_view: 0.1, min_range: 0.05, max_range: 2.5, range: 0.75}")
+            .spawn()
+            .expect("spawn rostopic pub"),
+    );
+    let r = eventually(Duration::from_secs(30), "range readings on zenoh", || {
+        *seen.lock().unwrap()
+    });
+    // float32 on the ROS side.
+    assert_eq!(
+        (r.distance_m, r.min_m, r.max_m),
+        (0.75, f64::from(0.05f32), 2.5),
+        "{r:?}"
+    );
+    let status = eventually(Duration::from_secs(10), "the link's range count", || {
+        link_status(&session, &g).filter(|s| s["ranges_received"].as_u64() > Some(0))
+    });
+    assert_eq!(status["registered"], true, "{status}");
 }

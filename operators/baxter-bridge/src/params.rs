@@ -7,12 +7,14 @@ use serde::{Deserialize, Serialize};
 pub const COMMAND: Port = Port::new("command", MsgType::JointCommand);
 /// Output `joint_state`.
 pub const JOINT_STATE: Port = Port::new("joint_state", MsgType::JointState);
+/// Output `range`: readings of the range sensor on `range_topic` (ros1), for the WHILL bridge.
+pub const RANGE: Port = Port::new("range", MsgType::Range);
 
 /// The `baxter-bridge` kind as dataflow.yaml names it.
 pub static KIND: OperatorKind = OperatorKind::new::<BaxterBridgeParams>(
     "baxter-bridge",
     &[COMMAND],
-    &[JOINT_STATE],
+    &[JOINT_STATE, RANGE],
     Traits::DEVICE,
 );
 
@@ -46,6 +48,10 @@ pub struct BaxterBridgeParams {
     pub command_hold_ms: u64,
     /// ros1: Baxter's joint speed ratio (0..=1) set on every connection; none keeps the robot's.
     pub speed_ratio: Option<f64>,
+    /// ros1: a `sensor_msgs/Range` topic of a sensor measuring the chair's distance to the
+    /// robot base, published on output `range` (Baxter's hand IR sensors are not it: 0.4 m
+    /// at most, pointing where the hand points).
+    pub range_topic: Option<String>,
 }
 impl Default for BaxterBridgeParams {
     fn default() -> Self {
@@ -59,6 +65,7 @@ impl Default for BaxterBridgeParams {
             command_rate_hz: 50.0,
             command_hold_ms: 200,
             speed_ratio: None,
+            range_topic: None,
         }
     }
 }

@@ -5,7 +5,7 @@
 //! watchdog asks the master every second whether it still knows this node; when it does not
 //! (a new master on the same URI), the node handle is rebuilt from scratch.
 use super::msgs;
-use msg::{JointState, JOINT_NAMES};
+use msg::{JointState, Range, JOINT_NAMES};
 use operator::lock;
 use roslibrust::ros1::{MasterClient, NodeHandle, Publisher, Subscriber};
 use serde::Serialize;
@@ -35,6 +35,7 @@ pub struct LinkConfig {
     pub command_period: Duration,
     pub command_hold: Duration,
     pub speed_ratio: Option<f64>,
+    pub range_topic: Option<String>,
 }
 
 /// Both limbs' commands, ready for ROS.
@@ -51,12 +52,15 @@ pub struct LinkStatus {
     pub last_error: Option<String>,
     pub states_received: u64,
     pub commands_published: u64,
+    pub ranges_received: u64,
 }
 
 /// What the task shares with the operator.
 pub struct Shared {
     /// Newest joint state not yet emitted.
     pub latest: Mutex<Option<JointState>>,
+    /// Newest range reading not yet emitted.
+    pub latest_range: Mutex<Option<Range>>,
     pub status: Mutex<LinkStatus>,
 }
 
@@ -160,6 +164,16 @@ async fn holding<T>(
     }
 }
 
+/// The next range message, or never without a range topic.
+async fn next_range(
+    sub: &mut Option<Subscriber<msgs::Range>>,
+) -> Option<Result<msgs::Range, String>> {
+    match sub {
+        Some(s) => s.next().await.map(|r| r.map_err(|e| e.to_string())),
+        None => std::future::pending().await,
+    }
+}
+
 fn set_unregistered(shared: &Shared, error: String) {
     let mut s = lock(&shared.status);
     s.registered = false;
@@ -171,6 +185,7 @@ struct Registration {
     _node: NodeHandle,
     master: MasterClient,
     joint_states: Subscriber<msgs::JointState>,
+    range: Option<Subscriber<msgs::Range>>,
     joint_commands: [Publisher<msgs::JointCommand>; 2],
     /// Latched, so Baxter keeps the ratio; held so the latch lives as long as the registration.
     _speed_ratio: Vec<Publisher<msgs::Float64>>,
@@ -183,6 +198,10 @@ impl Registration {
             .await
             .map_err(text)?;
         let joint_states = node.subscribe(JOINT_STATES, 1).await.map_err(text)?;
+        let range = match &cfg.range_topic {
+            Some(topic) => Some(node.subscribe(topic, 1).await.map_err(text)?),
+            None => None,
+        };
         let mut joint_commands = Vec::new();
         for limb in LIMBS {
             let topic = format!("/robot/limb/{limb}/joint_command");
@@ -210,6 +229,7 @@ impl Registration {
             _node: node,
             master,
             joint_states,
+            range,
             joint_commands,
             _speed_ratio: speed_ratio,
         })
@@ -250,6 +270,18 @@ impl Registration {
                     },
                     Some(Err(e)) => warn!("bad message on {JOINT_STATES}: {e}"),
                     None => return Ended::Forgotten(format!("the subscription to {JOINT_STATES} closed")),
+                },
+                msg = next_range(&mut self.range) => match msg {
+                    Some(Ok(r)) => {
+                        *lock(&shared.latest_range) = Some(Range {
+                            distance_m: f64::from(r.range),
+                            min_m: f64::from(r.min_range),
+                            max_m: f64::from(r.max_range),
+                        });
+                        lock(&shared.status).ranges_received += 1;
+                    }
+                    Some(Err(e)) => warn!("bad range message: {e}"),
+                    None => return Ended::Forgotten("the range subscription closed".to_string()),
                 },
                 _ = republish.tick() => {
                     if let Some(h) = held.as_ref().filter(|h| h.at.elapsed() <= cfg.command_hold) {

@@ -10,7 +10,7 @@ pub mod msgs;
 
 pub use link::pick_arm_joints;
 
-use crate::{check_master_uri, BaxterBridgeParams, JOINT_STATE};
+use crate::{check_master_uri, BaxterBridgeParams, JOINT_STATE, RANGE};
 use link::{LimbCommands, LinkConfig, LinkStatus, Shared};
 use msg::{ArmCommand, Body, CommandMode, JointCommand};
 use operator::{lock, Context, Event, Operator, StepError};
@@ -94,9 +94,11 @@ impl RosBaxter {
             command_period: Duration::from_secs_f64(1.0 / p.command_rate_hz),
             command_hold: Duration::from_millis(p.command_hold_ms),
             speed_ratio: p.speed_ratio,
+            range_topic: p.range_topic.clone(),
         };
         let shared = Arc::new(Shared {
             latest: Mutex::new(None),
+            latest_range: Mutex::new(None),
             status: Mutex::new(LinkStatus {
                 master_uri,
                 ..Default::default()
@@ -169,6 +171,9 @@ impl Operator for RosBaxter {
             Event::Tick => {
                 if let Some(state) = lock(&self.shared.latest).take() {
                     ctx.emit(JOINT_STATE, Body::JointState(state))?;
+                }
+                if let Some(range) = lock(&self.shared.latest_range).take() {
+                    ctx.emit(RANGE, Body::Range(range))?;
                 }
             }
             _ => {}

@@ -1,4 +1,4 @@
-//! The ROS 1 messages the bridge speaks, hand-written: three small types do not justify the
+//! The ROS 1 messages the bridge speaks, hand-written: four small types do not justify the
 //! codegen toolchain. Type names, definitions and md5sums are those of the real packages
 //! (tests/ros_md5.rs checks them against genmsg), so rospy, rostopic and Baxter accept them.
 use roslibrust::{MessageDescriptor, RosMessageType};
@@ -99,6 +99,41 @@ ros_message!(
     "float64 data\n"
 );
 
+/// sensor_msgs/Range: a distance sensor the lab mounts between the chair and the robot base.
+#[derive(Serialize, Deserialize, Clone, Debug, Default, PartialEq)]
+pub struct Range {
+    pub header: Header,
+    pub radiation_type: u8,
+    pub field_of_view: f32,
+    pub min_range: f32,
+    pub max_range: f32,
+    pub range: f32,
+}
+
+/// The `gendeps --cat` text of sensor_msgs/Range.
+pub const RANGE_DEFINITION: &str = "\
+Header header
+uint8 ULTRASOUND=0
+uint8 INFRARED=1
+uint8 radiation_type
+float32 field_of_view
+float32 min_range
+float32 max_range
+float32 range
+================================================================================
+MSG: std_msgs/Header
+uint32 seq
+time stamp
+string frame_id
+";
+
+ros_message!(
+    Range,
+    "sensor_msgs/Range",
+    "c005c34273dc426c67a020a87bc24148",
+    RANGE_DEFINITION
+);
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -111,6 +146,7 @@ mod tests {
             JointState::DESCRIPTION,
             JointCommand::DESCRIPTION,
             Float64::DESCRIPTION,
+            Range::DESCRIPTION,
         ] {
             let computed = from_message_definition(d.ros_type_name, d.definition).unwrap();
             assert_eq!(computed, d.md5sum, "{}", d.ros_type_name);
