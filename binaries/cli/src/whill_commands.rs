@@ -44,19 +44,19 @@ pub struct CalibrateArgs {
     pub seconds: f64,
     /// The chair's smallest and largest acceleration and braking, m/s² (stated: runs cannot
     /// measure them).
-    #[arg(long, default_value_t = 0.3)]
+    #[arg(long, default_value_t = Stated::DEFAULT.accel_min_mps2)]
     pub accel_min_mps2: f64,
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = Stated::DEFAULT.accel_max_mps2)]
     pub accel_max_mps2: f64,
     /// The chair's largest reaction delay to a frame, s (stated).
-    #[arg(long, default_value_t = 0.3)]
+    #[arg(long, default_value_t = Stated::DEFAULT.delay_max_s)]
     pub delay_max_s: f64,
     /// The error of each distance you measure, m.
-    #[arg(long, default_value_t = 0.01)]
+    #[arg(long, default_value_t = Stated::DEFAULT.measure_error_m)]
     pub measure_error_m: f64,
     /// The least error of the speed written, as a fraction: what a few runs do not see
     /// (floor, slope, battery charge, the occupant's weight).
-    #[arg(long, default_value_t = 0.15)]
+    #[arg(long, default_value_t = Stated::DEFAULT.error_floor)]
     pub error_floor: f64,
     /// The calibration file to write.
     #[arg(short, long)]
@@ -238,7 +238,7 @@ fn calibrate(a: CalibrateArgs) -> anyhow::Result<()> {
     let stated = Stated {
         accel_min_mps2: a.accel_min_mps2,
         accel_max_mps2: a.accel_max_mps2,
-        delay_min_s: 0.0,
+        delay_min_s: Stated::DEFAULT.delay_min_s,
         delay_max_s: a.delay_max_s,
         measure_error_m: a.measure_error_m,
         error_floor: a.error_floor,

@@ -18,42 +18,24 @@ const CLEARANCE_M: f64 = 0.35;
 const START_M: f64 = 0.6;
 
 /// `whill-sim --pty` with its chair `speed_error` off its nominal speed.
-struct Chair {
-    _proc: Proc,
-    pty: String,
-    log: Lines,
-}
+struct Chair(WhillSim);
 
 impl Chair {
     fn start(speed_error: f64) -> Chair {
-        let mut child = Command::new(dressflow())
-            .args([
-                "whill-sim",
-                "--pty",
-                "--speed-error",
-                &speed_error.to_string(),
-            ])
-            .stdin(Stdio::null())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .expect("spawn whill-sim");
-        let mut pty = String::new();
-        BufReader::new(child.stdout.take().unwrap())
-            .read_line(&mut pty)
-            .expect("whill-sim prints its pty");
-        let log = Lines::default();
-        collect(child.stderr.take().unwrap(), &log, "whill-sim".into());
-        Chair {
-            _proc: Proc(child),
-            pty: pty.trim_end().to_string(),
-            log,
-        }
+        let mut sim = Command::new(dressflow());
+        sim.args([
+            "whill-sim",
+            "--pty",
+            "--speed-error",
+            &speed_error.to_string(),
+        ]);
+        Chair(start_whill_sim(sim))
     }
 
     /// The distance the simulated chair has truly rolled, as of its last logged frame.
     fn travelled_m(&self) -> f64 {
-        self.log
+        self.0
+            .log
             .lock()
             .unwrap()
             .iter()
@@ -71,7 +53,8 @@ impl Chair {
 
     /// The largest forward tilt the chair was sent.
     fn max_forward(&self) -> i8 {
-        self.log
+        self.0
+            .log
             .lock()
             .unwrap()
             .iter()
@@ -112,7 +95,7 @@ fn session(speed_error: f64) {
     let calibration = write_calibration(dir.path(), WHILL_SIM_MPS_PER_UNIT);
     let serial = format!(
         "backend: serial\n      port: {}\n      start_distance_m: {START_M}\n      calibration: {calibration}",
-        chair.pty
+        chair.0.pty
     );
     let gate = gate_for(&Calibration::load(&dir.path().join(calibration)).unwrap());
     let graph = default_graph_copy(
@@ -172,7 +155,7 @@ fn a_serial_bridge_without_a_calibration_holds_the_chair_and_says_why() {
     let dir = TempDir::new("chair-uncalibrated");
     let serial = format!(
         "backend: serial\n      port: {}\n      start_distance_m: 1.0",
-        chair.pty
+        chair.0.pty
     );
     let graph = default_graph_copy(
         dir.path(),
@@ -198,7 +181,7 @@ fn whill_calibrate_recovers_the_simulators_speed_within_its_bound() {
     let dir = TempDir::new("whill-calibrate");
     let out = dir.path().join("cal.json");
     let mut child = Command::new(dressflow())
-        .args(["whill", "calibrate", "--port", &chair.pty])
+        .args(["whill", "calibrate", "--port", &chair.0.pty])
         .args([
             "--tilts",
             "10,20",
@@ -241,6 +224,7 @@ fn whill_calibrate_recovers_the_simulators_speed_within_its_bound() {
     );
     // Back in the user's hands at the end.
     assert!(chair
+        .0
         .log
         .lock()
         .unwrap()

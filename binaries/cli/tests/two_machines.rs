@@ -12,14 +12,13 @@
 mod common;
 
 use common::{
-    collect, dressflow, wait_line, workspace_root, write_calibration, Lines, Proc, TempDir,
-    WHILL_SIM_MPS_PER_UNIT,
+    collect, dressflow, start_whill_sim, wait_line, workspace_root, write_calibration, Lines, Proc,
+    TempDir, WhillSim, WHILL_SIM_MPS_PER_UNIT,
 };
 use dressing::catalog::CATALOG;
 use graph::LoadedGraph;
 use msg::{Body, SafetyReason, SafetyStatus};
 use record::{RecordedMessage, RecordingReader};
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Command, ExitStatus, Stdio};
 use std::sync::atomic::{AtomicU32, Ordering};
@@ -180,26 +179,9 @@ struct Chair {
 
 impl Chair {
     fn start(net: &Netns) -> Chair {
-        let mut child = net
-            .dressflow(&net.pi, &["whill-sim", "--pty"])
-            .stdin(Stdio::null())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .expect("spawn whill-sim");
-        let mut pty = String::new();
-        BufReader::new(child.stdout.take().unwrap())
-            .read_line(&mut pty)
-            .expect("whill-sim prints its pty");
-        let log = Lines::default();
-        collect(child.stderr.take().unwrap(), &log, "whill-sim".into());
-        let pty = pty.trim_end().to_string();
-        assert!(pty.starts_with("/dev/pts/"), "whill-sim printed {pty:?}");
-        Chair {
-            proc: Proc(child),
-            pty,
-            log,
-        }
+        let WhillSim { proc, pty, log } =
+            start_whill_sim(net.dressflow(&net.pi, &["whill-sim", "--pty"]));
+        Chair { proc, pty, log }
     }
 
     /// Every joystick frame so far, from the sim's log (`SetJoystick forward F sideways S`).

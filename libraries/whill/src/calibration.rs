@@ -37,6 +37,19 @@ pub struct Stated {
     pub error_floor: f64,
 }
 
+impl Stated {
+    /// `dressflow whill calibrate`'s defaults: wide bounds around what a powered wheelchair in
+    /// its slow mode does, a tape measure's centimetre, and 15 % that a few runs cannot see.
+    pub const DEFAULT: Stated = Stated {
+        accel_min_mps2: 0.3,
+        accel_max_mps2: 1.0,
+        delay_min_s: 0.0,
+        delay_max_s: 0.3,
+        measure_error_m: 0.01,
+        error_floor: 0.15,
+    };
+}
+
 #[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct Calibration {
@@ -63,6 +76,21 @@ pub enum CalibrationError {
 }
 
 impl Calibration {
+    /// A calibration without runs: a speed per unit known from elsewhere, within the floor.
+    pub fn stated(mps_per_unit: f64, stated: Stated) -> Calibration {
+        Calibration {
+            model: SpeedModel {
+                mps_per_unit,
+                speed_error: stated.error_floor,
+                accel_min_mps2: stated.accel_min_mps2,
+                accel_max_mps2: stated.accel_max_mps2,
+                delay_min_s: stated.delay_min_s,
+                delay_max_s: stated.delay_max_s,
+            },
+            runs: vec![],
+        }
+    }
+
     /// Fits the speed per unit by least squares through the origin (`distance = k × tilt ×
     /// seconds`), its error bound the largest relative miss of any run plus what the tape's
     /// error is of that run, but at least the floor.

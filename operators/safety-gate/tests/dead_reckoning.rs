@@ -12,20 +12,14 @@ use safety_gate::{
     SafetyGate, SafetyGateParams, JOINTS, KIND, PREDICTION, TRAJECTORY, WHEELCHAIR_STATE,
 };
 use std::collections::VecDeque;
+use whill::calibration::{Calibration, Stated};
 use whill::chair::Motion;
 use whill::reckoning::{DistanceEstimate, Reckoner, SpeedModel};
 
 const MS: u64 = 1_000_000;
 
 fn model() -> SpeedModel {
-    SpeedModel {
-        mps_per_unit: 0.005,
-        speed_error: 0.15,
-        accel_min_mps2: 0.3,
-        accel_max_mps2: 1.0,
-        delay_min_s: 0.0,
-        delay_max_s: 0.3,
-    }
+    Calibration::stated(0.005, Stated::DEFAULT).model
 }
 
 /// The gate as the robot graph configures it for this calibration.

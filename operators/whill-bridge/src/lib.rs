@@ -248,17 +248,7 @@ mod tests {
     }
 
     fn calibrated() -> Calibration {
-        Calibration {
-            model: whill::reckoning::SpeedModel {
-                mps_per_unit: 0.005,
-                speed_error: 0.15,
-                accel_min_mps2: 0.3,
-                accel_max_mps2: 1.0,
-                delay_min_s: 0.0,
-                delay_max_s: 0.3,
-            },
-            runs: vec![],
-        }
+        Calibration::stated(0.005, whill::calibration::Stated::DEFAULT)
     }
 
     /// Drives the calibrated sim chair at tilt 10 for `s` seconds of 20 ms ticks, feeding it

@@ -325,26 +325,47 @@ pub fn wait_line(
     }
 }
 
+/// A running `dressflow whill-sim --pty`: its pseudo-terminal and its log.
+pub struct WhillSim {
+    pub proc: Proc,
+    pub pty: String,
+    pub log: Lines,
+}
+
+/// Starts `sim` (a `whill-sim --pty` command, perhaps in a namespace) and reads its pty.
+pub fn start_whill_sim(mut sim: Command) -> WhillSim {
+    let mut child = sim
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn whill-sim");
+    let mut pty = String::new();
+    BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut pty)
+        .expect("whill-sim prints its pty");
+    let log = Lines::default();
+    collect(child.stderr.take().unwrap(), &log, "whill-sim".into());
+    let pty = pty.trim_end().to_string();
+    assert!(pty.starts_with("/dev/pts/"), "whill-sim printed {pty:?}");
+    WhillSim {
+        proc: Proc(child),
+        pty,
+        log,
+    }
+}
+
 /// The speed per tilt unit of `dressflow whill-sim` at its default `--max-speed-mps` (1 m/s at
 /// tilt 100), and its acceleration (0.5 m/s²).
 pub const WHILL_SIM_MPS_PER_UNIT: f64 = 0.01;
 
-/// Writes `whill-calibration.json` into `dir` for a chair of `mps_per_unit` whose speed is
-/// known within 15 % (`whill-sim`'s acceleration and no delay lie within its other bounds);
-/// returns its file name, for the bridge's `calibration` param.
+/// Writes `whill-calibration.json` into `dir` for a chair of `mps_per_unit` with `whill
+/// calibrate`'s stated bounds (speed within 15 %; `whill-sim`'s acceleration and no delay lie
+/// within the others); returns its file name, for the bridge's `calibration` param.
 pub fn write_calibration(dir: &Path, mps_per_unit: f64) -> &'static str {
     const NAME: &str = "whill-calibration.json";
-    let c = whill::calibration::Calibration {
-        model: whill::reckoning::SpeedModel {
-            mps_per_unit,
-            speed_error: 0.15,
-            accel_min_mps2: 0.3,
-            accel_max_mps2: 1.0,
-            delay_min_s: 0.0,
-            delay_max_s: 0.3,
-        },
-        runs: vec![],
-    };
+    let c =
+        whill::calibration::Calibration::stated(mps_per_unit, whill::calibration::Stated::DEFAULT);
     c.save(&dir.join(NAME)).expect("write the calibration");
     NAME
 }

@@ -39,19 +39,30 @@ pub struct JointState {
     pub effort: Vec<f64>,
 }
 
-/// The `gendeps --cat` text of sensor_msgs/JointState.
-pub const JOINT_STATE_DEFINITION: &str = "\
-Header header
-string[] name
-float64[] position
-float64[] velocity
-float64[] effort
-================================================================================
+/// A `gendeps --cat` text of a message with a std_msgs/Header: its fields, then the header's.
+macro_rules! with_header {
+    ($fields:literal) => {
+        concat!(
+            $fields,
+            "================================================================================
 MSG: std_msgs/Header
 uint32 seq
 time stamp
 string frame_id
-";
+"
+        )
+    };
+}
+
+/// The `gendeps --cat` text of sensor_msgs/JointState.
+pub const JOINT_STATE_DEFINITION: &str = with_header!(
+    "Header header
+string[] name
+float64[] position
+float64[] velocity
+float64[] effort
+"
+);
 
 ros_message!(
     JointState,
@@ -111,8 +122,8 @@ pub struct Range {
 }
 
 /// The `gendeps --cat` text of sensor_msgs/Range.
-pub const RANGE_DEFINITION: &str = "\
-Header header
+pub const RANGE_DEFINITION: &str = with_header!(
+    "Header header
 uint8 ULTRASOUND=0
 uint8 INFRARED=1
 uint8 radiation_type
@@ -120,12 +131,8 @@ float32 field_of_view
 float32 min_range
 float32 max_range
 float32 range
-================================================================================
-MSG: std_msgs/Header
-uint32 seq
-time stamp
-string frame_id
-";
+"
+);
 
 ros_message!(
     Range,
