@@ -17,6 +17,11 @@ use std::path::{Path, PathBuf};
 /// Inputs may name `external/<name>`: a key anyone may put to (e-stop, pause, ...).
 pub const EXTERNAL: &str = "external";
 
+/// The node an input's source (`node/output`, as loading checked) reads from.
+pub fn source_node(source: &str) -> &str {
+    source.split_once('/').map_or(source, |(node, _)| node)
+}
+
 /// Where the graph's time comes from.
 #[derive(Serialize, Deserialize, Clone, Copy, Debug, PartialEq, Eq, Default)]
 #[serde(rename_all = "snake_case")]

@@ -91,20 +91,9 @@ impl ClockSync {
             let mut told: BTreeMap<String, i64> = BTreeMap::new();
             loop {
                 ticker.tick().await;
-                let sent = wall_ns();
-                if let Ok(replies) = session.get(&all).timeout(PERIOD).await {
-                    while let Ok(reply) = replies.recv_async().await {
-                        let received = wall_ns();
-                        let Ok(sample) = reply.result() else { continue };
-                        let Ok(r) =
-                            serde_json::from_slice::<ClockReport>(&sample.payload().to_bytes())
-                        else {
-                            continue;
-                        };
-                        if r.machine != me {
-                            lock(&measured)
-                                .add(&r.machine, clocks::exchange(sent, r.now_ns, received));
-                        }
+                for (r, offset) in ask(&session, &all, PERIOD).await {
+                    if r.machine != me {
+                        lock(&measured).add(&r.machine, offset);
                     }
                 }
                 let now = report();
@@ -137,12 +126,18 @@ pub async fn query_clocks(
     g: &Graph,
     timeout: Duration,
 ) -> Vec<(ClockReport, ClockOffset)> {
+    ask(session, &keys::launcher_clock(g, "*"), timeout).await
+}
+
+/// The clock reports of the launchers answering on `key`, each with its offset against this
+/// session's clock, by machine.
+async fn ask(
+    session: &zenoh::Session,
+    key: &str,
+    timeout: Duration,
+) -> Vec<(ClockReport, ClockOffset)> {
     let sent = wall_ns();
-    let Ok(replies) = session
-        .get(keys::launcher_clock(g, "*"))
-        .timeout(timeout)
-        .await
-    else {
+    let Ok(replies) = session.get(key).timeout(timeout).await else {
         return vec![];
     };
     let mut out = Vec::new();

@@ -60,7 +60,7 @@ impl RemoteClocks {
             .inputs
             .values()
             .map(|source| {
-                let up = source.split_once('/').map(|(n, _)| n)?;
+                let up = graph::source_node(source);
                 if up == EXTERNAL {
                     return None;
                 }

@@ -7,7 +7,7 @@
 use crate::clocks::{ClockReport, RemoteClocks};
 use crate::generations::Generations;
 use crate::status::{InputCounts, NodeStatus, StepTimes};
-use crate::throttle::Throttle;
+use crate::throttle::{Kind, Throttle};
 use crate::wall_ns;
 use msg::{Barrier, Body, DecodeError, Header, MsgType, Sample};
 use operator::{lock, Context, Event, Operator, Port};
@@ -154,7 +154,9 @@ impl<O: Operator> Core<O> {
                     });
                 }
                 Ok(_) => {}
-                Err(e) => self.warn_rejected("observed", || format!("not recorded ({key}): {e}")),
+                Err(e) => self.warn_rejected(("observed", "malformed"), || {
+                    format!("not recorded ({key}): {e}")
+                }),
             },
             Msg::Clock(bytes) => match Sample::decode(bytes) {
                 Ok(Sample {
@@ -169,7 +171,9 @@ impl<O: Operator> Core<O> {
                     self.try_release();
                 }
                 Ok(_) => {}
-                Err(e) => self.warn_rejected("clock", || format!("bad clock sample: {e}")),
+                Err(e) => {
+                    self.warn_rejected(("clock", "malformed"), || format!("bad clock sample: {e}"))
+                }
             },
             Msg::ClockReport(bytes) => match serde_json::from_slice::<ClockReport>(bytes) {
                 Ok(report) => {
@@ -177,7 +181,7 @@ impl<O: Operator> Core<O> {
                         c.update(report);
                     }
                 }
-                Err(e) => self.warn_rejected("clock report", || {
+                Err(e) => self.warn_rejected(("clock report", "malformed"), || {
                     format!("bad clock report from the launcher: {e}")
                 }),
             },
@@ -225,33 +229,33 @@ impl<O: Operator> Core<O> {
     /// Decodes and type-checks one input sample; malformed ones are logged, counted, dropped.
     fn decode(&mut self, index: usize, bytes: &[u8]) -> Option<Sample> {
         let port = self.ports[index].port;
-        let (kind, why) = match Sample::decode(bytes) {
+        let dropped = |why: String| format!("dropped a sample on port `{}`: {why}", port.name);
+        match Sample::decode(bytes) {
             Ok(s) if s.body.msg_type() == port.ty || s.body.msg_type() == MsgType::Barrier => {
                 self.count(index, |c| c.received += 1);
                 return Some(s);
             }
             Ok(s) => {
                 self.count(index, |c| c.wrong_type += 1);
-                let why = format!("a {} sample: the port takes {}", s.body.msg_type(), port.ty);
-                ("wrong type", why)
+                let got = s.body.msg_type();
+                self.warn_rejected((port.name, "wrong type"), || {
+                    dropped(format!("a {got} sample: the port takes {}", port.ty))
+                });
             }
             Err(e @ DecodeError::Version { .. }) => {
                 self.count(index, |c| c.wrong_version += 1);
-                ("wrong version", e.to_string())
+                self.warn_rejected((port.name, "wrong version"), || dropped(e.to_string()));
             }
             Err(e) => {
                 self.count(index, |c| c.malformed += 1);
-                ("malformed", e.to_string())
+                self.warn_rejected((port.name, "malformed"), || dropped(e.to_string()));
             }
-        };
-        self.warn_rejected(&format!("{}: {kind}", port.name), || {
-            format!("dropped a sample on port `{}`: {why}", port.name)
-        });
+        }
         None
     }
 
-    /// Logs a rejected sample, at most once a second per `kind`.
-    fn warn_rejected(&mut self, kind: &str, message: impl FnOnce() -> String) {
+    /// Logs a rejected sample, at most once a second per `kind` (where, and why).
+    fn warn_rejected(&mut self, kind: Kind, message: impl FnOnce() -> String) {
         match self.rejects.admit(kind, Instant::now()) {
             Some(0) => warn!("{}", message()),
             Some(held) => warn!("{} (and {held} more like it in the last second)", message()),
@@ -329,7 +333,7 @@ impl<O: Operator> Core<O> {
             if !self.lockstep && missed > MAX_TICK_BURST {
                 // A live graph clock that leaps ahead (a broken or forged clock sample) must
                 // not keep the node busy firing every tick in between.
-                self.warn_rejected("clock leap", || {
+                self.warn_rejected(("clock", "leap"), || {
                     format!(
                         "the graph clock leapt {missed} tick periods ahead; ticking from now on"
                     )

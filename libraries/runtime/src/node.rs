@@ -224,11 +224,8 @@ where
         .map(|(port, source)| InputPort {
             port,
             reached: None,
-            external: source.split_once('/').is_some_and(|(up, _)| up == EXTERNAL),
-            upstream: source
-                .split_once('/')
-                .map_or(source.as_str(), |(up, _)| up)
-                .to_string(),
+            external: graph::source_node(source) == EXTERNAL,
+            upstream: graph::source_node(source).to_string(),
         })
         .collect();
     let mut core = Core {
@@ -336,8 +333,9 @@ where
     let upstream: HashSet<String> = spec
         .inputs
         .values()
-        .filter_map(|s| s.split_once('/').map(|(n, _)| n.to_string()))
-        .filter(|n| n != EXTERNAL)
+        .map(|s| graph::source_node(s))
+        .filter(|n| *n != EXTERNAL)
+        .map(str::to_string)
         .collect();
     let mut live_subs = Vec::new();
     if !args.lockstep {

@@ -7,19 +7,22 @@ use std::time::{Duration, Instant};
 
 const PERIOD: Duration = Duration::from_secs(1);
 
+/// What is rejected where: a port (or other source) and a reason, from a bounded set.
+pub(crate) type Kind = (&'static str, &'static str);
+
 #[derive(Default)]
 pub(crate) struct Throttle {
     /// Per kind: when it was last logged, and how many were not logged since.
-    kinds: HashMap<String, (Instant, u64)>,
+    kinds: HashMap<Kind, (Instant, u64)>,
 }
 
 impl Throttle {
-    /// Whether an occurrence of `kind` (from a bounded set: a port and a reason) may be logged
-    /// at `now`, with how many were held back since the last one logged.
-    pub(crate) fn admit(&mut self, kind: &str, now: Instant) -> Option<u64> {
-        match self.kinds.get_mut(kind) {
+    /// Whether an occurrence of `kind` may be logged at `now`, with how many were held back
+    /// since the last one logged.
+    pub(crate) fn admit(&mut self, kind: Kind, now: Instant) -> Option<u64> {
+        match self.kinds.get_mut(&kind) {
             None => {
-                self.kinds.insert(kind.to_string(), (now, 0));
+                self.kinds.insert(kind, (now, 0));
                 Some(0)
             }
             Some((last, held)) if now.duration_since(*last) >= PERIOD => {
@@ -43,13 +46,14 @@ mod tests {
     fn logs_the_first_then_once_a_period_with_the_count_held_back() {
         let mut t = Throttle::default();
         let t0 = Instant::now();
-        assert_eq!(t.admit("a", t0), Some(0));
-        assert_eq!(t.admit("b", t0), Some(0), "kinds are throttled apart");
+        let (a, b) = (("port", "a"), ("port", "b"));
+        assert_eq!(t.admit(a, t0), Some(0));
+        assert_eq!(t.admit(b, t0), Some(0), "kinds are throttled apart");
         for i in 1..=5 {
-            assert_eq!(t.admit("a", t0 + Duration::from_millis(100 * i)), None);
+            assert_eq!(t.admit(a, t0 + Duration::from_millis(100 * i)), None);
         }
-        assert_eq!(t.admit("a", t0 + PERIOD), Some(5));
-        assert_eq!(t.admit("a", t0 + PERIOD + Duration::from_millis(1)), None);
-        assert_eq!(t.admit("a", t0 + 2 * PERIOD), Some(1));
+        assert_eq!(t.admit(a, t0 + PERIOD), Some(5));
+        assert_eq!(t.admit(a, t0 + PERIOD + Duration::from_millis(1)), None);
+        assert_eq!(t.admit(a, t0 + 2 * PERIOD), Some(1));
     }
 }

@@ -143,10 +143,6 @@ impl Reckoner {
         }
     }
 
-    pub fn model(&self) -> &SpeedModel {
-        &self.model
-    }
-
     /// A frame with forward tilt `u` left the host at `t_s` (not before the last one).
     pub fn sent(&mut self, t_s: f64, u: i8) {
         self.advance_to(t_s);

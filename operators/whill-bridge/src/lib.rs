@@ -123,12 +123,17 @@ impl SimWhill {
         }
     }
 
+    /// The simulated chair's true distance to the robot base.
+    fn true_distance_m(&self) -> f64 {
+        self.start_distance_m - self.motion.travelled_m
+    }
+
     /// The simulated chair's true state.
     pub fn state(&self) -> WheelchairState {
         WheelchairState {
             speed_mps: self.motion.speed_mps,
             travelled_m: self.motion.travelled_m,
-            distance_to_robot_m: Some(self.start_distance_m - self.motion.travelled_m),
+            distance_to_robot_m: Some(self.true_distance_m()),
             distance_uncertainty_m: None,
             applied: self.command,
             powered: true,
@@ -144,15 +149,15 @@ impl Operator for SimWhill {
 
     fn step(&mut self, ctx: &mut Context, event: Event<'_>) -> Result<(), StepError> {
         match event {
-            Event::Input { sample, .. } => {
-                if let Body::Range(r) = &sample.body {
+            Event::Input { sample, .. } => match &sample.body {
+                Body::Range(r) => {
                     let now = ctx.now_ns();
                     let age = now.saturating_sub(sample.header.stamp_ns);
                     let stale = self.params.range_stale_ms;
                     self.ranges
                         .take(self.estimate.as_mut(), r, age, stale, now as f64 * 1e-9);
                 }
-                if let Body::WheelchairCommand(c) = &sample.body {
+                Body::WheelchairCommand(c) => {
                     self.integrate(ctx.now_ns());
                     self.command = WheelchairCommand {
                         forward: c.forward.clamp(-100, 100),
@@ -161,7 +166,8 @@ impl Operator for SimWhill {
                     self.last_command_ns = Some(ctx.now_ns());
                     self.sent(ctx.now_ns());
                 }
-            }
+                _ => {}
+            },
             Event::Tick => {
                 let before = self.command;
                 self.integrate(ctx.now_ns());
@@ -170,7 +176,7 @@ impl Operator for SimWhill {
                 }
                 if self.params.sim_range_sensor {
                     let reading = msg::Range {
-                        distance_m: self.start_distance_m - self.motion.travelled_m,
+                        distance_m: self.true_distance_m(),
                         min_m: 0.0,
                         max_m: f64::INFINITY,
                     };
@@ -197,7 +203,7 @@ impl Operator for SimWhill {
     fn status(&self) -> serde_json::Value {
         serde_json::json!({
             "collisions": self.collisions,
-            "true_distance_to_robot_m": self.start_distance_m - self.motion.travelled_m,
+            "true_distance_to_robot_m": self.true_distance_m(),
             "range_readings": self.ranges,
         })
     }

@@ -69,6 +69,13 @@ struct Link {
     origin: Instant,
 }
 
+impl Link {
+    /// Seconds on the estimate's clock.
+    fn now_s(&self) -> f64 {
+        self.origin.elapsed().as_secs_f64()
+    }
+}
+
 enum Request {
     Joystick(WheelchairCommand),
     Shutdown(Shutdown),
@@ -86,9 +93,6 @@ pub struct SerialWhill {
     port: String,
     period_ns: u64,
     power_off_at_shutdown: bool,
-    /// Why the bridge holds the chair whatever the gate says, for good (`None`: it may move
-    /// once it knows a distance).
-    holding: Option<String>,
     /// Gate commands replaced by (0, 0) because of `holding`.
     held_commands: u64,
     range_stale_ms: u64,
@@ -115,9 +119,8 @@ impl SerialWhill {
             .port
             .clone()
             .ok_or("backend serial needs `port`, e.g. `port: /dev/ttyUSB0`")?;
-        let holding = calibration.is_none().then(|| NO_CALIBRATION.to_string());
-        if let Some(why) = &holding {
-            error!(%port, "holding the chair: {why}");
+        if calibration.is_none() {
+            error!(%port, "holding the chair: {NO_CALIBRATION}");
         } else if p.start_distance_m.is_none() {
             warn!(%port, "holding the chair until a range reading comes: {NO_DISTANCE}");
         }
@@ -150,7 +153,6 @@ impl SerialWhill {
             port,
             period_ns: (1e9 / p.rate_hz) as u64,
             power_off_at_shutdown: p.power_off_at_shutdown,
-            holding,
             held_commands: 0,
             range_stale_ms: p.range_stale_ms,
             ranges: RangeCounts::default(),
@@ -205,17 +207,14 @@ impl SerialWhill {
     }
 
     /// Why the chair must be held now, whatever the gate says.
-    fn holding_now(&self) -> Option<&str> {
-        if let Some(why) = &self.holding {
-            return Some(why);
-        }
+    fn holding_now(&self) -> Option<&'static str> {
         let mut link = lock(&self.link);
-        let now_s = link.origin.elapsed().as_secs_f64();
-        let known = link
-            .estimate
-            .as_mut()
-            .is_some_and(|e| e.at(now_s).1.is_some());
-        (!known).then_some(NO_DISTANCE)
+        let now_s = link.now_s();
+        match link.estimate.as_mut().map(|e| e.at(now_s).1) {
+            None => Some(NO_CALIBRATION),
+            Some(None) => Some(NO_DISTANCE),
+            Some(Some(_)) => None,
+        }
     }
 
     fn watchdog(&mut self, now: u64) {
@@ -242,7 +241,7 @@ impl SerialWhill {
             online && link.chair.powered,
             online && link.chair.host_control,
         );
-        let now_s = link.origin.elapsed().as_secs_f64();
+        let now_s = link.now_s();
         match &mut link.estimate {
             Some(e) => {
                 let (b, d) = e.interval(now_s);
@@ -284,7 +283,7 @@ impl Operator for SerialWhill {
                 Body::Range(r) => {
                     let age = ctx.now_ns().saturating_sub(sample.header.stamp_ns);
                     let mut link = lock(&self.link);
-                    let now_s = link.origin.elapsed().as_secs_f64();
+                    let now_s = link.now_s();
                     let stale = self.range_stale_ms;
                     self.ranges
                         .take(link.estimate.as_mut(), r, age, stale, now_s);
@@ -314,9 +313,9 @@ impl Operator for SerialWhill {
     }
 
     fn status(&self) -> serde_json::Value {
-        let holding = self.holding_now().map(str::to_string);
+        let holding = self.holding_now();
         let mut link = lock(&self.link);
-        let now_s = link.origin.elapsed().as_secs_f64();
+        let now_s = link.now_s();
         let estimate = link.estimate.as_mut().map(|e| {
             let (b, d) = e.interval(now_s);
             Estimate::status(&b, d)
