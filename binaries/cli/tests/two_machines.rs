@@ -12,8 +12,8 @@
 mod common;
 
 use common::{
-    collect, dressflow, start_whill_sim, wait_line, workspace_root, write_calibration, Lines, Proc,
-    TempDir, WhillSim, WHILL_SIM_MPS_PER_UNIT,
+    collect, dressflow, keys_init, start_whill_sim, wait_line, workspace_root, write_calibration,
+    Lines, Proc, TempDir, WhillSim, WHILL_SIM_MPS_PER_UNIT,
 };
 use dressing::catalog::CATALOG;
 use graph::LoadedGraph;
@@ -304,16 +304,7 @@ impl Robot {
         };
         let all = write("all");
         std::fs::create_dir_all(dir.path().join("rec")).unwrap();
-        let out = Command::new(dressflow())
-            .args(["keys", "init"])
-            .arg(&all)
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "keys init: {}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        keys_init(&all);
         let robot = Robot {
             pc: write("pc"),
             pi: write("pi"),
