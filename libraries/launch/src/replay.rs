@@ -45,9 +45,9 @@ pub enum ReplayError {
     #[error("{0}")]
     Io(#[from] std::io::Error),
     #[error(
-        "the graph stopped making progress at epoch {epoch} ({waiting}); a node may have crashed — run `dressflow replay` with RUST_LOG=info to see its log"
+        "the graph stopped making progress: epoch {epoch} never completed ({missing}); a node may have crashed — run `dressflow replay` with RUST_LOG=info to see its log"
     )]
-    Stalled { epoch: u64, waiting: String },
+    Stalled { epoch: u64, missing: String },
     #[error("node `{node}` exited during the replay ({status})")]
     NodeExited { node: String, status: String },
 }
@@ -379,7 +379,7 @@ async fn drive(
         }
         // Flow control: at most WINDOW epochs beyond what has been written out.
         while !running.is_empty() && col.written + WINDOW <= epoch {
-            col.receive(&mut rx, epoch, running, launched).await?;
+            col.receive(&mut rx, &plan, launched).await?;
             col.write_ready(&mut writer, &plan)?;
         }
         while cursor < plays.len() && plays[cursor].1.log_time_ns < until {
@@ -421,7 +421,7 @@ async fn drive(
         col.write_epochs(&mut writer, 0, epochs, &plan)?;
     }
     while col.written < epochs {
-        col.receive(&mut rx, epochs, running, launched).await?;
+        col.receive(&mut rx, &plan, launched).await?;
         col.write_ready(&mut writer, &plan)?;
     }
     if progress {
@@ -478,8 +478,7 @@ impl Collector {
     async fn receive(
         &mut self,
         rx: &mut mpsc::UnboundedReceiver<Incoming>,
-        epoch: u64,
-        running: &[String],
+        plan: &Plan<'_>,
         launched: &mut Launched,
     ) -> Result<(), ReplayError> {
         match tokio::time::timeout(STALL, rx.recv()).await {
@@ -496,16 +495,9 @@ impl Collector {
                 if let Some((node, status)) = launched.exited().into_iter().next() {
                     return Err(ReplayError::NodeExited { node, status });
                 }
-                let waiting: Vec<String> = running
-                    .iter()
-                    .map(|n| {
-                        let last = self.acks.get(n).and_then(|a| a.keys().next_back().copied());
-                        format!("`{n}` acknowledged epoch {last:?}")
-                    })
-                    .collect();
                 Err(ReplayError::Stalled {
-                    epoch,
-                    waiting: waiting.join(", "),
+                    epoch: self.written,
+                    missing: self.missing(self.written, plan).join(", "),
                 })
             }
         }
@@ -525,6 +517,34 @@ impl Collector {
                     })
                 })
         })
+    }
+
+    /// What epoch `k` still lacks: acknowledgements, or samples an acknowledgement counts.
+    fn missing(&self, k: u64, plan: &Plan) -> Vec<String> {
+        plan.running
+            .iter()
+            .flat_map(|n| {
+                let acks = self.acks.get(n);
+                match acks.and_then(|a| a.get(&k)) {
+                    None => {
+                        let last = acks.and_then(|a| a.keys().next_back().copied());
+                        vec![format!(
+                            "no acknowledgement from `{n}`, whose latest is epoch {last:?}"
+                        )]
+                    }
+                    Some(sent) => sent
+                        .iter()
+                        .filter_map(|(port, &count)| {
+                            let got = self.received.get(&plan.g.key(n, port)).copied();
+                            let got = got.unwrap_or(0);
+                            (got < count).then(|| {
+                                format!("`{n}/{port}`: {got} of the {count} samples its acknowledgement counts arrived")
+                            })
+                        })
+                        .collect(),
+                }
+            })
+            .collect()
     }
 
     fn write_ready(
