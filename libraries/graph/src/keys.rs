@@ -68,13 +68,11 @@ pub fn status_of(graph: &str, node: &str) -> String {
 
 /// Lockstep acknowledgements of one node (replay flow control).
 pub fn ack(g: &Graph, node: &str) -> String {
-    format!("{}/{node}/_ack", g.prefix())
+    format!("{}/{node}{ACK_SUFFIX}", g.prefix())
 }
 
-/// Lockstep acknowledgements of every node.
-pub fn ack_all(g: &Graph) -> String {
-    ack(g, "*")
-}
+/// How every acknowledgement key ends.
+pub const ACK_SUFFIX: &str = "/_ack";
 
 /// Simulated or recorded graph time.
 pub fn clock(g: &Graph) -> String {

@@ -278,39 +278,36 @@ async fn drive(
     let session = launched.session.clone();
     let z = |e: zenoh::Error| ReplayError::Zenoh(e.to_string());
     let (tx, mut rx) = mpsc::unbounded_channel::<Incoming>();
-    let ack_tx = tx.clone();
-    let _acks = session
-        .declare_subscriber(keys::ack_all(g))
-        .callback(move |s| {
-            let Ok(Ack { node, epoch, sent }) = Ack::decode(&s.payload().to_bytes()) else {
-                return;
-            };
-            let _ = ack_tx.send(Incoming::Ack { node, epoch, sent });
-        })
-        .await
-        .map_err(z)?;
+    // One subscription for the acknowledgements and the outputs: a node releases nothing
+    // before it has heard of a subscriber to its acknowledgements, and that subscriber is then
+    // known to it for its outputs too.
     let played_keys: Vec<String> = barrier_keys.to_vec();
-    let _produced = session
+    let _graph = session
         .declare_subscriber(format!("{}/**", g.prefix()))
         .callback(move |s| {
             let key = s.key_expr().as_str();
+            let bytes = s.payload().to_bytes();
+            if key.ends_with(keys::ACK_SUFFIX) {
+                if let Ok(Ack { node, epoch, sent }) = Ack::decode(&bytes) {
+                    let _ = tx.send(Incoming::Ack { node, epoch, sent });
+                }
+                return;
+            }
             if !keys::is_data_key(key) || played_keys.iter().any(|k| k == key) {
                 return;
             }
-            let bytes = s.payload().to_bytes().into_owned();
             if let Ok(sample) = Sample::decode(&bytes) {
                 if !matches!(sample.body, Body::Barrier(_)) {
                     let _ = tx.send(Incoming::Produced {
                         key: key.to_string(),
                         sample: Box::new(sample),
-                        bytes,
+                        bytes: bytes.into_owned(),
                     });
                 }
             }
         })
         .await
         .map_err(z)?;
-
     let mut publishers = HashMap::new();
     for key in barrier_keys.iter().chain(std::iter::once(&keys::clock(g))) {
         let p = session

@@ -58,6 +58,9 @@ pub(crate) struct Core<O: Operator> {
     pub(crate) publishers: Vec<zenoh::pubsub::Publisher<'static>>,
     /// Lockstep acknowledgements.
     pub(crate) ack: Option<zenoh::pubsub::Publisher<'static>>,
+    /// Lockstep: the replay's subscription to the acknowledgements has reached this node
+    /// (see [`Core::ack_heard`]).
+    pub(crate) ack_heard: bool,
     pub(crate) status: Arc<Mutex<NodeStatus>>,
     pub(crate) output_names: Vec<String>,
     pub(crate) ports: Vec<InputPort>,

@@ -5,7 +5,28 @@ use crate::core::{Core, Pending};
 use msg::{Ack, Barrier, Body, Sample};
 use operator::{Event, Operator};
 use tracing::error;
+use operator::lock;
+use std::sync::{Arc, Mutex};
 use zenoh::Wait;
+
+/// Releases what waited for the replay's subscription once it arrives: the epochs may all
+/// have come before it, and then nothing else would trigger their release.
+pub(crate) fn release_once_heard<O: Operator>(core: &Arc<Mutex<Core<O>>>) -> zenoh::Result<()> {
+    let listener = match &lock(core).ack {
+        Some(ack) => ack.matching_listener().wait()?,
+        None => return Ok(()),
+    };
+    let core = core.clone();
+    std::thread::spawn(move || {
+        while let Ok(status) = listener.recv() {
+            if status.matching() {
+                lock(&core).try_release();
+                return;
+            }
+        }
+    });
+    Ok(())
+}
 
 /// Lockstep: releasing epochs.
 impl<O: Operator> Core<O> {
@@ -13,6 +34,9 @@ impl<O: Operator> Core<O> {
     /// its samples sorted by (stamp, port, arrival), ticks up to its end, then the barrier is
     /// forwarded on every output and acknowledged.
     pub(crate) fn try_release(&mut self) {
+        if !self.ack_heard() {
+            return;
+        }
         while let Some(&clock) = self.clock_barriers.front() {
             let aligned = self
                 .ports
@@ -57,6 +81,22 @@ impl<O: Operator> Core<O> {
                 }
             }
         }
+    }
+
+    /// Whether the replay's subscription to this node's acknowledgements has reached it. Until
+    /// it has, nothing is released: the acknowledgement, and the outputs (the replay subscribes
+    /// to those first), would be routed nowhere and the replay would wait for them forever.
+    /// Zenoh can deliver a sample before a subscription sent earlier on the same link: QUIC
+    /// reads each priority on its own stream, and subscriptions travel at a higher one.
+    fn ack_heard(&mut self) -> bool {
+        if !self.ack_heard {
+            self.ack_heard = self.ack.as_ref().is_some_and(|a| {
+                a.matching_status()
+                    .wait()
+                    .is_ok_and(|m| m.matching())
+            });
+        }
+        self.ack_heard
     }
 
     fn put_barrier(&self, i: usize, b: Barrier) {

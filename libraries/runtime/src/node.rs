@@ -241,6 +241,7 @@ where
         seqs: vec![first_seq(args.generation); outputs.len()],
         publishers,
         ack: ack_pub,
+        ack_heard: false,
         status: status.clone(),
         output_names: outputs.iter().map(|p| p.name.to_string()).collect(),
         ports,
@@ -263,6 +264,9 @@ where
         core.next_tick = core.op.tick_period_ns().map(|p| wall_ns() + p);
     }
     let core = Arc::new(Mutex::new(core));
+    if args.lockstep {
+        crate::lockstep::release_once_heard(&core)?;
+    }
     let deliver = {
         let core = core.clone();
         move |msg: Msg| lock(&core).handle(msg)

@@ -164,13 +164,6 @@ fn grants(access: &GraphAccess) -> Grants {
     let clock = format!("{p}/_clock");
     g.allow(Put, &clock, &launchers, &nodes);
     g.allow(DeclareSubscriber, &clock, &nodes, &launchers);
-    // Lockstep acks: put by each node, read by the launchers (on `<prefix>/*/_ack`).
-    g.allow(
-        DeclareSubscriber,
-        &format!("{p}/*/_ack"),
-        &launchers,
-        &nodes,
-    );
     // Status: each node serves its own, launchers and the operator ask everyone's.
     let status_all = format!("{p}/*/_status/*");
     g.allow(Query, &status_all, &watchers, &nodes);
@@ -180,6 +173,7 @@ fn grants(access: &GraphAccess) -> Grants {
     g.allow(LivelinessQuery, &live_all, &watchers, &nodes);
     for n in &access.nodes {
         let me = [Principal::Node(n.id.clone())];
+        // Lockstep acks: put by each node, read by the launchers (through `<prefix>/**`).
         g.allow(Put, &format!("{p}/{}/_ack", n.id), &me, &launchers);
         let status = format!("{p}/{}/_status/*", n.id);
         g.allow(DeclareQueryable, &status, &me, &watchers);
