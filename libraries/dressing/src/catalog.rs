@@ -11,6 +11,7 @@ static KINDS: &[&OperatorKind] = &[
     &mrd_inferencer::KIND,
     &safety_gate::KIND,
     &recorder::KIND,
+    &teleop::KIND,
 ];
 
 /// The catalog of every shipped kind.

@@ -58,6 +58,16 @@ pub enum DatasetError {
         have: usize,
         want: usize,
     },
+    #[error("{}: the chair was never driven: every tilt the WHILL bridge applied is 0; record the demonstration again, driving the chair with the teleop device (dead-man held) while the arms pull the shirt down the torso", path.display())]
+    NoJoystickMotion { path: PathBuf },
+    #[error("{}: the arms did not move: no joint moved more than {moved_rad:.3} rad, less than the {MIN_ARM_MOTION_RAD} rad a dressing takes; record again, moving the arms through the dressing (squeeze the cuffs for zero-g)", path.display())]
+    NoArmMotion { path: PathBuf, moved_rad: f64 },
+    #[error("{}: the joint stream stalled for {gap_s:.2} s, {at_s:.1} s into the recording; check the Baxter bridge's link (`dressflow ps`) and record again", path.display())]
+    StalledJoints {
+        path: PathBuf,
+        gap_s: f64,
+        at_s: f64,
+    },
     #[error("{}: {problem}", path.display())]
     Model { problem: String, path: PathBuf },
     #[error(transparent)]
@@ -134,6 +144,7 @@ pub fn demonstration(path: &Path, pre: &OfflinePreprocess) -> Result<Demonstrati
             want: pre.samples,
         });
     }
+    check_demonstrated(path, &joints, &tilt)?;
     let (t0, t1) = (joints[0].0, joints[joints.len() - 1].0);
     let at: Vec<f64> = (0..pre.samples)
         .map(|i| i as f64 / (pre.samples - 1).max(1) as f64)
@@ -161,6 +172,61 @@ pub fn demonstration(path: &Path, pre: &OfflinePreprocess) -> Result<Demonstrati
         joint_names: JOINT_NAMES.iter().map(|s| s.to_string()).collect(),
         whill,
     })
+}
+
+/// The smallest range of some joint over a demonstration: a dressing moves the arms far more.
+const MIN_ARM_MOTION_RAD: f64 = 0.1;
+/// A gap between joint states longer than this many typical intervals is a stall...
+const STALL_INTERVALS: f64 = 20.0;
+/// ...if it is also longer than this (s).
+const STALL_MIN_S: f64 = 0.5;
+
+/// Refuses recordings that are not a demonstration a model can learn from: the chair never
+/// driven, the arms never moved, or the joint stream stalled (the spline would bridge the gap
+/// with motion nobody made).
+fn check_demonstrated(
+    path: &Path,
+    joints: &[(u64, Vec<f64>)],
+    tilt: &[(u64, Vec<f64>)],
+) -> Result<(), DatasetError> {
+    if tilt.iter().all(|(_, v)| v[0] == 0.0) {
+        return Err(DatasetError::NoJoystickMotion { path: path.into() });
+    }
+    let moved_rad = (0..JOINT_NAMES.len())
+        .map(|j| {
+            let (lo, hi) = joints
+                .iter()
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), (_, q)| {
+                    (lo.min(q[j]), hi.max(q[j]))
+                });
+            hi - lo
+        })
+        .fold(0.0, f64::max);
+    if moved_rad.is_nan() || moved_rad < MIN_ARM_MOTION_RAD {
+        return Err(DatasetError::NoArmMotion {
+            path: path.into(),
+            moved_rad,
+        });
+    }
+    let intervals: Vec<(u64, u64)> = joints
+        .windows(2)
+        .map(|w| (w[0].0, w[1].0.saturating_sub(w[0].0)))
+        .collect();
+    let Some(&(longest_at, longest)) = intervals.iter().max_by_key(|(_, gap)| *gap) else {
+        return Ok(());
+    };
+    let mut sorted: Vec<u64> = intervals.iter().map(|(_, gap)| *gap).collect();
+    sorted.sort_unstable();
+    let typical_s = sorted[sorted.len() / 2] as f64 * 1e-9;
+    let gap_s = longest as f64 * 1e-9;
+    if gap_s > STALL_MIN_S && gap_s > STALL_INTERVALS * typical_s {
+        return Err(DatasetError::StalledJoints {
+            path: path.into(),
+            gap_s,
+            at_s: (longest_at - joints[0].0) as f64 * 1e-9,
+        });
+    }
+    Ok(())
 }
 
 /// Strictly increasing times for the spline: equal stamps are nudged apart by a hair.
@@ -365,4 +431,69 @@ pub fn import_csv_demonstration(
     }
     w.finish()?;
     Ok(n)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A 10 s demonstration at 100 Hz: the arms sweep `sweep_rad`, the joystick gives `tilt`,
+    /// and no joint state is written during `gap` (s).
+    fn write(name: &str, sweep_rad: f64, tilt: f64, gap: (f64, f64)) -> PathBuf {
+        let path = std::env::temp_dir().join(format!("{name}-{}.mcap", std::process::id()));
+        let _ = std::fs::remove_file(&path);
+        let graph = GraphMeta {
+            name: "dressing".into(),
+            yaml: graph::DEFAULT_GRAPH.into(),
+        };
+        let mut w = DemonstrationWriter::create(&path, &graph, 1.0, "test").unwrap();
+        for i in 0..1000u64 {
+            let t = i as f64 * 0.01;
+            if (gap.0..gap.1).contains(&t) {
+                continue;
+            }
+            let q = [sweep_rad * t / 10.0; 14];
+            w.write(i * 10_000_000, &q, if t > 5.0 { tilt } else { 0.0 }, true)
+                .unwrap();
+        }
+        w.finish().unwrap();
+        path
+    }
+
+    #[test]
+    fn a_demonstration_with_arm_and_joystick_motion_trains() {
+        let path = write("demonstrated", 1.0, 6.0, (0.0, 0.0));
+        let demo = demonstration(&path, &OfflinePreprocess::default()).unwrap();
+        assert_eq!(demo.whill.len(), 200);
+        assert!(demo.whill.iter().any(|&t| t > 5.0));
+    }
+
+    #[test]
+    fn recordings_without_joystick_or_arm_motion_or_with_a_stalled_joint_stream_are_refused() {
+        let pre = OfflinePreprocess::default();
+        let path = write("no-joystick", 1.0, 0.0, (0.0, 0.0));
+        let e = demonstration(&path, &pre).unwrap_err();
+        assert!(matches!(e, DatasetError::NoJoystickMotion { .. }), "{e}");
+        assert!(e.to_string().contains("the chair was never driven"), "{e}");
+
+        let path = write("no-arms", 0.05, 6.0, (0.0, 0.0));
+        let e = demonstration(&path, &pre).unwrap_err();
+        assert!(
+            matches!(e, DatasetError::NoArmMotion { moved_rad, .. } if (moved_rad - 0.05).abs() < 1e-3),
+            "{e}"
+        );
+
+        let path = write("stalled", 1.0, 6.0, (3.0, 4.2));
+        let e = demonstration(&path, &pre).unwrap_err();
+        let DatasetError::StalledJoints { gap_s, at_s, .. } = e else {
+            panic!("{e}");
+        };
+        assert!(
+            (gap_s - 1.21).abs() < 0.02 && (at_s - 2.99).abs() < 0.02,
+            "{gap_s} s at {at_s} s"
+        );
+        // A shorter gap, well within what the spline bridges, is not a stall.
+        let path = write("hiccup", 1.0, 6.0, (3.0, 3.3));
+        demonstration(&path, &pre).unwrap();
+    }
 }

@@ -127,17 +127,22 @@ pub enum PredictionMethod {
     Nn,
     /// Infer x* from the joints, private dims from the nearest training latent (the paper).
     Paper,
+    /// A person's input through the teleop operator (a demonstration), not a model.
+    Teleop,
 }
 
 impl std::str::FromStr for PredictionMethod {
     type Err = String;
 
-    /// The names params and the command line use: `paper`, `nn`.
+    /// The names params and the command line use: `paper`, `nn`, `teleop`.
     fn from_str(s: &str) -> Result<Self, String> {
         match s {
             "paper" => Ok(PredictionMethod::Paper),
             "nn" => Ok(PredictionMethod::Nn),
-            _ => Err(format!("unknown method `{s}`: use `paper` or `nn`")),
+            "teleop" => Ok(PredictionMethod::Teleop),
+            _ => Err(format!(
+                "unknown method `{s}`: use `paper`, `nn` or `teleop`"
+            )),
         }
     }
 }

@@ -3,10 +3,10 @@
 //! run of a recording, at any rate, computes the same outputs.
 use crate::core::{Core, Pending};
 use msg::{Ack, Barrier, Body, Sample};
-use operator::{Event, Operator};
-use tracing::error;
 use operator::lock;
+use operator::{Event, Operator};
 use std::sync::{Arc, Mutex};
+use tracing::error;
 use zenoh::Wait;
 
 /// Releases what waited for the replay's subscription once it arrives: the epochs may all
@@ -90,11 +90,10 @@ impl<O: Operator> Core<O> {
     /// reads each priority on its own stream, and subscriptions travel at a higher one.
     fn ack_heard(&mut self) -> bool {
         if !self.ack_heard {
-            self.ack_heard = self.ack.as_ref().is_some_and(|a| {
-                a.matching_status()
-                    .wait()
-                    .is_ok_and(|m| m.matching())
-            });
+            self.ack_heard = self
+                .ack
+                .as_ref()
+                .is_some_and(|a| a.matching_status().wait().is_ok_and(|m| m.matching()));
         }
         self.ack_heard
     }

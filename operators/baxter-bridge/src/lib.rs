@@ -36,6 +36,22 @@ pub struct SimBaxter {
     last_command_ns: Option<u64>,
     noise_std: f64,
     rng: u64,
+    demonstration: Option<Demonstration>,
+}
+
+/// The synthetic demonstrator's hands on the arms: its pose at the time since the first tick.
+struct Demonstration {
+    subject: demonstrator::Subject,
+    duration_ns: u64,
+    started_ns: Option<u64>,
+}
+
+impl Demonstration {
+    fn pose(&mut self, now: u64) -> JointVector {
+        let t0 = *self.started_ns.get_or_insert(now);
+        let u = now.saturating_sub(t0) as f64 / self.duration_ns as f64;
+        demonstrator::pose(&self.subject, u.min(1.0)).0
+    }
 }
 
 impl SimBaxter {
@@ -47,6 +63,11 @@ impl SimBaxter {
             last_command_ns: None,
             noise_std: p.noise_std,
             rng: p.seed.max(1),
+            demonstration: p.sim_demonstrator.map(|d| Demonstration {
+                subject: demonstrator::Subject::sample(d.seed),
+                duration_ns: (d.duration_s * 1e9) as u64,
+                started_ns: None,
+            }),
         }
     }
 
@@ -100,12 +121,15 @@ impl Operator for SimBaxter {
     fn step(&mut self, ctx: &mut Context, event: Event<'_>) -> Result<(), StepError> {
         match event {
             Event::Input { sample, .. } => {
-                if let Body::JointCommand(cmd) = &sample.body {
+                if let (Body::JointCommand(cmd), None) = (&sample.body, &self.demonstration) {
                     self.apply(cmd, ctx.now_ns());
                 }
             }
             Event::Tick => {
-                self.advance(ctx.now_ns());
+                match &mut self.demonstration {
+                    Some(d) => self.position = d.pose(ctx.now_ns()),
+                    None => self.advance(ctx.now_ns()),
+                }
                 let mut positions = self.position;
                 if self.noise_std > 0.0 {
                     for q in &mut positions {
@@ -126,10 +150,73 @@ impl Operator for SimBaxter {
     }
 }
 
-/// The bridge with the backend its params name.
-pub fn with_backend(p: &BaxterBridgeParams, node_id: &str) -> Result<Box<dyn Operator>, StepError> {
+/// The bridge with the backend its params name; `commands`: whether its `command` input is
+/// wired (a demonstration graph leaves it unwired, and the bridge then never commands the arms).
+pub fn with_backend(
+    p: &BaxterBridgeParams,
+    node_id: &str,
+    commands: bool,
+) -> Result<Box<dyn Operator>, StepError> {
     Ok(match p.backend {
         Backend::Sim => Box::new(SimBaxter::new(p)),
-        Backend::Ros1 => Box::new(ros::RosBaxter::new(p, node_id)?),
+        Backend::Ros1 => Box::new(ros::RosBaxter::new(p, node_id, commands)?),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use msg::{ArmCommand, CommandMode, Header, Sample};
+
+    /// With `sim_demonstrator` the arms go where the demonstrator's hands take them, from the
+    /// first tick to its last pose, and an arm command does not move them.
+    #[test]
+    fn the_simulated_demonstrator_moves_the_arms_and_commands_do_not() {
+        let p = BaxterBridgeParams {
+            noise_std: 0.0,
+            sim_demonstrator: Some(SimDemonstrator {
+                seed: 3,
+                duration_s: 10.0,
+            }),
+            ..Default::default()
+        };
+        let subject = demonstrator::Subject::sample(3);
+        let mut arms = SimBaxter::new(&p);
+        let mut ctx = Context::new(KIND.outputs);
+        let t0 = 5_000_000_000u64;
+        let arm = |names: &[&str]| ArmCommand {
+            names: names.iter().map(|s| s.to_string()).collect(),
+            positions: vec![0.0; ARM_JOINTS],
+            mode: CommandMode::Position,
+        };
+        let command = Sample {
+            header: Header::default(),
+            body: Body::JointCommand(JointCommand {
+                left: arm(&JOINT_NAMES[..ARM_JOINTS]),
+                right: arm(&JOINT_NAMES[ARM_JOINTS..]),
+            }),
+        };
+        for (at_s, u) in [(0.0, 0.0), (2.5, 0.25), (10.0, 1.0), (20.0, 1.0)] {
+            let now = t0 + (at_s * 1e9) as u64;
+            ctx.set_now_ns(now);
+            arms.step(
+                &mut ctx,
+                Event::Input {
+                    port: COMMAND,
+                    sample: &command,
+                },
+            )
+            .unwrap();
+            arms.step(&mut ctx, Event::Tick).unwrap();
+            let emitted = ctx.take_emitted();
+            let [(_, Body::JointState(js))] = emitted.as_slice() else {
+                panic!("one joint state per tick, got {emitted:?}");
+            };
+            assert_eq!(
+                js.positions,
+                demonstrator::pose(&subject, u).0,
+                "at {at_s} s"
+            );
+        }
+    }
 }

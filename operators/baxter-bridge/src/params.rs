@@ -52,7 +52,22 @@ pub struct BaxterBridgeParams {
     /// robot base, published on output `range` (Baxter's hand IR sensors are not it: 0.4 m
     /// at most, pointing where the hand points).
     pub range_topic: Option<String>,
+    /// sim: an expert's hands move the simulated arms, as in a kinesthetic demonstration: they
+    /// play the synthetic demonstrator's dressing from the first tick, then hold its last pose.
+    /// Arm commands are ignored meanwhile (a demonstration graph sends none).
+    pub sim_demonstrator: Option<SimDemonstrator>,
 }
+
+/// The synthetic demonstration the simulated arms play.
+#[derive(Serialize, Deserialize, Clone, Copy, Debug, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct SimDemonstrator {
+    /// The subject (as `dressflow synth-demo --seed`).
+    pub seed: u64,
+    /// How long the dressing takes (s).
+    pub duration_s: f64,
+}
+
 impl Default for BaxterBridgeParams {
     fn default() -> Self {
         Self {
@@ -66,6 +81,7 @@ impl Default for BaxterBridgeParams {
             command_hold_ms: 200,
             speed_ratio: None,
             range_topic: None,
+            sim_demonstrator: None,
         }
     }
 }
@@ -97,6 +113,9 @@ impl Params for BaxterBridgeParams {
         }
         if self.command_hold_ms == 0 {
             return Err(("command_hold_ms".into(), "must be > 0".into()));
+        }
+        if let Some(d) = &self.sim_demonstrator {
+            positive("sim_demonstrator.duration_s", d.duration_s)?;
         }
         if let Some(r) = self.speed_ratio {
             if !(0.0..=1.0).contains(&r) {

@@ -58,6 +58,12 @@ impl Inferencer {
                 let variance = self.whill.predict(&at, true)?.variance.get(0, 0);
                 (p.mean, variance)
             }
+            // Refused by the params' check; a model cannot play a person's input.
+            PredictionMethod::Teleop => {
+                return Err(
+                    "method `teleop` is a person's input, not a model: use `paper` or `nn`".into(),
+                )
+            }
         };
         Ok((
             mean.iter().sum::<f64>() / mean.len().max(1) as f64,

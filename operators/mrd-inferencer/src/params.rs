@@ -35,4 +35,15 @@ impl Default for MrdInferencerParams {
         }
     }
 }
-impl Params for MrdInferencerParams {}
+impl Params for MrdInferencerParams {
+    /// `teleop` names a person's input (the teleop operator), which no model can produce.
+    fn check(&self) -> Result<(), (String, String)> {
+        if self.method == PredictionMethod::Teleop {
+            return Err((
+                "method".into(),
+                "`teleop` is a person's input through the teleop operator, not a model: use `paper` or `nn`".into(),
+            ));
+        }
+        Ok(())
+    }
+}

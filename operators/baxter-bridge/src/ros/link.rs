@@ -36,6 +36,10 @@ pub struct LinkConfig {
     pub command_hold: Duration,
     pub speed_ratio: Option<f64>,
     pub range_topic: Option<String>,
+    /// Whether the bridge commands the arms (its `command` input is wired). A demonstration
+    /// graph leaves it unwired: then no command topic is even advertised, so nothing can
+    /// fight the expert's hands on the arms.
+    pub commands: bool,
 }
 
 /// Both limbs' commands, ready for ROS.
@@ -186,7 +190,7 @@ struct Registration {
     master: MasterClient,
     joint_states: Subscriber<msgs::JointState>,
     range: Option<Subscriber<msgs::Range>>,
-    joint_commands: [Publisher<msgs::JointCommand>; 2],
+    joint_commands: Option<[Publisher<msgs::JointCommand>; 2]>,
     /// Latched, so Baxter keeps the ratio; held so the latch lives as long as the registration.
     _speed_ratio: Vec<Publisher<msgs::Float64>>,
 }
@@ -203,12 +207,14 @@ impl Registration {
             None => None,
         };
         let mut joint_commands = Vec::new();
-        for limb in LIMBS {
-            let topic = format!("/robot/limb/{limb}/joint_command");
-            joint_commands.push(node.advertise(&topic, 1, false).await.map_err(text)?);
-        }
         let mut speed_ratio = Vec::new();
-        if let Some(ratio) = cfg.speed_ratio {
+        if cfg.commands {
+            for limb in LIMBS {
+                let topic = format!("/robot/limb/{limb}/joint_command");
+                joint_commands.push(node.advertise(&topic, 1, false).await.map_err(text)?);
+            }
+        }
+        if let Some(ratio) = cfg.speed_ratio.filter(|_| cfg.commands) {
             for limb in LIMBS {
                 let topic = format!("/robot/limb/{limb}/set_speed_ratio");
                 let p = node.advertise(&topic, 1, true).await.map_err(text)?;
@@ -222,9 +228,14 @@ impl Registration {
         let master = MasterClient::new(&cfg.master_uri, client_uri, &cfg.node_name)
             .await
             .map_err(|e| e.to_string())?;
-        let joint_commands = joint_commands
-            .try_into()
-            .map_err(|_| "one publisher per limb".to_string())?;
+        let joint_commands = match cfg.commands {
+            true => Some(
+                joint_commands
+                    .try_into()
+                    .map_err(|_| "one publisher per limb".to_string())?,
+            ),
+            false => None,
+        };
         Ok(Registration {
             _node: node,
             master,
@@ -248,7 +259,6 @@ impl Registration {
         watchdog.set_missed_tick_behavior(MissedTickBehavior::Skip);
         let mut master_lost = false;
         let mut warned_names = false;
-        let left_topic = "/robot/limb/left/joint_command";
         loop {
             tokio::select! {
                 changed = commands.changed() => {
@@ -284,8 +294,9 @@ impl Registration {
                     None => return Ended::Forgotten("the range subscription closed".to_string()),
                 },
                 _ = republish.tick() => {
-                    if let Some(h) = held.as_ref().filter(|h| h.at.elapsed() <= cfg.command_hold) {
-                        for (publisher, command) in self.joint_commands.iter().zip(&h.commands.0) {
+                    let fresh = held.as_ref().filter(|h| h.at.elapsed() <= cfg.command_hold);
+                    if let (Some(h), Some(publishers)) = (fresh, &self.joint_commands) {
+                        for (publisher, command) in publishers.iter().zip(&h.commands.0) {
                             if let Err(e) = publisher.publish(command).await {
                                 error!("publishing a joint command failed: {e}");
                             }
@@ -299,7 +310,7 @@ impl Registration {
                         .map_err(|_| format!("no answer within {MASTER_TIMEOUT:?}"))
                         .and_then(|r| r.map_err(|e| e.to_string()));
                     match answer {
-                        Ok(state) if !state.is_publishing(left_topic, &cfg.node_name) => {
+                        Ok(state) if !state.is_subscribed(JOINT_STATES, &cfg.node_name) => {
                             return Ended::Forgotten("the ROS master no longer knows this node (it restarted?)".into());
                         }
                         Ok(_) if master_lost => {

@@ -86,7 +86,11 @@ fn ros_node_name(node_id: &str) -> String {
 }
 
 impl RosBaxter {
-    pub fn new(p: &BaxterBridgeParams, node_id: &str) -> Result<RosBaxter, StepError> {
+    pub fn new(
+        p: &BaxterBridgeParams,
+        node_id: &str,
+        commands: bool,
+    ) -> Result<RosBaxter, StepError> {
         let master_uri = resolve_master(p)?;
         let cfg = LinkConfig {
             master_uri: master_uri.clone(),
@@ -95,6 +99,7 @@ impl RosBaxter {
             command_hold: Duration::from_millis(p.command_hold_ms),
             speed_ratio: p.speed_ratio,
             range_topic: p.range_topic.clone(),
+            commands,
         };
         let shared = Arc::new(Shared {
             latest: Mutex::new(None),
