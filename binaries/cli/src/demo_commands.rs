@@ -1,10 +1,18 @@
-//! `dressflow synth-demo`: write a synthetic kinesthetic demonstration as a recording.
+//! Demonstrations: `demo record` records one on the robot (or in simulation), `synth-demo`
+//! writes a synthetic one, `import` turns the HSI2020 CSV files into one.
+use crate::graph_commands::{run_session, Ends};
 use anyhow::Context as _;
-use clap::Args;
+use clap::{Args, Subcommand};
 use dressing::catalog::CATALOG;
 use dressing::synth::{self, DemoOptions};
-use graph::DEFAULT_GRAPH;
+use graph::{LoadedGraph, DEFAULT_GRAPH, DEMONSTRATION_GRAPH};
+use msg::{Body, JointVector, Sample};
+use operator::lock;
+use std::io::IsTerminal;
 use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+use zenoh::Wait;
 
 #[derive(Args)]
 pub struct SynthDemoArgs {
@@ -81,4 +89,217 @@ pub fn import(a: ImportArgs) -> anyhow::Result<()> {
         a.duration
     );
     Ok(())
+}
+
+#[derive(Subcommand)]
+pub enum DemoCommand {
+    /// Record a demonstration to train from: the expert moves the arms while a person drives
+    /// the chair with the teleop device; ends on Enter, Ctrl-C or after --duration.
+    Record(RecordArgs),
+}
+
+#[derive(Args)]
+pub struct RecordArgs {
+    /// Demonstration graph (default ./dataflow.demo.yaml, else the embedded one: in simulation).
+    pub file: Option<PathBuf>,
+    /// Start only the nodes placed on this machine.
+    #[arg(long)]
+    pub machine: Option<String>,
+    /// Run simulated time K times faster (graphs with `clock: sim`).
+    #[arg(long, default_value_t = 1.0)]
+    pub speed: f64,
+    /// Stop after this many seconds of graph time.
+    #[arg(long)]
+    pub duration: Option<f64>,
+}
+
+pub fn demo(command: DemoCommand) -> anyhow::Result<()> {
+    match command {
+        DemoCommand::Record(a) => record(a),
+    }
+}
+
+fn record(a: RecordArgs) -> anyhow::Result<()> {
+    let g = LoadedGraph::load_or_embedded(
+        a.file.as_deref(),
+        "dataflow.demo.yaml",
+        DEMONSTRATION_GRAPH,
+        CATALOG,
+    )?;
+    let seen = Arc::new(Mutex::new(Seen::default()));
+    let ends = Ends {
+        duration_s: a.duration,
+        on_enter: true,
+    };
+    eprintln!("recording a demonstration: press Enter (or Ctrl-C) to end it");
+    let summary = run_session(g, a.machine, a.speed, &ends, |session, graph| {
+        let subscribers = seen_by(session, graph, &seen);
+        let mut shown = Progress::new();
+        let seen = seen.clone();
+        move |elapsed_ns| {
+            let _keep = &subscribers;
+            shown.show(elapsed_ns, &lock(&seen));
+        }
+    })?;
+    let seen = lock(&seen).clone();
+    eprintln!();
+    println!(
+        "demonstration: {:.1} s, {} joint states (arms moved up to {:.2} rad), chair driven at up to {} over {:.3} m",
+        summary.duration_s,
+        seen.joint_states,
+        seen.arm_range_rad(),
+        seen.max_tilt,
+        summary.distance_m
+    );
+    match &summary.recording {
+        Some(rec) => println!(
+            "recorded in {}; train from it with:\n  dressflow train {} -o models/mine.mrd",
+            rec.display(),
+            rec.display()
+        ),
+        None => anyhow::bail!(
+            "the graph has no recorder that reported its file: add a `recorder` node to record the demonstration"
+        ),
+    }
+    Ok(())
+}
+
+/// What the demonstration's bridges published so far.
+#[derive(Clone, Debug, Default)]
+struct Seen {
+    joint_states: u64,
+    lowest: Option<JointVector>,
+    highest: Option<JointVector>,
+    /// The newest joint state, and the one shown last (for the arms' speed).
+    newest: Option<(u64, JointVector)>,
+    tilt: i8,
+    max_tilt: i8,
+    distance_m: Option<f64>,
+}
+
+impl Seen {
+    /// How far the joint that moved most moved.
+    fn arm_range_rad(&self) -> f64 {
+        match (self.lowest, self.highest) {
+            (Some(lo), Some(hi)) => lo.iter().zip(&hi).map(|(l, h)| h - l).fold(0.0, f64::max),
+            _ => 0.0,
+        }
+    }
+
+    fn take(&mut self, sample: &Sample) {
+        match &sample.body {
+            Body::JointState(js) => {
+                self.joint_states += 1;
+                let q = js.positions;
+                let lo = self.lowest.get_or_insert(q);
+                let hi = self.highest.get_or_insert(q);
+                for j in 0..q.len() {
+                    lo[j] = lo[j].min(q[j]);
+                    hi[j] = hi[j].max(q[j]);
+                }
+                self.newest = Some((sample.header.stamp_ns, q));
+            }
+            Body::WheelchairState(ws) => {
+                self.tilt = ws.applied.forward;
+                self.max_tilt = self.max_tilt.max(ws.applied.forward);
+                self.distance_m = ws.distance_to_robot_m;
+            }
+            _ => {}
+        }
+    }
+}
+
+/// Subscribes to the joint states of every Baxter bridge and the states of every WHILL bridge
+/// of the graph (found by kind, whatever their ids).
+fn seen_by(
+    session: &zenoh::Session,
+    graph: &graph::Graph,
+    seen: &Arc<Mutex<Seen>>,
+) -> Vec<zenoh::pubsub::Subscriber<()>> {
+    let keys = graph.nodes.iter().filter_map(|n| {
+        let output = match n.operator.as_str() {
+            k if k == baxter_bridge::KIND.name => baxter_bridge::JOINT_STATE,
+            k if k == whill_bridge::KIND.name => whill_bridge::STATE,
+            _ => return None,
+        };
+        Some(graph.key(&n.id, output.name))
+    });
+    keys.filter_map(|key| {
+        let seen = seen.clone();
+        session
+            .declare_subscriber(key)
+            .callback(move |s| {
+                if let Ok(sample) = Sample::decode(&s.payload().to_bytes()) {
+                    lock(&seen).take(&sample);
+                }
+            })
+            .wait()
+            .ok()
+    })
+    .collect()
+}
+
+/// The line that shows the demonstration as it is recorded: redrawn twice a second on a
+/// terminal, a log line every 5 s of graph time otherwise.
+struct Progress {
+    terminal: bool,
+    shown_at: Option<Instant>,
+    logged_ns: u64,
+    last: Option<(u64, JointVector)>,
+}
+
+impl Progress {
+    fn new() -> Progress {
+        Progress {
+            terminal: std::io::stderr().is_terminal(),
+            shown_at: None,
+            logged_ns: 0,
+            last: None,
+        }
+    }
+
+    fn show(&mut self, elapsed_ns: u64, seen: &Seen) {
+        let due = if self.terminal {
+            self.shown_at
+                .is_none_or(|t| t.elapsed() >= Duration::from_millis(500))
+        } else {
+            elapsed_ns >= self.logged_ns + 5_000_000_000
+        };
+        if !due {
+            return;
+        }
+        self.shown_at = Some(Instant::now());
+        self.logged_ns = elapsed_ns;
+        // The arms' speed: the fastest joint between this line and the previous one.
+        let speed = match (self.last, seen.newest) {
+            (Some((t0, a)), Some((t1, b))) if t1 > t0 => {
+                let dt = (t1 - t0) as f64 * 1e-9;
+                a.iter()
+                    .zip(&b)
+                    .map(|(x, y)| (y - x).abs() / dt)
+                    .fold(0.0, f64::max)
+            }
+            _ => 0.0,
+        };
+        self.last = seen.newest;
+        let distance = seen
+            .distance_m
+            .map_or("unknown".to_string(), |d| format!("{d:.2} m"));
+        let elapsed_s = elapsed_ns as f64 * 1e-9;
+        if self.terminal {
+            eprint!(
+                "\r{elapsed_s:6.1} s  arms {speed:5.2} rad/s  tilt {:>3}  chair to robot {distance}  {} joint states   ",
+                seen.tilt, seen.joint_states
+            );
+        } else {
+            tracing::info!(
+                elapsed_s,
+                arm_speed_rad_s = speed,
+                tilt = seen.tilt,
+                %distance,
+                joint_states = seen.joint_states,
+                "recording the demonstration"
+            );
+        }
+    }
 }

@@ -2,7 +2,7 @@
 use anyhow::{bail, Context as _};
 use clap::Args;
 use dressing::catalog::CATALOG;
-use dressing::run::RunMonitor;
+use dressing::run::{RunMonitor, RunSummary};
 use graph::{keys, LoadedGraph};
 use launch::swap::SwapService;
 use launch::{self, LaunchOptions, Launched};
@@ -58,11 +58,42 @@ pub struct LaunchArgs {
 
 pub fn launch(a: LaunchArgs) -> anyhow::Result<()> {
     let g = LoadedGraph::load_default(a.file.as_deref(), CATALOG)?;
-    if !(a.speed.is_finite() && a.speed > 0.0) {
-        bail!("--speed must be a positive number, got {}", a.speed);
+    let ends = Ends {
+        duration_s: a.duration,
+        on_enter: false,
+    };
+    let summary = run_session(g, a.machine, a.speed, &ends, |_, _| |_| {})?;
+    println!("{summary}");
+    if let Some(path) = &a.summary_json {
+        std::fs::write(path, serde_json::to_string_pretty(&summary)? + "\n")
+            .with_context(|| format!("writing the summary to {}", path.display()))?;
+    }
+    Ok(())
+}
+
+/// What ends a session besides Ctrl-C, SIGTERM, every node exiting and the trajectory's end.
+pub struct Ends {
+    /// Graph time after which it ends (s).
+    pub duration_s: Option<f64>,
+    /// A line on stdin (Enter) ends it; end of input does not.
+    pub on_enter: bool,
+}
+
+/// Launches this machine's nodes of `g`, runs until the session ends, stops them, and says
+/// how it went. `watch` is called with the launcher's session once the graph runs, and its
+/// result with the graph time since the start every 20 ms.
+pub fn run_session<W: FnMut(u64)>(
+    g: LoadedGraph,
+    machine: Option<String>,
+    speed: f64,
+    ends: &Ends,
+    watch: impl FnOnce(&zenoh::Session, &graph::Graph) -> W,
+) -> anyhow::Result<RunSummary> {
+    if !(speed.is_finite() && speed > 0.0) {
+        bail!("--speed must be a positive number, got {speed}");
     }
     let sim = launch::uses_sim_clock(&g);
-    if !sim && a.speed != 1.0 {
+    if !sim && speed != 1.0 {
         bail!(
             "--speed needs a simulated clock: graph `{}` has `clock: wall`; set `clock: sim` in {}",
             g.graph.graph,
@@ -72,18 +103,20 @@ pub fn launch(a: LaunchArgs) -> anyhow::Result<()> {
     let rt = tokio::runtime::Runtime::new()?;
     rt.block_on(async move {
         let opts = LaunchOptions {
-            machine: a.machine.clone(),
+            machine,
             ..Default::default()
         };
         let name = g.graph.graph.clone();
         let graph = g.graph.clone();
         let mut launched = Launched::start(g, &opts).await?;
         let monitor = RunMonitor::start(&launched.session, &graph, launched.base_dir())?;
+        let mut watch = watch(&launched.session, &graph);
         if sim {
-            launched.start_sim_clock(a.speed);
+            launched.start_sim_clock(speed);
         }
         let mut swaps = SwapService::declare(&launched).await?;
         tracing::info!(graph = %name, nodes = ?launched.node_ids(), "graph running; Ctrl-C stops it");
+        let mut enter = enter_pressed(ends.on_enter);
         let start = launched.graph_now_ns();
         let running = Instant::now();
         let mut absent = BTreeMap::new();
@@ -93,6 +126,7 @@ pub fn launch(a: LaunchArgs) -> anyhow::Result<()> {
             tokio::select! {
                 _ = tokio::signal::ctrl_c() => break,
                 _ = term.recv() => break,
+                Some(()) = enter.recv() => break,
                 q = swaps.next() => swaps.serve(&mut launched, q).await,
                 _ = tokio::time::sleep(Duration::from_millis(20)) => {}
             }
@@ -109,7 +143,10 @@ pub fn launch(a: LaunchArgs) -> anyhow::Result<()> {
                 report_absent(&mut absent, launched.absent_elsewhere());
             }
             let now = launched.graph_now_ns();
-            if a.duration.is_some_and(|d| now.saturating_sub(start) as f64 >= d * 1e9)
+            watch(now.saturating_sub(start));
+            if ends
+                .duration_s
+                .is_some_and(|d| now.saturating_sub(start) as f64 >= d * 1e9)
                 || monitor.is_over(now)
             {
                 break;
@@ -121,13 +158,23 @@ pub fn launch(a: LaunchArgs) -> anyhow::Result<()> {
         let summary = monitor.summary(duration_ns, recording, launched.never_live_elsewhere());
         drop(monitor);
         launched.shutdown().await;
-        println!("{summary}");
-        if let Some(path) = &a.summary_json {
-            std::fs::write(path, serde_json::to_string_pretty(&summary)? + "\n")
-                .with_context(|| format!("writing the summary to {}", path.display()))?;
-        }
-        anyhow::Ok(())
+        anyhow::Ok(summary)
     })
+}
+
+/// A line typed on stdin, if `listen`: a thread reads it (stdin has no async reader that
+/// leaves the terminal usable), and end of input (stdin not a terminal) never ends a session.
+fn enter_pressed(listen: bool) -> tokio::sync::mpsc::Receiver<()> {
+    let (tx, rx) = tokio::sync::mpsc::channel(1);
+    if listen {
+        std::thread::spawn(move || {
+            let mut line = String::new();
+            if matches!(std::io::stdin().read_line(&mut line), Ok(n) if n > 0) {
+                let _ = tx.blocking_send(());
+            }
+        });
+    }
+    rx
 }
 
 /// How long after its own nodes are live a launch lets the nodes of other machines take to

@@ -41,6 +41,11 @@ enum Command {
     Export(record_commands::ExportArgs),
     /// Summarise a recording: channels, counts, schemas, duration, metadata, truncation.
     Info(record_commands::InfoArgs),
+    /// Record a demonstration on the robot, or in simulation (`demo record`).
+    Demo {
+        #[command(subcommand)]
+        command: demo_commands::DemoCommand,
+    },
     /// Write a synthetic kinesthetic demonstration as a recording.
     SynthDemo(demo_commands::SynthDemoArgs),
     /// Turn a demonstration's CSV pair (HSI2020 layout) into a recording of the bridges.
@@ -82,6 +87,7 @@ fn main() -> ExitCode {
         Command::Export(a) => record_commands::export(a),
         Command::Info(a) => record_commands::info(a),
         Command::Replay(a) => replay_command::replay(a),
+        Command::Demo { command } => demo_commands::demo(command),
         Command::SynthDemo(a) => demo_commands::synth_demo(a),
         Command::Import(a) => demo_commands::import(a),
         Command::Train(a) => model_commands::train(a),

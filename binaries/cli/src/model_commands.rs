@@ -144,6 +144,10 @@ pub fn train(args: TrainArgs) -> Result<()> {
     let mut trained = run_recipe(&config, model, &mut |p| progress.update(p))?;
     progress.finish();
     let header = header_for(&mut trained, &config, how, args.seed, &demo.joint_names)?;
+    let shared = match header.ard.as_slice() {
+        [joints, tilt] => factorize_space(joints, tilt, ARD_THRESHOLD).0,
+        _ => Vec::new(),
+    };
     file::write(&args.output, header, trained.model.params())?;
     let evaluations: usize = trained.phases.iter().map(|p| p.evaluations).sum();
     println!(
@@ -152,6 +156,15 @@ pub fn train(args: TrainArgs) -> Result<()> {
         trained.bound,
         started.elapsed().as_secs_f64()
     );
+    if shared.is_empty() {
+        // A local optimum the recipe reaches from some starts: the tilt got a latent dim of
+        // its own, and the `paper` inferencer, which matches in the shared dims, predicts ~0.
+        tracing::warn!(
+            seed = args.seed,
+            "no latent dim is shared by the joints and the tilt (`dressflow model show {}`): the `paper` inferencer will not move the chair; train again with another --seed (the shipped model's is 5) and keep the model with the higher bound",
+            args.output.display()
+        );
+    }
     Ok(())
 }
 
@@ -219,6 +232,9 @@ pub fn infer(args: InferArgs) -> Result<()> {
                 let latent = model.params().mu.row(row).to_vec();
                 let pred = whill.predict(&Matrix::new(1, latent.len(), latent)?, true)?;
                 (average(pred.mean.row(0)), pred.variance.get(0, 0))
+            }
+            PredictionMethod::Teleop => {
+                bail!("method `teleop` is a person's input (the teleop operator), not a model: use `paper` or `nn`")
             }
         };
         writeln!(out, "{i},{mean},{variance}")?;

@@ -507,3 +507,105 @@ fn range_readings_from_ros_arrive_on_zenoh() {
     });
     assert_eq!(status["registered"], true, "{status}");
 }
+
+/// Publishers and subscribers of every topic, as the master knows them: (publishers,
+/// subscribers), each topic → node names.
+fn system_state(ros: &RosEnv) -> (Value, Value) {
+    let out = ros
+        .command(PYTHON)
+        .args([
+            "-c",
+            "import json, rosgraph; p, s, _ = rosgraph.Master('/probe').getSystemState(); \
+             print(json.dumps([dict(p), dict(s)]))",
+        ])
+        .stdout(Stdio::piped())
+        .output()
+        .expect("ask the master for its state");
+    assert!(out.status.success(), "rosgraph getSystemState failed");
+    let v: Value = serde_json::from_slice(&out.stdout).expect("JSON from rosgraph");
+    (v[0].clone(), v[1].clone())
+}
+
+/// The demonstration graph's Baxter bridge (dataflow.demo.yaml leaves its `command` input
+/// unwired) on a real master: it reads the joint states the expert's hands make, and no joint
+/// command is published, nor even advertised, so nothing fights the hands on the arms.
+#[test]
+fn in_the_demonstration_graph_the_bridge_never_commands_the_arms() {
+    require_ros_tools();
+    operator_binary("dressflow-baxter-bridge");
+    let shipped: graph::Graph = serde_yaml::from_str(
+        &std::fs::read_to_string(workspace_root().join("dataflow.demo.yaml")).unwrap(),
+    )
+    .unwrap();
+    let node = shipped
+        .nodes
+        .iter()
+        .find(|n| n.operator == "baxter-bridge")
+        .expect("the demonstration graph has a Baxter bridge");
+    assert!(node.inputs.is_empty(), "{:?}", node.inputs);
+
+    let dir = TempDir::new("ros1-demonstration");
+    let ros = RosEnv {
+        port: free_port(),
+        home: dir.path().join("ros-home"),
+    };
+    std::fs::create_dir_all(&ros.home).unwrap();
+    let body = format!(
+        "clock: wall
+nodes:
+  - id: {}
+    operator: baxter-bridge
+    outputs: [joint_state]
+    params:
+      backend: ros1
+      ros_master_uri: {}
+      ros_ip: 127.0.0.1
+      speed_ratio: 0.4
+",
+        node.id,
+        ros.uri()
+    );
+    let (path, g) = write_graph(dir.path(), "baxter-demonstration", &body, free_port());
+    let _master = ros.master();
+    let (_listener, commands) = ros.listen_joint_commands(dir.path());
+    let _launcher = launch(&path, &[]);
+    let _publisher = ros.publish_joint_states(0.2);
+    let session = peer(&g);
+    let bridge = format!("/dressflow_{}", node.id.replace('-', "_"));
+    // 100 joint states at 50 Hz: two seconds in which a commanding bridge sends ~100 commands.
+    eventually(Duration::from_secs(60), "100 joint states read", || {
+        statuses(&session, &g)
+            .into_iter()
+            .find(|s| s.node == node.id)
+            .filter(|s| s.operator_status["states_received"].as_u64() >= Some(100))
+    });
+    let (publishers, subscribers) = system_state(&ros);
+    let of = |table: &Value, topic: &str| -> Vec<String> {
+        table[topic]
+            .as_array()
+            .map(|a| {
+                a.iter()
+                    .filter_map(|n| n.as_str().map(String::from))
+                    .collect()
+            })
+            .unwrap_or_default()
+    };
+    assert!(
+        of(&subscribers, "/robot/joint_states").contains(&bridge),
+        "{bridge} reads the joint states: {subscribers}"
+    );
+    for limb in ["left", "right"] {
+        for topic in ["joint_command", "set_speed_ratio"] {
+            let topic = format!("/robot/limb/{limb}/{topic}");
+            assert!(
+                !of(&publishers, &topic).contains(&bridge),
+                "{bridge} advertises {topic}: {publishers}"
+            );
+        }
+    }
+    assert!(
+        commands.lock().unwrap().is_empty(),
+        "commands reached the arms: {:?}",
+        commands.lock().unwrap()
+    );
+}

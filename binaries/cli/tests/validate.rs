@@ -297,3 +297,46 @@ fn security_off_is_refused_unless_every_endpoint_is_loopback() {
     let relative = with("machines:\n  local:\n    allow_exec: [bin/gate]\n");
     assert_rejected(&relative, 4, "is not an absolute path");
 }
+
+/// The demonstration graphs: valid, no arm command anywhere (the Baxter bridge's `command`
+/// input unwired), the chair driven by the teleop through the safety gate; the robot variant
+/// on the two machines with the real devices.
+#[test]
+fn the_demonstration_graphs_are_valid_and_never_command_the_arms() {
+    for (file, machines) in [
+        ("dataflow.demo.yaml", false),
+        ("dataflow.demo.robot.yaml", true),
+    ] {
+        let g = LoadedGraph::load(&workspace_root().join(file), CATALOG)
+            .unwrap_or_else(|e| panic!("{file}: {e}"))
+            .graph;
+        let of = |kind: &str| {
+            g.nodes
+                .iter()
+                .find(|n| n.operator == kind)
+                .unwrap_or_else(|| panic!("{file} has no {kind}"))
+        };
+        assert!(of("baxter-bridge").inputs.is_empty(), "{file}");
+        assert!(
+            g.nodes
+                .iter()
+                .all(|n| !n.outputs.iter().any(|o| o == "arm_command")),
+            "{file}: something outputs arm commands"
+        );
+        let gate = of("safety-gate");
+        assert_eq!(
+            gate.inputs["prediction"],
+            format!("{}/tilt", of("teleop").id),
+            "{file}"
+        );
+        assert_eq!(
+            of("whill-bridge").inputs["command"],
+            format!("{}/wheelchair_command", gate.id),
+            "{file}"
+        );
+        if machines {
+            assert_eq!(of("whill-bridge").machine.as_deref(), Some("whill-pi"));
+            assert_eq!(of("teleop").params["input"].as_str(), Some("joystick"));
+        }
+    }
+}

@@ -236,6 +236,9 @@ pub struct LoadedGraph {
 
 /// The graph compiled into this binary, used when no file is given and ./dataflow.yaml is absent.
 pub const DEFAULT_GRAPH: &str = include_str!("../../../dataflow.yaml");
+/// The demonstration graph compiled into this binary (`dressflow demo record` without a file
+/// and without ./dataflow.demo.yaml).
+pub const DEMONSTRATION_GRAPH: &str = include_str!("../../../dataflow.demo.yaml");
 
 impl LoadedGraph {
     /// Reads and validates a graph file.
@@ -252,14 +255,22 @@ impl LoadedGraph {
 
     /// `FILE` if given, else ./dataflow.yaml if present, else the embedded default graph.
     pub fn load_default(file: Option<&Path>, catalog: Catalog) -> Result<LoadedGraph, GraphError> {
+        Self::load_or_embedded(file, "dataflow.yaml", DEFAULT_GRAPH, catalog)
+    }
+
+    /// `FILE` if given, else ./`name` if present, else `embedded` (that file's compiled text).
+    pub fn load_or_embedded(
+        file: Option<&Path>,
+        name: &str,
+        embedded: &str,
+        catalog: Catalog,
+    ) -> Result<LoadedGraph, GraphError> {
         match file {
             Some(p) => Self::load(p, catalog),
-            None if Path::new("dataflow.yaml").exists() => {
-                Self::load(Path::new("dataflow.yaml"), catalog)
-            }
+            None if Path::new(name).exists() => Self::load(Path::new(name), catalog),
             None => Self::from_text(
-                Path::new("<embedded dataflow.yaml>"),
-                DEFAULT_GRAPH.into(),
+                Path::new(&format!("<embedded {name}>")),
+                embedded.into(),
                 catalog,
             ),
         }
