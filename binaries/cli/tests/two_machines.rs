@@ -665,12 +665,33 @@ fn the_cable_out_stops_the_chair_by_watchdog_and_a_killed_pi_is_seen_gone() {
         "the Pi's nodes live again",
         |l| l.contains("the nodes of every other machine are live"),
     );
-    // The gate's commands reach the chair again.
+    // The gate's commands reach the chair again, and the chair's state the PC.
     common::eventually(
         Duration::from_secs(20),
         "the gate's commands at the chair again",
         || chair.frames().iter().any(|f| f.0 > up).then_some(()),
     );
+    let mut echo = net
+        .dressflow(
+            &net.pc,
+            &[
+                "echo",
+                "--graph",
+                robot.pc.to_str().unwrap(),
+                "whill-bridge/state",
+                "-n",
+                "1",
+            ],
+        )
+        .stdout(Stdio::null())
+        .spawn()
+        .unwrap();
+    let echoed = common::eventually(
+        Duration::from_secs(20),
+        "the chair's state on the PC again",
+        || echo.try_wait().unwrap(),
+    );
+    assert!(echoed.success(), "dressflow echo failed: {echoed}");
 
     // (b) The Pi's launcher and all its nodes killed: the gate holds, and the PC sees them go.
     let killed = Instant::now();
