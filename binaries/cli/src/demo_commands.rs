@@ -1,6 +1,6 @@
 //! Demonstrations: `demo record` records one on the robot (or in simulation), `synth-demo`
 //! writes a synthetic one, `import` turns the HSI2020 CSV files into one.
-use crate::graph_commands::{run_session, Ends};
+use crate::graph_commands::{run_session, SessionArgs};
 use anyhow::Context as _;
 use clap::{Args, Subcommand};
 use dressing::catalog::CATALOG;
@@ -102,15 +102,8 @@ pub enum DemoCommand {
 pub struct RecordArgs {
     /// Demonstration graph (default ./dataflow.demo.yaml, else the embedded one: in simulation).
     pub file: Option<PathBuf>,
-    /// Start only the nodes placed on this machine.
-    #[arg(long)]
-    pub machine: Option<String>,
-    /// Run simulated time K times faster (graphs with `clock: sim`).
-    #[arg(long, default_value_t = 1.0)]
-    pub speed: f64,
-    /// Stop after this many seconds of graph time.
-    #[arg(long)]
-    pub duration: Option<f64>,
+    #[command(flatten)]
+    pub session: SessionArgs,
 }
 
 pub fn demo(command: DemoCommand) -> anyhow::Result<()> {
@@ -127,22 +120,17 @@ fn record(a: RecordArgs) -> anyhow::Result<()> {
         CATALOG,
     )?;
     let seen = Arc::new(Mutex::new(Seen::default()));
-    let ends = Ends {
-        duration_s: a.duration,
-        on_enter: true,
-    };
     eprintln!("recording a demonstration: press Enter (or Ctrl-C) to end it");
-    let summary = run_session(g, a.machine, a.speed, &ends, |session, graph| {
+    let summary = run_session(g, &a.session, true, |session, graph| {
         let subscribers = seen_by(session, graph, &seen);
-        let mut shown = Progress::new();
+        let mut shown = RecordingLine::new();
         let seen = seen.clone();
         move |elapsed_ns| {
             let _keep = &subscribers;
-            shown.show(elapsed_ns, &lock(&seen));
+            shown.line(elapsed_ns, &lock(&seen))
         }
     })?;
     let seen = lock(&seen).clone();
-    eprintln!();
     println!(
         "demonstration: {:.1} s, {} joint states (arms moved up to {:.2} rad), chair driven at up to {} over {:.3} m",
         summary.duration_s,
@@ -153,7 +141,7 @@ fn record(a: RecordArgs) -> anyhow::Result<()> {
     );
     match &summary.recording {
         Some(rec) => println!(
-            "recorded in {}; train from it with:\n  dressflow train {} -o models/mine.mrd",
+            "recorded in {}; train from it with:\n  dressflow train {} --starts 6 -o models/mine.mrd",
             rec.display(),
             rec.display()
         ),
@@ -239,26 +227,29 @@ fn seen_by(
     .collect()
 }
 
-/// The line that shows the demonstration as it is recorded: redrawn twice a second on a
-/// terminal, a log line every 5 s of graph time otherwise.
-struct Progress {
+/// What the progress line shows of the demonstration as it is recorded (the arms' speed,
+/// the tilt, the chair's distance, the elapsed time), renewed twice a second; when stderr
+/// is not a terminal, the same as a log line every 5 s of graph time.
+struct RecordingLine {
     terminal: bool,
     shown_at: Option<Instant>,
     logged_ns: u64,
     last: Option<(u64, JointVector)>,
+    text: String,
 }
 
-impl Progress {
-    fn new() -> Progress {
-        Progress {
+impl RecordingLine {
+    fn new() -> RecordingLine {
+        RecordingLine {
             terminal: std::io::stderr().is_terminal(),
             shown_at: None,
             logged_ns: 0,
             last: None,
+            text: String::new(),
         }
     }
 
-    fn show(&mut self, elapsed_ns: u64, seen: &Seen) {
+    fn line(&mut self, elapsed_ns: u64, seen: &Seen) -> String {
         let due = if self.terminal {
             self.shown_at
                 .is_none_or(|t| t.elapsed() >= Duration::from_millis(500))
@@ -266,7 +257,7 @@ impl Progress {
             elapsed_ns >= self.logged_ns + 5_000_000_000
         };
         if !due {
-            return;
+            return self.text.clone();
         }
         self.shown_at = Some(Instant::now());
         self.logged_ns = elapsed_ns;
@@ -286,12 +277,11 @@ impl Progress {
             .distance_m
             .map_or("unknown".to_string(), |d| format!("{d:.2} m"));
         let elapsed_s = elapsed_ns as f64 * 1e-9;
-        if self.terminal {
-            eprint!(
-                "\r{elapsed_s:6.1} s  arms {speed:5.2} rad/s  tilt {:>3}  chair to robot {distance}  {} joint states   ",
-                seen.tilt, seen.joint_states
-            );
-        } else {
+        self.text = format!(
+            "{elapsed_s:6.1} s  arms {speed:5.2} rad/s  tilt {:>3}  chair to robot {distance}  {} joint states",
+            seen.tilt, seen.joint_states
+        );
+        if !self.terminal {
             tracing::info!(
                 elapsed_s,
                 arm_speed_rad_s = speed,
@@ -301,5 +291,6 @@ impl Progress {
                 "recording the demonstration"
             );
         }
+        self.text.clone()
     }
 }

@@ -2,6 +2,7 @@
 use anyhow::{bail, Context as _};
 use clap::Args;
 use dressing::catalog::CATALOG;
+use dressing::progress::SessionProgress;
 use dressing::run::{RunMonitor, RunSummary};
 use graph::{keys, LoadedGraph};
 use launch::swap::SwapService;
@@ -38,19 +39,27 @@ pub fn validate(a: ValidateArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// How a session runs: where, how fast, how long.
 #[derive(Args)]
-pub struct LaunchArgs {
-    /// Graph file (default ./dataflow.yaml, else the embedded default).
-    pub file: Option<PathBuf>,
+pub struct SessionArgs {
     /// Start only the nodes placed on this machine.
     #[arg(long)]
     pub machine: Option<String>,
     /// Run simulated time K times faster (graphs with `clock: sim`).
     #[arg(long, default_value_t = 1.0)]
     pub speed: f64,
-    /// Stop after this many seconds of graph time (default: when the trajectory is done).
+    /// Stop after this many seconds of graph time (a session with a trajectory also ends
+    /// when it is done).
     #[arg(long)]
     pub duration: Option<f64>,
+}
+
+#[derive(Args)]
+pub struct LaunchArgs {
+    /// Graph file (default ./dataflow.yaml, else the embedded default).
+    pub file: Option<PathBuf>,
+    #[command(flatten)]
+    pub session: SessionArgs,
     /// Also write the session summary as JSON here.
     #[arg(long)]
     pub summary_json: Option<PathBuf>,
@@ -58,11 +67,9 @@ pub struct LaunchArgs {
 
 pub fn launch(a: LaunchArgs) -> anyhow::Result<()> {
     let g = LoadedGraph::load_default(a.file.as_deref(), CATALOG)?;
-    let ends = Ends {
-        duration_s: a.duration,
-        on_enter: false,
-    };
-    let summary = run_session(g, a.machine, a.speed, &ends, |_, _| |_| {})?;
+    let summary = run_session(g, &a.session, false, |_, _| {
+        |elapsed_ns| format!("{:.1} s of graph time", elapsed_ns as f64 * 1e-9)
+    })?;
     println!("{summary}");
     if let Some(path) = &a.summary_json {
         std::fs::write(path, serde_json::to_string_pretty(&summary)? + "\n")
@@ -71,24 +78,20 @@ pub fn launch(a: LaunchArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// What ends a session besides Ctrl-C, SIGTERM, every node exiting and the trajectory's end.
-pub struct Ends {
-    /// Graph time after which it ends (s).
-    pub duration_s: Option<f64>,
-    /// A line on stdin (Enter) ends it; end of input does not.
-    pub on_enter: bool,
-}
-
 /// Launches this machine's nodes of `g`, runs until the session ends, stops them, and says
 /// how it went. `watch` is called with the launcher's session once the graph runs, and its
-/// result with the graph time since the start every 20 ms.
-pub fn run_session<W: FnMut(u64)>(
+/// result with the graph time since the start every 20 ms: what it returns is shown on the
+/// progress line (on a terminal) beside the trajectory's phase and progress.
+///
+/// A session ends on Ctrl-C, SIGTERM, every node exiting, the trajectory's end, after
+/// `--duration`, and, if `on_enter`, on a line typed on stdin (not at the end of input).
+pub fn run_session<W: FnMut(u64) -> String>(
     g: LoadedGraph,
-    machine: Option<String>,
-    speed: f64,
-    ends: &Ends,
+    a: &SessionArgs,
+    on_enter: bool,
     watch: impl FnOnce(&zenoh::Session, &graph::Graph) -> W,
 ) -> anyhow::Result<RunSummary> {
+    let speed = a.speed;
     if !(speed.is_finite() && speed > 0.0) {
         bail!("--speed must be a positive number, got {speed}");
     }
@@ -103,7 +106,7 @@ pub fn run_session<W: FnMut(u64)>(
     let rt = tokio::runtime::Runtime::new()?;
     rt.block_on(async move {
         let opts = LaunchOptions {
-            machine,
+            machine: a.machine.clone(),
             ..Default::default()
         };
         let name = g.graph.graph.clone();
@@ -111,12 +114,13 @@ pub fn run_session<W: FnMut(u64)>(
         let mut launched = Launched::start(g, &opts).await?;
         let monitor = RunMonitor::start(&launched.session, &graph, launched.base_dir())?;
         let mut watch = watch(&launched.session, &graph);
+        let progress = SessionProgress::new();
         if sim {
             launched.start_sim_clock(speed);
         }
         let mut swaps = SwapService::declare(&launched).await?;
         tracing::info!(graph = %name, nodes = ?launched.node_ids(), "graph running; Ctrl-C stops it");
-        let mut enter = enter_pressed(ends.on_enter);
+        let mut enter = enter_pressed(on_enter);
         let start = launched.graph_now_ns();
         let running = Instant::now();
         let mut absent = BTreeMap::new();
@@ -143,15 +147,17 @@ pub fn run_session<W: FnMut(u64)>(
                 report_absent(&mut absent, launched.absent_elsewhere());
             }
             let now = launched.graph_now_ns();
-            watch(now.saturating_sub(start));
-            if ends
-                .duration_s
+            let elapsed_ns = now.saturating_sub(start);
+            progress.update(monitor.trajectory(), watch(elapsed_ns));
+            if a
+                .duration
                 .is_some_and(|d| now.saturating_sub(start) as f64 >= d * 1e9)
                 || monitor.is_over(now)
             {
                 break;
             }
         }
+        progress.finish();
         // Judged before the shutdown, whose stops are not part of the session.
         let duration_ns = launched.graph_now_ns().saturating_sub(start);
         let recording = recording_file(&launched.session, &name).await;

@@ -36,6 +36,10 @@ pub struct TrainArgs {
     /// Seed of the initialisation and of the WHILL copies' noise.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Train from this many starts (seeds --seed, --seed + 1, ...) and keep the model with
+    /// the highest bound: the recipe stops in a local optimum from some starts.
+    #[arg(long, default_value_t = 1, conflicts_with = "init_from")]
+    pub starts: u64,
     /// Training recipe (YAML); keys left out keep the published recipe's values.
     #[arg(long)]
     pub config: Option<PathBuf>,
@@ -110,48 +114,66 @@ pub fn train(args: TrainArgs) -> Result<()> {
             bail!("give either recordings (REC.mcap ...) or --joints J.csv --whill W.csv, not both")
         }
     };
-    let views = config.views(&demo, args.seed);
-    let (init, how) = match &args.init_from {
-        Some(path) => {
-            let text = std::fs::read_to_string(path)
-                .with_context(|| format!("reading {}", path.display()))?;
-            let init = Initialisation::from_gpy_json(&text)
-                .with_context(|| format!("in {}", path.display()))?;
-            ensure!(
-                init.mu.rows() == demo.whill.len() && init.lengthscale.len() == config.latent_dims(),
-                "{} starts {} points in {} latent dims, but the data has {} rows and the recipe {} dims",
-                path.display(),
-                init.mu.rows(),
-                init.lengthscale.len(),
-                demo.whill.len(),
-                config.latent_dims()
-            );
-            (init, format!("gpy json {}", path.display()))
-        }
-        None => {
-            let init = initialise(
-                &[&views[0], &views[1]],
-                &config.latent_blocks,
-                config.inducing,
-                args.seed,
-            )?;
-            (init, format!("pca seed {}", args.seed))
-        }
+    // Each start: the WHILL copies' noise and the initialisation from one seed. The recipe
+    // reaches different optima from different starts; the highest bound is kept.
+    let start = |seed: u64| -> Result<(Trained, String)> {
+        let views = config.views(&demo, seed);
+        let (init, how) = match &args.init_from {
+            Some(path) => {
+                let text = std::fs::read_to_string(path)
+                    .with_context(|| format!("reading {}", path.display()))?;
+                let init = Initialisation::from_gpy_json(&text)
+                    .with_context(|| format!("in {}", path.display()))?;
+                ensure!(
+                    init.mu.rows() == demo.whill.len() && init.lengthscale.len() == config.latent_dims(),
+                    "{} starts {} points in {} latent dims, but the data has {} rows and the recipe {} dims",
+                    path.display(),
+                    init.mu.rows(),
+                    init.lengthscale.len(),
+                    demo.whill.len(),
+                    config.latent_dims()
+                );
+                (init, format!("gpy json {}", path.display()))
+            }
+            None => {
+                let init = initialise(
+                    &[&views[0], &views[1]],
+                    &config.latent_blocks,
+                    config.inducing,
+                    seed,
+                )?;
+                (init, format!("pca seed {seed}"))
+            }
+        };
+        let model = initial_model(&config, &views, &init)?;
+        let mut progress = ProgressLine::new();
+        let trained = run_recipe(&config, model, &mut |p| progress.update(p))?;
+        progress.finish();
+        Ok((trained, how))
     };
-    let model = initial_model(&config, &views, &init)?;
+    ensure!(args.starts >= 1, "--starts must be at least 1");
     let started = Instant::now();
-    let mut progress = ProgressLine::new();
-    let mut trained = run_recipe(&config, model, &mut |p| progress.update(p))?;
-    progress.finish();
-    let header = header_for(&mut trained, &config, how, args.seed, &demo.joint_names)?;
+    let mut best: Option<(Trained, String, u64)> = None;
+    let mut evaluations = 0;
+    for seed in args.seed..args.seed + args.starts {
+        let (trained, how) = start(seed)?;
+        evaluations += trained.phases.iter().map(|p| p.evaluations).sum::<usize>();
+        tracing::info!(seed, bound = trained.bound, "start done");
+        if best.as_ref().is_none_or(|b| trained.bound > b.0.bound) {
+            best = Some((trained, how, seed));
+        }
+    }
+    let Some((mut trained, how, seed)) = best else {
+        bail!("no start was trained");
+    };
+    let header = header_for(&mut trained, &config, how, seed, &demo.joint_names)?;
     let shared = match header.ard.as_slice() {
         [joints, tilt] => factorize_space(joints, tilt, ARD_THRESHOLD).0,
         _ => Vec::new(),
     };
     file::write(&args.output, header, trained.model.params())?;
-    let evaluations: usize = trained.phases.iter().map(|p| p.evaluations).sum();
     println!(
-        "wrote {}: bound {:.3}, {evaluations} evaluations in {:.1} s",
+        "wrote {}: bound {:.3} (seed {seed}), {evaluations} evaluations in {:.1} s",
         args.output.display(),
         trained.bound,
         started.elapsed().as_secs_f64()
@@ -160,8 +182,8 @@ pub fn train(args: TrainArgs) -> Result<()> {
         // A local optimum the recipe reaches from some starts: the tilt got a latent dim of
         // its own, and the `paper` inferencer, which matches in the shared dims, predicts ~0.
         tracing::warn!(
-            seed = args.seed,
-            "no latent dim is shared by the joints and the tilt (`dressflow model show {}`): the `paper` inferencer will not move the chair; train again with another --seed (the shipped model's is 5) and keep the model with the higher bound",
+            seed,
+            "no latent dim is shared by the joints and the tilt (`dressflow model show {}`): the `paper` inferencer will not move the chair; train from more starts (`--starts 6`) or other seeds",
             args.output.display()
         );
     }

@@ -1,6 +1,9 @@
 //! `dressflow train / infer / model show` driven through the real binary.
+mod common;
+
+use common::run;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Command;
 use std::sync::OnceLock;
 
 fn bin() -> Command {
@@ -31,16 +34,6 @@ fn config_file(dir: &Path, name: &str, text: &str) -> PathBuf {
 fn model_show(path: &Path) -> String {
     let o = run(bin().args(["model", "show"]).arg(path));
     String::from_utf8_lossy(&o.stdout).into_owned()
-}
-
-fn run(cmd: &mut Command) -> Output {
-    let out = cmd.output().expect("run dressflow");
-    assert!(
-        out.status.success(),
-        "{cmd:?} failed:\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out
 }
 
 /// The error text of a command that must fail.

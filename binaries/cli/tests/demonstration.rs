@@ -28,19 +28,12 @@ fn demonstration_graph(dir: &Path) -> PathBuf {
     path
 }
 
-/// Runs a `dressflow` command to its end in `dir`; returns stdout, failing with stderr.
-fn run(dir: &Path, args: &[&str]) -> String {
-    let out = Command::new(dressflow())
+/// Runs `dressflow ARGS` to its end in `dir`; returns stdout.
+fn dressflow_in(dir: &Path, args: &[&str]) -> String {
+    let out = run(Command::new(dressflow())
         .args(args)
         .current_dir(dir)
-        .stdin(Stdio::null())
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "dressflow {args:?} failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+        .stdin(Stdio::null()));
     String::from_utf8(out.stdout).unwrap()
 }
 
@@ -69,24 +62,26 @@ fn a_demonstration_recorded_in_simulation_trains_a_model_that_dresses() {
     let dir = TempDir::new("demonstration");
     let graph = demonstration_graph(dir.path());
 
-    // Record: 40 s of the demonstration at 10x.
-    let out = run(
+    // Record the 40 s demonstration at 2x, with time to spare for the start: faster, a loaded
+    // machine's latencies exceed the gate's 200 ms of graph time, it holds the chair now and
+    // then, and the tilt recorded has gaps the demonstrator never made.
+    let out = dressflow_in(
         dir.path(),
         &[
             "demo",
             "record",
             graph.to_str().unwrap(),
             "--speed",
-            "10",
+            "2",
             "--duration",
-            "40",
+            "42",
         ],
     );
     eprintln!("{out}");
     let rec = out
         .lines()
         .find_map(|l| l.strip_prefix("  dressflow train "))
-        .and_then(|l| l.split(" -o ").next())
+        .and_then(|l| l.split(" --starts ").next())
         .map(PathBuf::from)
         .unwrap_or_else(|| panic!("no train command printed: {out}"));
     assert!(rec.is_file(), "{}", rec.display());
@@ -118,20 +113,21 @@ fn a_demonstration_recorded_in_simulation_trains_a_model_that_dresses() {
         "an arm command was recorded during the demonstration"
     );
 
-    // Train from it (seed 5: the recipe's start that finds the shared latent dim here too).
+    // Train from it from six starts, as the README says: some stop in a local optimum without
+    // a shared dim, the highest bound is kept.
     let model = dir.path().join("mine.mrd");
-    run(
+    dressflow_in(
         dir.path(),
         &[
             "train",
             rec.to_str().unwrap(),
-            "--seed",
-            "5",
+            "--starts",
+            "6",
             "-o",
             model.to_str().unwrap(),
         ],
     );
-    let shown: Value = serde_json::from_str(&run(
+    let shown: Value = serde_json::from_str(&dressflow_in(
         dir.path(),
         &["model", "show", "--json", model.to_str().unwrap()],
     ))
@@ -141,7 +137,7 @@ fn a_demonstration_recorded_in_simulation_trains_a_model_that_dresses() {
         "no shared latent dim: {shown}"
     );
 
-    // Launch a dressing session with the new model.
+    // Launch a dressing session with the new model (at 4x, as the recording).
     let session = default_graph_copy(&dir.path().join("session"), &[]);
     let text = std::fs::read_to_string(&session).unwrap();
     let shipped = workspace_root().join("models/demo.mrd");
@@ -153,7 +149,7 @@ fn a_demonstration_recorded_in_simulation_trains_a_model_that_dresses() {
     let json = dir.path().join("summary.json");
     let printed = launch_to_end(
         &session,
-        &["--speed", "10", "--summary-json", json.to_str().unwrap()],
+        &["--speed", "4", "--summary-json", json.to_str().unwrap()],
         Duration::from_secs(120),
     );
     eprintln!("{printed}");

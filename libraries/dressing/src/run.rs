@@ -254,6 +254,11 @@ impl RunMonitor {
         })
     }
 
+    /// The latent sampler's newest (phase, progress in 0..=1), if it has reported yet.
+    pub fn trajectory(&self) -> Option<(TrajectoryPhase, f64)> {
+        lock(&self.tally).trajectory
+    }
+
     /// The trajectory is done and the chair has come to rest (or had time enough to).
     pub fn is_over(&self, now_ns: u64) -> bool {
         let t = lock(&self.tally);

@@ -16,7 +16,6 @@ use record::{
     WriterOptions, NOTE_METADATA_NAME,
 };
 use std::collections::{BTreeMap, HashMap};
-use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 use tokio::sync::mpsc;
@@ -50,6 +49,9 @@ pub enum ReplayError {
     Stalled { epoch: u64, missing: String },
     #[error("node `{node}` exited during the replay ({status})")]
     NodeExited { node: String, status: String },
+    /// What the replay's `watch` (a live view) could not do.
+    #[error("{0}")]
+    Watch(String),
 }
 
 /// How fast to replay.
@@ -158,8 +160,15 @@ fn replay_graph(
     Ok((LoadedGraph::load(&path, opts.catalog)?, text))
 }
 
-/// Runs a replay to completion.
-pub async fn replay(opts: ReplayOptions) -> Result<ReplayReport, ReplayError> {
+/// Runs a replay to completion; `progress` hears (graph seconds replayed, of how many) as it
+/// goes. `watch` is called with the replay's session and graph once its nodes run, before
+/// anything is played, and what it returns is kept until the replay ends: the replay graph
+/// listens on a private port, so this is how the CLI serves a live view of a replay's keys.
+pub async fn replay<W, E: std::fmt::Display>(
+    opts: ReplayOptions,
+    progress: &mut dyn FnMut(f64, f64),
+    watch: impl FnOnce(&zenoh::Session, &Graph) -> Result<W, E>,
+) -> Result<ReplayReport, ReplayError> {
     let reader = RecordingReader::open(&opts.recording)?;
     let tmp = std::env::temp_dir();
     let (loaded, original_yaml) = replay_graph(&opts, &reader, &tmp)?;
@@ -242,6 +251,13 @@ pub async fn replay(opts: ReplayOptions) -> Result<ReplayReport, ReplayError> {
     };
     let session_graph = loaded.clone();
     let mut launched = Launched::start(session_graph, &launch_opts).await?;
+    let watcher = match watch(&launched.session, &g) {
+        Ok(w) => w,
+        Err(e) => {
+            launched.shutdown().await;
+            return Err(ReplayError::Watch(format!("{e:#}")));
+        }
+    };
     let result = drive(
         &opts,
         &g,
@@ -249,6 +265,7 @@ pub async fn replay(opts: ReplayOptions) -> Result<ReplayReport, ReplayError> {
         &running,
         &plays,
         &barrier_keys,
+        progress,
         &OutputMeta {
             graph_yaml: &original_yaml,
             notes: reader
@@ -260,6 +277,7 @@ pub async fn replay(opts: ReplayOptions) -> Result<ReplayReport, ReplayError> {
         },
     )
     .await;
+    drop(watcher);
     launched.shutdown().await;
     drop(graph_file);
     result
@@ -273,6 +291,7 @@ async fn drive(
     running: &[String],
     plays: &[(String, RecordedMessage)],
     barrier_keys: &[String],
+    progress: &mut dyn FnMut(f64, f64),
     meta: &OutputMeta<'_>,
 ) -> Result<ReplayReport, ReplayError> {
     let session = launched.session.clone();
@@ -363,7 +382,7 @@ async fn drive(
     };
     let mut cursor = 0usize;
     let started = Instant::now();
-    let progress = std::io::stderr().is_terminal();
+    let total_s = epochs as f64 * epoch_ns as f64 * 1e-9;
     let clock_key = keys::clock(g);
 
     for epoch in 0..epochs {
@@ -402,15 +421,7 @@ async fn drive(
         for key in barrier_keys.iter().chain(std::iter::once(&clock_key)) {
             publishers[key].put(barrier.clone()).await.map_err(z)?;
         }
-        if progress && epoch % 20 == 0 {
-            let done = (until - base) as f64 * 1e-9;
-            let total = epochs as f64 * epoch_ns as f64 * 1e-9;
-            eprint!(
-                "\rreplay {:>5.1}%  {done:.1} / {total:.1} s of graph time  ({:.0}x real time)   ",
-                100.0 * done / total.max(1e-9),
-                done / started.elapsed().as_secs_f64().max(1e-9)
-            );
-        }
+        progress((until - base) as f64 * 1e-9, total_s);
     }
     if running.is_empty() {
         // Nothing runs: the output is the replayed input alone.
@@ -420,9 +431,6 @@ async fn drive(
     while col.written < epochs {
         col.receive(&mut rx, &plan, launched).await?;
         col.write_ready(&mut writer, &plan)?;
-    }
-    if progress {
-        eprintln!();
     }
     let sent: u64 = running
         .iter()

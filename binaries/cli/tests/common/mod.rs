@@ -160,6 +160,17 @@ pub fn statuses(session: &zenoh::Session, g: &LoadedGraph) -> Vec<NodeStatus> {
     out
 }
 
+/// Runs a command to its end, failing with its stderr unless it succeeded.
+pub fn run(cmd: &mut Command) -> std::process::Output {
+    let out = cmd.output().expect("run dressflow");
+    assert!(
+        out.status.success(),
+        "{cmd:?} failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
 /// Polls `f` until it returns Some or the timeout passes.
 pub fn eventually<T>(timeout: Duration, what: &str, mut f: impl FnMut() -> Option<T>) -> T {
     let deadline = Instant::now() + timeout;
