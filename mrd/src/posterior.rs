@@ -179,3 +179,69 @@ impl Posterior {
         Ok(Prediction { mean, variance })
     }
 }
+
+impl Posterior {
+    /// Prediction along a latent trajectory, from no other view: the HSI2020 paper's
+    /// "prediction from the latent space", which it compares with prediction from the joints.
+    /// `trajectory` (T x Q) holds latent points at evenly spaced normalised times 0..1 (a
+    /// played trajectory's steps); each of `times` (normalised, clamped into 0..1) is predicted
+    /// at the trajectory's point there, interpolated linearly between steps, as
+    /// [`Posterior::predict`] does.
+    pub fn predict_along(
+        &self,
+        trajectory: &Matrix,
+        times: &[f64],
+        include_noise: bool,
+    ) -> Result<Prediction> {
+        let last = trajectory
+            .rows()
+            .checked_sub(1)
+            .ok_or(Error::Empty("a latent trajectory needs at least one point"))?;
+        check_finite("trajectory times", times)?;
+        let mut x = Matrix::zeros(times.len(), trajectory.cols());
+        for (i, &t) in times.iter().enumerate() {
+            let pos = t.clamp(0.0, 1.0) * last as f64;
+            let k = (pos.floor() as usize).min(last.saturating_sub(1));
+            let w = pos - k as f64;
+            let (a, b) = (trajectory.row(k), trajectory.row((k + 1).min(last)));
+            for ((o, &va), &vb) in x.row_mut(i).iter_mut().zip(a).zip(b) {
+                *o = va + w * (vb - va);
+            }
+        }
+        self.predict(&x, include_noise)
+    }
+}
+
+#[cfg(test)]
+mod predict_along_tests {
+    use super::*;
+
+    /// A 1-D posterior with two inducing points, enough to tell points apart.
+    fn posterior() -> Posterior {
+        Posterior {
+            kernel: Rbf {
+                variance: 2.0,
+                lengthscale: vec![0.7],
+            },
+            noise_variance: 0.1,
+            z: Matrix::new(2, 1, vec![-1.0, 1.0]).unwrap(),
+            woodbury_vector: Matrix::new(2, 1, vec![0.5, -1.5]).unwrap(),
+            woodbury_inv: Matrix::new(2, 2, vec![0.3, 0.1, 0.1, 0.4]).unwrap(),
+        }
+    }
+
+    #[test]
+    fn steps_predict_as_their_points_and_times_between_them_interpolate_the_latent() {
+        let p = posterior();
+        let trajectory = Matrix::new(3, 1, vec![-1.0, 0.0, 2.0]).unwrap();
+        let along = p
+            .predict_along(&trajectory, &[0.0, 0.5, 1.0, 0.75, 7.0], true)
+            .unwrap();
+        let at = Matrix::new(5, 1, vec![-1.0, 0.0, 2.0, 1.0, 2.0]).unwrap();
+        assert_eq!(along, p.predict(&at, true).unwrap());
+        assert!(matches!(
+            p.predict_along(&Matrix::zeros(0, 1), &[0.5], true),
+            Err(Error::Empty(_))
+        ));
+    }
+}

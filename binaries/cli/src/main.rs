@@ -6,10 +6,12 @@ use std::process::ExitCode;
 mod demo_commands;
 mod graph_commands;
 mod model_commands;
+mod picture_commands;
 mod record_commands;
 mod replay_command;
 mod security_commands;
 mod swap_command;
+mod view_command;
 mod whill_commands;
 
 #[derive(Parser)]
@@ -35,6 +37,8 @@ enum Command {
     Echo(graph_commands::EchoArgs),
     /// Publish one sample (e.g. an e-stop on `external/control`).
     Pub(graph_commands::PubArgs),
+    /// Serve every key of a running graph to Foxglove (WebSocket, JSON with jsonschema).
+    View(view_command::ViewArgs),
     /// Replace one running node (new params, operator or command), make-before-break.
     Swap(swap_command::SwapArgs),
     /// Rewrite a recording with JSON messages and schemas, for Foxglove.
@@ -58,6 +62,10 @@ enum Command {
     Infer(model_commands::InferArgs),
     /// Inspect a model file.
     Model(model_commands::ModelArgs),
+    /// A trained model's figures (the paper's Figs. 4-7) as SVG + PNG with an index.html.
+    Report(picture_commands::ReportArgs),
+    /// A session recording's figures (distance, commands, gate reasons, arm tracking).
+    Plot(picture_commands::PlotArgs),
     /// A graph's identities: CA and certificates (`keys init --out DIR`).
     Keys {
         #[command(subcommand)]
@@ -83,6 +91,7 @@ fn main() -> ExitCode {
         Command::Ps(a) => graph_commands::ps(a),
         Command::Echo(a) => graph_commands::echo(a),
         Command::Pub(a) => graph_commands::publish(a),
+        Command::View(a) => view_command::view(a),
         Command::Swap(a) => swap_command::swap(a),
         Command::Export(a) => record_commands::export(a),
         Command::Info(a) => record_commands::info(a),
@@ -93,6 +102,8 @@ fn main() -> ExitCode {
         Command::Train(a) => model_commands::train(a),
         Command::Infer(a) => model_commands::infer(a),
         Command::Model(a) => model_commands::model(a),
+        Command::Report(a) => picture_commands::report(a),
+        Command::Plot(a) => picture_commands::plot(a),
         Command::Keys { command } => security_commands::keys(command),
         Command::Policy(a) => security_commands::policy(a),
         Command::Whill { command } => whill_commands::whill(command),
