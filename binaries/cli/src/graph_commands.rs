@@ -148,7 +148,10 @@ pub fn run_session<W: FnMut(u64) -> String>(
             }
             let now = launched.graph_now_ns();
             let elapsed_ns = now.saturating_sub(start);
-            progress.update(monitor.trajectory(), watch(elapsed_ns));
+            let message = watch(elapsed_ns);
+            if progress.shown() {
+                progress.update(monitor.trajectory(), message);
+            }
             if a
                 .duration
                 .is_some_and(|d| now.saturating_sub(start) as f64 >= d * 1e9)

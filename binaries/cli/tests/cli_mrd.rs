@@ -80,10 +80,11 @@ fn model() -> &'static Path {
             stdout.contains("wrote") && stdout.contains("bound"),
             "{stdout}"
         );
+        // stderr is a pipe here: the phases are logged, and no progress bar is drawn.
         let stderr = String::from_utf8_lossy(&o.stderr);
         assert!(
-            stderr.contains("phase 2/2 free"),
-            "progress lines on stderr: {stderr}"
+            stderr.contains("phase done phase=free") && !stderr.contains("phase 2/2"),
+            "stderr: {stderr}"
         );
         out
     })

@@ -1,17 +1,21 @@
 //! Progress a person at a terminal sees: training per phase with its bound, a session's
-//! trajectory, a replay's graph time. Drawn on stderr only when it is a terminal (indicatif
-//! draws nothing otherwise), so logs and CI output stay as they are; what a log needs is
-//! logged by the code that does the work.
+//! trajectory, a replay's graph time. Drawn on stderr only when it is a terminal, so logs and
+//! CI output stay as they are; what a log needs is logged by the code that does the work.
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use mrd::train::Progress;
 use msg::TrajectoryPhase;
+use std::io::IsTerminal;
 
 const TRAINING: &str = "{prefix} [{bar:30}] {pos:>4}/{len:<4} {msg}";
 const SESSION: &str = "{prefix:<9} [{bar:30}] {percent:>3}%  {msg}";
 const REPLAY: &str = "replay [{bar:30}] {percent:>3}%  {msg}";
 
-/// A bar on stderr, drawn at most 10 times a second, with `template`.
+/// A bar on stderr, drawn at most 10 times a second, with `template`; hidden (it costs
+/// nothing) when stderr is not a terminal.
 fn bar(len: u64, template: &str) -> ProgressBar {
+    if !std::io::stderr().is_terminal() {
+        return ProgressBar::hidden();
+    }
     let bar = ProgressBar::with_draw_target(Some(len), ProgressDrawTarget::stderr_with_hz(10));
     // The templates are constants of this file: a bad one is a bug caught by its tests.
     if let Ok(style) = ProgressStyle::with_template(template) {
@@ -68,6 +72,12 @@ pub struct SessionProgress(ProgressBar);
 impl SessionProgress {
     pub fn new() -> Self {
         Self(bar(1000, SESSION))
+    }
+
+    /// Whether anything is drawn (stderr is a terminal): when not, asking the monitor for
+    /// the trajectory 50 times a second is wasted.
+    pub fn shown(&self) -> bool {
+        !self.0.is_hidden()
     }
 
     /// `trajectory`: the latent sampler's newest (phase, progress in 0..=1), if any yet;
