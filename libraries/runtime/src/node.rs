@@ -20,6 +20,9 @@ use tracing::{info, info_span};
 use zenoh::qos::CongestionControl;
 use zenoh::Wait;
 
+/// How often the status's peer count is refreshed.
+const PEER_COUNT_PERIOD: Duration = Duration::from_millis(500);
+
 /// Command line of every operator binary (the launcher fills it in).
 #[derive(clap::Parser, Debug, Clone)]
 #[command(about = "A dressflow operator node (normally started by `dressflow launch`)")]
@@ -367,15 +370,12 @@ where
 
     let status_q = {
         let status = status.clone();
-        let peers_of = session.clone();
         let status_key = keys::status(graph, &spec.id, instance);
         session
             .declare_queryable(status_key.clone())
             .callback(move |q| {
-                let peers = peers_of.info().peers_zid().wait().count();
                 let doc = {
                     let mut s = lock(&status);
-                    s.peers = peers;
                     s.uptime_s = started.elapsed().as_secs_f64();
                     let up = s.uptime_s.max(1e-9);
                     for c in s.inputs.values_mut() {
@@ -418,12 +418,21 @@ where
 
     // This thread only keeps wall-clock ticks and waits for the stop signal; events are
     // handled in the callbacks.
+    // The peer count of the status, refreshed here rather than in the status callback: asking
+    // zenoh for its peers from inside one of its callbacks left the gate's status unanswered
+    // for seconds while intruders' handshakes failed (the attack tests, now and then).
+    let mut peers_counted: Option<Instant> = None;
     loop {
+        if peers_counted.is_none_or(|t| t.elapsed() >= PEER_COUNT_PERIOD) {
+            let peers = session.info().peers_zid().wait().count();
+            lock(&status).peers = peers;
+            peers_counted = Some(Instant::now());
+        }
         let wait = lock(&core)
             .next_tick
             .filter(|_| !follows_clock)
-            .map_or(Duration::from_millis(100), |t| {
-                Duration::from_nanos(t.saturating_sub(wall_ns()))
+            .map_or(PEER_COUNT_PERIOD, |t| {
+                Duration::from_nanos(t.saturating_sub(wall_ns())).min(PEER_COUNT_PERIOD)
             });
         match stop_rx.recv_timeout(wait) {
             Ok(()) | Err(RecvTimeoutError::Disconnected) => break,
