@@ -34,11 +34,16 @@ pub fn operator_binary(name: &str) -> PathBuf {
     p
 }
 
-/// A TCP port on 127.0.0.1 that was free a moment ago.
+/// A port on 127.0.0.1 that was free a moment ago for TCP and for UDP (QUIC listens on UDP;
+/// a port only TCP-free collided with another test's QUIC socket in CI).
 pub fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .map(|a| a.port())
+    (0..100)
+        .find_map(|_| {
+            let tcp = std::net::TcpListener::bind("127.0.0.1:0").ok()?;
+            let port = tcp.local_addr().ok()?.port();
+            std::net::UdpSocket::bind(("127.0.0.1", port)).ok()?;
+            Some(port)
+        })
         .expect("a free loopback port")
 }
 
