@@ -154,7 +154,7 @@ pub fn run_session<W: FnMut(u64) -> String>(
             }
             if a
                 .duration
-                .is_some_and(|d| now.saturating_sub(start) as f64 >= d * 1e9)
+                .is_some_and(|d| elapsed_ns as f64 >= d * 1e9)
                 || monitor.is_over(now)
             {
                 break;
