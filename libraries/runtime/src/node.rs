@@ -22,6 +22,12 @@ use zenoh::Wait;
 
 /// How often the status's peer count is refreshed.
 const PEER_COUNT_PERIOD: Duration = Duration::from_millis(500);
+/// How often it is refreshed while the node's links come up: the launcher waits for every
+/// node to count all its peers before it plays anything (a replay's start-up), so a count
+/// refreshed only every `PEER_COUNT_PERIOD` kept it waiting up to half a second.
+const LINKING_PEER_COUNT_PERIOD: Duration = Duration::from_millis(10);
+/// How long after start the faster refresh lasts.
+const LINKING: Duration = Duration::from_secs(2);
 
 /// Command line of every operator binary (the launcher fills it in).
 #[derive(clap::Parser, Debug, Clone)]
@@ -423,7 +429,12 @@ where
     // for seconds while intruders' handshakes failed (the attack tests, now and then).
     let mut peers_counted: Option<Instant> = None;
     loop {
-        if peers_counted.is_none_or(|t| t.elapsed() >= PEER_COUNT_PERIOD) {
+        let period = if started.elapsed() < LINKING {
+            LINKING_PEER_COUNT_PERIOD
+        } else {
+            PEER_COUNT_PERIOD
+        };
+        if peers_counted.is_none_or(|t| t.elapsed() >= period) {
             let peers = session.info().peers_zid().wait().count();
             lock(&status).peers = peers;
             peers_counted = Some(Instant::now());
@@ -431,8 +442,8 @@ where
         let wait = lock(&core)
             .next_tick
             .filter(|_| !follows_clock)
-            .map_or(PEER_COUNT_PERIOD, |t| {
-                Duration::from_nanos(t.saturating_sub(wall_ns())).min(PEER_COUNT_PERIOD)
+            .map_or(period, |t| {
+                Duration::from_nanos(t.saturating_sub(wall_ns())).min(period)
             });
         match stop_rx.recv_timeout(wait) {
             Ok(()) | Err(RecvTimeoutError::Disconnected) => break,
