@@ -15,12 +15,12 @@ use record::{
     GraphMeta, MessageEncoding, RecordError, RecordedMessage, RecordingReader, RecordingWriter,
     WriterOptions, NOTE_METADATA_NAME,
 };
+use runtime::net;
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 use tokio::sync::mpsc;
 use tracing::info;
-use zenoh::qos::CongestionControl;
 
 /// Epochs in flight before the replay waits for acknowledgements.
 const WINDOW: u64 = 16;
@@ -331,8 +331,8 @@ async fn drive(
     for key in barrier_keys.iter().chain(std::iter::once(&keys::clock(g))) {
         let p = session
             .declare_publisher(key.clone())
-            .congestion_control(CongestionControl::Block)
-            .express(true)
+            .congestion_control(net::congestion(true))
+            .express(net::express(true))
             .await
             .map_err(z)?;
         publishers.insert(key.clone(), p);

@@ -25,6 +25,15 @@ pub fn congestion(lockstep: bool) -> CongestionControl {
     }
 }
 
+/// Whether a publisher's samples skip zenoh's batching. Live, each sample leaves at once (a
+/// control loop wants the latency). A lockstep replay wants throughput: an epoch is a burst of
+/// samples, barriers and an acknowledgement, which zenoh then sends in one batch instead of
+/// one QUIC packet each (a batch leaves as soon as no more samples come, so nothing waits for
+/// a timer).
+pub fn express(lockstep: bool) -> bool {
+    !lockstep
+}
+
 /// Why a zenoh session could not be opened.
 #[derive(Debug, thiserror::Error)]
 pub enum SessionError {

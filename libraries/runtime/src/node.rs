@@ -184,7 +184,7 @@ where
             session
                 .declare_publisher(graph.key(&spec.id, port.name))
                 .congestion_control(net::congestion(args.lockstep))
-                .express(true)
+                .express(net::express(args.lockstep))
                 .wait()?,
         );
     }
@@ -193,7 +193,7 @@ where
             session
                 .declare_publisher(keys::ack(graph, &spec.id))
                 .congestion_control(CongestionControl::Block)
-                .express(true)
+                .express(net::express(true))
                 .wait()?,
         )
     } else {
