@@ -36,6 +36,11 @@ pub const INIT_COMMAND: &str = "dressflow keys init";
 const CA_DIR: &str = "ca";
 const CA_CERT: &str = "ca.crt";
 const CA_KEY: &str = "ca.key";
+/// The key type of the CA and every certificate: ECDSA on P-256 (128-bit security, the usual
+/// TLS 1.3 certificate key). rcgen's default, P-384, has no assembly in ring, and every QUIC
+/// handshake signs and verifies with it: a replay's start-up opens about 15 links, which cost
+/// about 0.1 s of CPU on P-384. Keys made before this stay P-384 until `keys init --force`.
+static KEY_ALG: &rcgen::SignatureAlgorithm = &rcgen::PKCS_ECDSA_P256_SHA256;
 /// Long enough to outlive a deployment, short enough that a lost key does not stay valid forever.
 const VALIDITY_DAYS: i64 = 3650;
 
@@ -251,7 +256,7 @@ pub fn init_keys(access: &GraphAccess, dir: &Path, force: bool) -> Result<KeySto
 
     let (not_before, not_after) = validity();
     let ca_cn = ca_common_name(&access.graph);
-    let ca_key = KeyPair::generate().map_err(|source| gen_error(&ca_cn, source))?;
+    let ca_key = KeyPair::generate_for(KEY_ALG).map_err(|source| gen_error(&ca_cn, source))?;
     let mut ca_params = CertificateParams::default();
     ca_params
         .distinguished_name
@@ -308,7 +313,7 @@ fn issue(
     ];
     params.use_authority_key_identifier_extension = true;
     (params.not_before, params.not_after) = validity();
-    let key = KeyPair::generate().map_err(|source| gen_error(&cn, source))?;
+    let key = KeyPair::generate_for(KEY_ALG).map_err(|source| gen_error(&cn, source))?;
     let cert = params
         .signed_by(&key, issuer)
         .map_err(|source| gen_error(&cn, source))?;
