@@ -19,7 +19,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use tokio::io::{AsyncBufReadExt, BufReader};
 use tokio::process::{Child, Command};
-use tracing::{info, warn};
+use tracing::{debug, info, warn};
 
 /// Lines of each node's output kept for error reports.
 const TAIL_LINES: usize = 20;
@@ -105,6 +105,10 @@ impl Default for LaunchOptions {
         }
     }
 }
+
+/// How often a starting launch looks again for nodes that are not live or not linked yet: a
+/// replay waits for them before it plays anything, so each look's delay is paid in full.
+const POLL: Duration = Duration::from_millis(5);
 
 /// How long a node may take to stop after SIGTERM before it is killed.
 const STOP_GRACE: Duration = Duration::from_secs(5);
@@ -382,11 +386,14 @@ impl Launched {
             sim_now: Arc::new(Mutex::new(wall_ns())),
             _graph_file: temp,
         };
+        debug!(nodes = launched.nodes.len(), "node processes started");
         if let Err(e) = launched.wait_live(opts.ready_timeout).await {
             launched.shutdown().await;
             return Err(e);
         }
+        debug!("every node live");
         launched.wait_mesh(Duration::from_secs(5)).await;
+        debug!("every node linked");
         Ok(launched)
     }
 
@@ -421,7 +428,7 @@ impl Launched {
                     tail: first.tail(),
                 });
             }
-            tokio::time::sleep(Duration::from_millis(20)).await;
+            tokio::time::sleep(POLL).await;
         }
     }
 
@@ -450,7 +457,7 @@ impl Launched {
                 warn!(nodes = ?short, "not every node is linked to every other yet; continuing");
                 return;
             }
-            tokio::time::sleep(Duration::from_millis(50)).await;
+            tokio::time::sleep(POLL).await;
         }
     }
 

@@ -18,9 +18,10 @@ use record::{
 use runtime::net;
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 use tokio::sync::mpsc;
-use tracing::info;
+use tracing::{debug, info};
 
 /// Epochs in flight before the replay waits for acknowledgements.
 const WINDOW: u64 = 16;
@@ -202,26 +203,17 @@ pub async fn replay<W, E: std::fmt::Display>(
         .filter(|n| !idle.contains(n))
         .collect();
 
-    // What to play: every recorded sample of a replaced node, in stamp order.
+    // What to play: read while the nodes start (below).
     let prefix = g.prefix();
     let recorded_prefix = reader
         .graph()
         .map(|m| keys::prefix(&m.name))
         .unwrap_or(prefix.clone());
-    let plays: Vec<(String, RecordedMessage)> = reader
-        .messages_by_time()?
-        .into_iter()
-        .filter_map(|m| {
-            let rel = m
-                .channel
-                .key
-                .strip_prefix(&recorded_prefix)?
-                .strip_prefix('/')?;
-            let node = rel.split('/').next()?;
-            let key = format!("{prefix}/{rel}");
-            replaced.iter().any(|r| r == node).then_some((key, m))
-        })
-        .collect();
+    let reader = Arc::new(reader);
+    let reading = {
+        let (reader, replaced, prefix) = (reader.clone(), replaced.clone(), prefix.clone());
+        tokio::task::spawn_blocking(move || plays_of(&reader, &recorded_prefix, &prefix, &replaced))
+    };
     // Keys that carry barriers: every output of every idle node, so no running input waits
     // on a producer that is not there.
     let barrier_keys: Vec<String> = g
@@ -251,6 +243,15 @@ pub async fn replay<W, E: std::fmt::Display>(
     };
     let session_graph = loaded.clone();
     let mut launched = Launched::start(session_graph, &launch_opts).await?;
+    let plays = match reading.await {
+        Ok(Ok(plays)) => plays,
+        Ok(Err(e)) => {
+            launched.shutdown().await;
+            return Err(e);
+        }
+        Err(e) => std::panic::resume_unwind(e.into_panic()),
+    };
+    debug!(samples = plays.len(), "recording read");
     let watcher = match watch(&launched.session, &g) {
         Ok(w) => w,
         Err(e) => {
@@ -281,6 +282,29 @@ pub async fn replay<W, E: std::fmt::Display>(
     launched.shutdown().await;
     drop(graph_file);
     result
+}
+
+/// Every recorded sample of a replaced node, on its key in the replay's graph, in stamp order.
+fn plays_of(
+    reader: &RecordingReader,
+    recorded_prefix: &str,
+    prefix: &str,
+    replaced: &[String],
+) -> Result<Vec<(String, RecordedMessage)>, ReplayError> {
+    Ok(reader
+        .messages_by_time()?
+        .into_iter()
+        .filter_map(|m| {
+            let rel = m
+                .channel
+                .key
+                .strip_prefix(recorded_prefix)?
+                .strip_prefix('/')?;
+            let node = rel.split('/').next()?;
+            let key = format!("{prefix}/{rel}");
+            replaced.iter().any(|r| r == node).then_some((key, m))
+        })
+        .collect())
 }
 
 #[allow(clippy::too_many_arguments)]

@@ -160,21 +160,30 @@ where
         generation: args.generation,
         session: args.session.clone(),
     };
-    let op = make(&init).map_err(|e| format!("node `{}` failed to start: {e}", spec.id))?;
-    // Lockstep replays must produce identical bytes run after run, headers included.
-    let instance: u64 = if args.lockstep {
-        fnv1a(spec.id.as_bytes()) ^ u64::from(args.generation)
-    } else {
-        rand_instance()
-    };
-
     let transport = secure::node_transport(
         graph,
         &spec.id,
         args.keys.as_deref(),
         args.policy.as_deref(),
     )?;
-    let session = net::open(graph, Role::Peer, &args.connect, &transport)?;
+    // The session's links (QUIC handshakes with the launcher and every peer) come up while
+    // the operator is built (a model loaded): a launch waits for both in every node.
+    let (op, session) = std::thread::scope(|s| {
+        let opening = s.spawn(|| net::open(graph, Role::Peer, &args.connect, &transport));
+        let op = make(&init);
+        let session = opening
+            .join()
+            .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
+        (op, session)
+    });
+    let op = op.map_err(|e| format!("node `{}` failed to start: {e}", spec.id))?;
+    let session = session?;
+    // Lockstep replays must produce identical bytes run after run, headers included.
+    let instance: u64 = if args.lockstep {
+        fnv1a(spec.id.as_bytes()) ^ u64::from(args.generation)
+    } else {
+        rand_instance()
+    };
 
     // Outputs.
     let outputs: Vec<Port> = kind.outputs.to_vec();
