@@ -23,8 +23,12 @@ use std::time::{Duration, Instant};
 use tokio::sync::mpsc;
 use tracing::{debug, info};
 
-/// Epochs in flight before the replay waits for acknowledgements.
-const WINDOW: u64 = 16;
+/// Epochs in flight before the replay waits for acknowledgements. Wide, so that each node gets
+/// its inputs in bursts that zenoh batches and it handles in one wake-up (the window only bounds
+/// memory: what is in flight is at most this many epochs of samples). Replay loop of
+/// recordings/demo.mcap on a loaded machine, five runs each: 0.64-0.85 s at 16, 0.47-0.54 s at
+/// 256.
+const WINDOW: u64 = 256;
 /// A graph that makes no progress for this long has failed.
 const STALL: Duration = Duration::from_secs(20);
 
