@@ -2,6 +2,8 @@
 //! tier: libm's `exp` neither vectorises nor pipelines, and the kernel and psi statistics
 //! spend most of their time in it.
 
+use crate::lanes::{Block, Ops, Simd, LANES};
+
 /// 1.5 * 2^52: adding it rounds to an integer.
 pub(crate) const EXP_SHIFT: f64 = 6_755_399_441_055_744.0;
 /// ln 2 split as fdlibm does; the high part has zero low bits, so `k * EXP_LN2_HI` is exact.
@@ -24,52 +26,66 @@ pub(crate) const EXP_COEFFS: [f64; 12] = [
 ];
 pub(crate) const EXP_LAST: f64 = 1.0 / 479_001_600.0;
 
-/// `exp` of W lanes by Cody–Waite reduction and a degree-12 Taylor polynomial, branch-free
-/// and staged coefficient by coefficient so the lanes form independent FMA chains (the libm
-/// call neither vectorises nor pipelines). Relative error about 2 ulp on [-708, 709];
-/// outside, the argument is clamped (below: ~3e-308 instead of 0, harmless in a sum of
-/// exponentials; NaN stays NaN).
+/// `exp` of `N` blocks by Cody–Waite reduction and a degree-12 Taylor polynomial,
+/// branch-free and staged coefficient by coefficient so the blocks form independent FMA
+/// chains (the libm call neither vectorises nor pipelines). Relative error about 2 ulp on
+/// [-708, 709]; outside, the argument is clamped (below: ~3e-308 instead of 0, harmless in a
+/// sum of exponentials; NaN stays NaN).
 #[inline(always)]
-pub(crate) fn exp_lanes<const W: usize>(x: &mut [f64; W]) {
-    let mut t = [0.0; W];
-    let mut r = [0.0; W];
-    for l in 0..W {
-        let xc = x[l].clamp(-708.0, 709.0);
-        t[l] = xc.mul_add(std::f64::consts::LOG2_E, EXP_SHIFT);
-        let k = t[l] - EXP_SHIFT;
-        r[l] = (-k).mul_add(EXP_LN2_LO, (-k).mul_add(EXP_LN2_HI, xc));
+pub(crate) fn exp_blocks<S: Simd, const N: usize>(simd: S, x: &mut [Block; N]) {
+    let ops = Ops(simd);
+    let mut t = [Block::ZERO; N];
+    let mut r = [Block::ZERO; N];
+    for j in 0..N {
+        let xc = ops.clamp(x[j], -708.0, 709.0);
+        t[j] = ops.fma(
+            xc,
+            Block::splat(std::f64::consts::LOG2_E),
+            Block::splat(EXP_SHIFT),
+        );
+        let k = ops.sub(t[j], Block::splat(EXP_SHIFT));
+        r[j] = ops.fnma(
+            k,
+            Block::splat(EXP_LN2_LO),
+            ops.fnma(k, Block::splat(EXP_LN2_HI), xc),
+        );
     }
-    let mut p = [EXP_LAST; W];
+    let mut p = [Block::splat(EXP_LAST); N];
     for c in EXP_COEFFS {
-        for l in 0..W {
-            p[l] = p[l].mul_add(r[l], c);
+        for j in 0..N {
+            p[j] = ops.fma(p[j], r[j], Block::splat(c));
         }
     }
-    for l in 0..W {
+    for j in 0..N {
         // The low mantissa bits of t hold k; shifting k + 1023 into the exponent gives 2^k.
-        x[l] = p[l] * f64::from_bits(t[l].to_bits().wrapping_add(1023) << 52);
+        x[j] = ops.mul(p[j], ops.pow2_of_shifted(t[j]));
     }
 }
 
-/// `exp` of every entry: blocks of 32 and 4 lanes, then single lanes.
+/// `exp` of every entry: four blocks at a time, then single blocks, the last one padded.
 #[inline(always)]
-pub(crate) fn exp_in_place(v: &mut [f64]) {
-    let mut blocks = v.chunks_exact_mut(32);
-    for b in &mut blocks {
-        exp_lanes::<32>(b.try_into().expect("32 lanes"));
+pub(crate) fn exp_in_place<S: Simd>(simd: S, v: &mut [f64]) {
+    let mut quads = v.chunks_exact_mut(4 * LANES);
+    for q in &mut quads {
+        let mut b = [Block::ZERO; 4];
+        for (j, bj) in b.iter_mut().enumerate() {
+            *bj = Block::load(&q[j * LANES..]);
+        }
+        exp_blocks(simd, &mut b);
+        for (j, bj) in b.iter().enumerate() {
+            bj.store(&mut q[j * LANES..]);
+        }
     }
-    let mut quads = blocks.into_remainder().chunks_exact_mut(4);
-    for b in &mut quads {
-        exp_lanes::<4>(b.try_into().expect("4 lanes"));
-    }
-    for x in quads.into_remainder() {
-        exp_lanes::<1>(std::slice::from_mut(x).try_into().expect("1 lane"));
+    for rest in quads.into_remainder().chunks_mut(LANES) {
+        let mut b = [Block::load_partial(rest)];
+        exp_blocks(simd, &mut b);
+        b[0].store_partial(rest);
     }
 }
 
 simd_dispatch! {
-    /// `exp` of every entry, vectorised (accuracy and clamping as [`exp_lanes`]).
-    pub(crate) fn exp_slice => exp_in_place(v: &mut [f64])
+    /// `exp` of every entry, vectorised (accuracy and clamping as [`exp_blocks`]).
+    pub(crate) fn exp_slice => exp_in_place(v: &'a mut [f64])
 }
 
 #[cfg(test)]
@@ -77,18 +93,31 @@ mod tests {
     use super::*;
 
     #[test]
-    fn fast_exp_matches_libm() {
+    fn fast_exp_matches_libm_on_every_tier() {
         let xs: Vec<f64> = (0..200_001).map(|k| -700.0 + k as f64 * 0.0035).collect();
+        crate::simd::assert_same_bits_on_every_tier("exp", || {
+            let mut ys = xs.clone();
+            exp_slice(&mut ys);
+            ys
+        });
         let mut ys = xs.clone();
-        exp_in_place(&mut ys);
+        exp_slice(&mut ys);
         let worst = xs
             .iter()
             .zip(&ys)
             .map(|(x, y)| ((y - x.exp()) / x.exp()).abs())
             .fold(0.0, f64::max);
         assert!(worst < 1e-15, "worst relative error {worst}");
-        let mut special = [-1000.0, f64::NAN, 0.0];
-        exp_in_place(&mut special);
-        assert!(special[0] < 1e-307 && special[1].is_nan() && special[2] == 1.0);
+        for (tier, special) in crate::simd::on_every_tier(|_| {
+            let mut special = [-1000.0, f64::NAN, 0.0, 1000.0];
+            exp_slice(&mut special);
+            special
+        }) {
+            assert!(
+                special[0] < 1e-307 && special[1].is_nan() && special[2] == 1.0,
+                "{tier}: {special:?}"
+            );
+            assert!(special[3] > 1e307 && special[3].is_finite(), "{tier}");
+        }
     }
 }

@@ -1,7 +1,8 @@
 //! Manifold Relevance Determination (Damianou et al. 2012) as GPy computes it.
 //!
 //! The module split mirrors GPy so each piece can be checked against its GPy counterpart,
-//! and imports run one way, lowest first: `error`, `matrix`, `exp` (vectorised `exp`),
+//! and imports run one way, lowest first: `simd` (the SIMD tiers and their dispatch), `lanes`
+//! (eight-lane blocks on any tier), `error`, `matrix`, `exp` (vectorised `exp`),
 //! `kern` (RBF-ARD), `psi` (psi statistics of q(X) and their chain rule), `vardtc` (the
 //! collapsed bound of one view), `posterior` (prediction from a view), `params` (the plain
 //! parameter record), `logexp` (paramz's transform), `view` (one view's share of the bound),
@@ -12,7 +13,8 @@
 //! and `train` (the phased trainer).
 
 #[macro_use]
-mod simd;
+pub mod simd;
+mod lanes;
 
 pub mod cross_view;
 pub mod data;

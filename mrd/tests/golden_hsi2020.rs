@@ -71,6 +71,10 @@ fn noise_floor(model: &mut Mrd) -> (f64, f64) {
 
 #[test]
 fn trained_bound_and_full_gradient() {
+    on_every_tier(trained_bound_and_full_gradient_on_this_tier);
+}
+
+fn trained_bound_and_full_gradient_on_this_tier() {
     let (g, mut model) = trained();
     let (floor_bound, floor_grad) = noise_floor(&mut model);
     println!("noise floor under 1-ulp input perturbations: bound {floor_bound:.2e}, gradient {floor_grad:.2e} (norm-wise)");
@@ -242,6 +246,10 @@ fn demo1_predictions_with_gpy_posteriors() {
 
 #[test]
 fn demo1_predictions_with_our_posteriors_and_mae() {
+    on_every_tier(demo1_predictions_with_our_posteriors_and_mae_on_this_tier);
+}
+
+fn demo1_predictions_with_our_posteriors_and_mae_on_this_tier() {
     let (g, mut model) = trained();
     let pred = &g["demo1_predictions"];
     let cv = CrossView::new(&mut model, 0, 1, num(&pred["threshold"])).unwrap();
@@ -272,6 +280,10 @@ fn demo1_predictions_with_our_posteriors_and_mae() {
 /// not timed) without losing accuracy against the recorded tilt.
 #[test]
 fn demo1_paper_stream_needs_fewer_evaluations_and_keeps_the_accuracy() {
+    on_every_tier(demo1_paper_stream_needs_fewer_evaluations_and_keeps_the_accuracy_on_this_tier);
+}
+
+fn demo1_paper_stream_needs_fewer_evaluations_and_keeps_the_accuracy_on_this_tier() {
     let (g, mut model) = trained();
     let cv = CrossView::new(&mut model, 0, 1, num(&g["demo1_predictions"]["threshold"])).unwrap();
     let (joints, tilt) = demo1();

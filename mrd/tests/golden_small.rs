@@ -65,6 +65,10 @@ fn check_gradients(model: &mut Mrd, want: &serde_json::Value, views: usize) {
 
 #[test]
 fn bgplvm_bound_kl_and_gradients() {
+    on_every_tier(bgplvm_bound_kl_and_gradients_on_this_tier);
+}
+
+fn bgplvm_bound_kl_and_gradients_on_this_tier() {
     let g = small();
     let mut model = Mrd::new(small_params(&g, 1)).unwrap();
     let want = &g["bgplvm_view0"];
@@ -76,6 +80,10 @@ fn bgplvm_bound_kl_and_gradients() {
 
 #[test]
 fn bgplvm_optimizer_space_values_and_gradient() {
+    on_every_tier(bgplvm_optimizer_space_values_and_gradient_on_this_tier);
+}
+
+fn bgplvm_optimizer_space_values_and_gradient_on_this_tier() {
     // Spec section 8: optimiser x and gradient of -ELBO for [S00, sf2, l1, l2, sigma2].
     let g = small();
     let mut model = Mrd::new(small_params(&g, 1)).unwrap();
@@ -108,6 +116,10 @@ fn bgplvm_optimizer_space_values_and_gradient() {
 
 #[test]
 fn bgplvm_woodbury_and_predictions() {
+    on_every_tier(bgplvm_woodbury_and_predictions_on_this_tier);
+}
+
+fn bgplvm_woodbury_and_predictions_on_this_tier() {
     let g = small();
     let mut model = Mrd::new(small_params(&g, 1)).unwrap();
     let want = &g["bgplvm_view0"];
@@ -148,6 +160,10 @@ fn bgplvm_woodbury_and_predictions() {
 
 #[test]
 fn mrd_bound_and_gradients() {
+    on_every_tier(mrd_bound_and_gradients_on_this_tier);
+}
+
+fn mrd_bound_and_gradients_on_this_tier() {
     let g = small();
     let mut model = Mrd::new(small_params(&g, 2)).unwrap();
     let want = &g["mrd"];
@@ -160,6 +176,10 @@ fn mrd_bound_and_gradients() {
 
 #[test]
 fn mrd_prediction_and_input_sensitivity() {
+    on_every_tier(mrd_prediction_and_input_sensitivity_on_this_tier);
+}
+
+fn mrd_prediction_and_input_sensitivity_on_this_tier() {
     let g = small();
     let mut model = Mrd::new(small_params(&g, 2)).unwrap();
     let want = &g["mrd"];
@@ -186,6 +206,10 @@ fn mrd_prediction_and_input_sensitivity() {
 
 #[test]
 fn mrd_infer_new_x_objective_and_optimum() {
+    on_every_tier(mrd_infer_new_x_objective_and_optimum_on_this_tier);
+}
+
+fn mrd_infer_new_x_objective_and_optimum_on_this_tier() {
     let g = small();
     let mut model = Mrd::new(small_params(&g, 2)).unwrap();
     let want = &g["mrd"]["infer_view0"];

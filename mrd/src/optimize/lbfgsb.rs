@@ -5,6 +5,7 @@ use std::collections::VecDeque;
 use super::linesearch::{MoreThuente, Task};
 use super::{Iteration, LbfgsbOptions, Minimum, Objective, StopReason};
 use crate::error::{Error, OptimizeError};
+use crate::lanes::Simd;
 
 /// L-BFGS-B's `big`: the largest step a line search may take without bounds.
 const STPMAX: f64 = 1e10;
@@ -320,11 +321,11 @@ simd_dispatch! {
     /// `a' b` in eight interleaved sums: one running sum is a chain of dependent additions,
     /// and the two-loop recursion takes 2m + 2 of these products over all n variables per
     /// iteration (with n in the thousands, that chain was most of the optimiser's own time).
-    fn dot => dot_impl(a: &[f64], b: &[f64]) -> f64
+    fn dot => dot_impl(a: &'a [f64], b: &'a [f64]) -> f64
 }
 
 #[inline(always)]
-fn dot_impl(a: &[f64], b: &[f64]) -> f64 {
+fn dot_impl<S: Simd>(_: S, a: &[f64], b: &[f64]) -> f64 {
     let (ac, bc) = (a.chunks_exact(8), b.chunks_exact(8));
     let tail: f64 = ac
         .remainder()
@@ -351,11 +352,11 @@ fn inf_norm(a: &[f64]) -> f64 {
 
 simd_dispatch! {
     /// `y += a x`, vectorised.
-    fn axpy => axpy_impl(a: f64, x: &[f64], y: &mut [f64])
+    fn axpy => axpy_impl(a: f64, x: &'a [f64], y: &'a mut [f64])
 }
 
 #[inline(always)]
-fn axpy_impl(a: f64, x: &[f64], y: &mut [f64]) {
+fn axpy_impl<S: Simd>(_: S, a: f64, x: &[f64], y: &mut [f64]) {
     for (yi, xi) in y.iter_mut().zip(x) {
         *yi += a * xi;
     }

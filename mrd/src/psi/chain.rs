@@ -2,12 +2,11 @@
 //! and S and, in training, the kernel and Z (GPy's `_psi1compDer`, `_psi2compDer`), each
 //! point's block reduced by the tile pass ([`psi2_tile_sums`]) and then to per-dim sums
 //! ([`point_terms`]).
-#[cfg(target_arch = "x86_64")]
-use super::avx512;
-use super::point_sums::{point_sums_portable, ZUpdate};
+use super::point_sums::{point_sums, ZUpdate};
 use super::prep::{padded_len, pairs, PsiPrep};
-use super::tiles::{psi2_tile_sums_portable, TileSums, TILE};
+use super::tiles::{psi2_tile_sums, TileSums, TILE};
 use crate::kern::RbfGradient;
+use crate::lanes::Simd;
 
 /// A symmetric `dL_dpsi2`, packed as the psi2 chain rule reads it.
 #[derive(Clone, Debug, Default)]
@@ -123,50 +122,14 @@ simd_dispatch! {
     /// `(T Z)_a = y_a + T_aa z_a`; Z gets `r_a (2 d mu - (1 / l^2 + d) z_a) + cw (T Z)_a`
     /// with `cw = 1 / l^2 - d` from psi2 and `-t1_a (z_a - mu) / (S + l^2)` from psi1.
     pub fn point_terms => point_terms_impl(
-        prep: &PsiPrep, point: (&[f64], &[f64]), sums: &PointSums<'_>, out: &mut PointGrad<'_>,
+        prep: &'a PsiPrep, point: (&'a [f64], &'a [f64]), sums: &'a PointSums<'a>,
+        out: &'a mut PointGrad<'a>,
     )
 }
 
-/// The tile pass over one point's packed block. `T` is symmetric and only its strict upper
-/// triangle is stored, so each entry serves two sums: the 8 x 8 tiles `(a0, b0)`, `b0 >=
-/// a0`, of that triangle (entries outside `a < b < M` zero) are summed down their columns,
-/// weighted by `z_a` (into `y`, read and written per tile), and along their rows, weighted
-/// by `z_b` (a row group's sums stay in registers over its tiles and are added to `y` after
-/// them). One read of the block gives the full `T Z` and the row sums. The first row
-/// group's tiles start `y`'s sums, so it needs no clearing. On AVX-512 with
-/// Q = 8 ([`avx512::tile_sums`], which turns each tile once to sum along its rows), else
-/// [`psi2_tile_sums_portable`], which performs the same operations lane by lane.
-pub fn psi2_tile_sums(prep: &PsiPrep, g: &[f64], block: &[f64], out: TileSums<'_>) {
-    #[cfg(target_arch = "x86_64")]
-    if prep.q == 8 && std::arch::is_x86_feature_detected!("avx512f") {
-        // SAFETY: the CPU supports AVX-512F.
-        return unsafe { avx512::tile_sums(prep, g, block, out) };
-    }
-    psi2_tile_sums_portable(prep, g, block, out)
-}
-
-/// [`point_terms`]' five sums for one dim, eight lanes each: `sum t1 w`, `sum t1 w^2`
-/// (`w = z - mu`), `r'z`, `r'z^2` and `z'(T Z)`, from `inputs` = z, t1, r, the diagonal
-/// and y, zero-padded past M (where every lane adds an exact zero), over blocks of eight
-/// inducing points, and Z's terms of the same entries if `update` is given. On AVX-512 in
-/// registers ([`avx512::point_sums`]), else [`point_sums_portable`], which performs the
-/// same operations lane by lane.
-pub(super) fn point_sums(
-    inputs: [&[f64]; 5],
-    m: usize,
-    mu: f64,
-    update: Option<ZUpdate<'_>>,
-) -> [[f64; 8]; 5] {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx512f") {
-        // SAFETY: the CPU supports AVX-512F.
-        return unsafe { avx512::point_sums(inputs, m, mu, update) };
-    }
-    point_sums_portable(inputs, m, mu, update)
-}
-
 #[inline(always)]
-fn point_terms_impl(
+fn point_terms_impl<S: Simd>(
+    simd: S,
     prep: &PsiPrep,
     (mu, s): (&[f64], &[f64]),
     sums: &PointSums<'_>,
@@ -192,8 +155,7 @@ fn point_terms_impl(
             inv_den: 1.0 / den,
             zt: &mut sh.zt[d * m..(d + 1) * m],
         });
-        let [a1, a2, rz, rz2, zw] =
-            point_sums(inputs, m, mu_d, update).map(|v| v.iter().sum::<f64>());
+        let [a1, a2, rz, rz2, zw] = point_sums(simd, inputs, m, mu_d, update).map(|v| v.sum());
         // psi1.
         out.dmu[d] += a1 / den;
         out.ds[d] += 0.5 * (a2 / den - s1) / den;

@@ -55,12 +55,11 @@ impl Drop for FlushSubnormals {
     }
 }
 
-#[cfg(test)]
+#[cfg(all(test, target_arch = "x86_64"))]
 mod tests {
     use super::*;
 
     #[test]
-    #[cfg(target_arch = "x86_64")]
     fn subnormals_are_flushed_inside_the_guard_only() {
         let tiny = || std::hint::black_box(1e-300) * std::hint::black_box(1e-10);
         assert!(tiny() > 0.0, "gradual underflow outside");

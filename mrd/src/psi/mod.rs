@@ -8,7 +8,7 @@
 //! (kept exact), a per-point scalar and `-sum_q d_q (mu_q - zbar_q)^2`, `zbar = (z_a + z_b) / 2`,
 //! which expands into two FMAs per latent dim against the n-independent sums
 //! `zs_q[p] = z_aq + z_bq`; pairs are tiled flat (no per-row terms), four points at a time
-//! (eight on AVX-512, in [`avx512`]), and each entry then costs one `exp`. Where the
+//! (eight where a block of eight lanes is one register), and each entry then costs one `exp`. Where the
 //! points' variances are small against the lengthscales (in training, nearly always), the
 //! same exponent is split instead into per-row factors and a small cross term
 //! `x_ab = sum_q c_q z_aq z_bq`, and an entry costs Q FMAs and `exp(x)`, often a short
@@ -28,12 +28,11 @@
 //! of points that do not depend on the number of threads, and partial sums are added in
 //! chunk order, so results are bit-identical run to run.
 //!
-//! Submodules, lowest first: `prep` (layout and tables), `fpu`, `psi1`, `rows` and `flat` (the
-//! two forms of psi2n), `tiles` and `point_sums` (the chain rule's portable reductions),
-//! `avx512` (the same kernels in intrinsics), `psi2` (choice of form, dispatch), `chain` (one
-//! set of points' chain rule) and `passes` (all points of a view, in parallel chunks).
-#[cfg(target_arch = "x86_64")]
-mod avx512;
+//! Every kernel is written once in blocks of eight lanes ([`crate::lanes`]) and runs on the
+//! active SIMD tier ([`crate::simd`]). Submodules, lowest first: `prep` (layout and tables),
+//! `fpu`, `psi1`, `rows` and `flat` (the two forms of psi2n), `tiles` and `point_sums` (the
+//! chain rule's reductions), `psi2` (choice of form), `chain` (one set of points' chain rule)
+//! and `passes` (all points of a view, in parallel chunks).
 mod chain;
 mod flat;
 mod fpu;

@@ -1,5 +1,6 @@
 //! The per-dim sums of one point's chain rule over the inducing points, and Z's terms of the
-//! same entries, lane by lane (the AVX-512 form is [`super::avx512::point_sums`]).
+//! same entries, in blocks of eight lanes.
+use crate::lanes::{Block, Ops, Simd, LANES};
 
 /// What [`point_sums`](super::chain::point_sums) adds to one dim of Z's gradient (`zt`, M) in the
 /// same pass, in training: `zt_a += r_a (cr - cz z_a) + cw (T_aa z_a + y_a) - t1_a (z_a - mu)
@@ -12,28 +13,43 @@ pub(super) struct ZUpdate<'a> {
     pub zt: &'a mut [f64],
 }
 
-/// [`point_sums`](super::chain::point_sums) lane by lane.
-pub(super) fn point_sums_portable(
+/// [`point_terms`](super::chain::point_terms)' five sums for one dim, a block each: `sum t1
+/// w`, `sum t1 w^2` (`w = z - mu`), `r'z`, `r'z^2` and `z'(T Z)`, from `inputs` = z, t1, r,
+/// the diagonal and y, zero-padded past M (where every lane adds an exact zero), over blocks
+/// of eight inducing points, and Z's terms of the same entries if `update` is given.
+#[inline(always)]
+pub(super) fn point_sums<S: Simd>(
+    simd: S,
     inputs: [&[f64]; 5],
     m: usize,
     mu: f64,
     mut update: Option<ZUpdate<'_>>,
-) -> [[f64; 8]; 5] {
-    let mut acc = [[0.0; 8]; 5];
-    for a0 in (0..m).step_by(8) {
-        let [z, t, r, dg, y] = inputs.map(|v| &v[a0..a0 + 8]);
-        for l in 0..8 {
-            let w = z[l] - mu;
-            acc[0][l] = t[l].mul_add(w, acc[0][l]);
-            acc[1][l] = (t[l] * w).mul_add(w, acc[1][l]);
-            acc[2][l] = r[l].mul_add(z[l], acc[2][l]);
-            acc[3][l] = (r[l] * z[l]).mul_add(z[l], acc[3][l]);
-            acc[4][l] = dg[l].mul_add(z[l], y[l]).mul_add(z[l], acc[4][l]);
-            if let Some(u) = update.as_mut().filter(|_| a0 + l < m) {
-                let psi2 =
-                    r[l].mul_add(z[l].mul_add(-u.cz, u.cr), u.cw * dg[l].mul_add(z[l], y[l]));
-                u.zt[a0 + l] += psi2 - t[l] * w * u.inv_den;
-            }
+) -> [Block; 5] {
+    let ops = Ops(simd);
+    let mut acc = [Block::ZERO; 5];
+    let mu = Block::splat(mu);
+    for a0 in (0..m).step_by(LANES) {
+        let [z, t, r, dg, y] = inputs;
+        let (z, t, r) = (
+            Block::load(&z[a0..]),
+            Block::load(&t[a0..]),
+            Block::load(&r[a0..]),
+        );
+        let (dg, y) = (Block::load(&dg[a0..]), Block::load(&y[a0..]));
+        let w = ops.sub(z, mu);
+        let tw = ops.mul(t, w);
+        let zw = ops.fma(dg, z, y);
+        acc[0] = ops.fma(t, w, acc[0]);
+        acc[1] = ops.fma(tw, w, acc[1]);
+        acc[2] = ops.fma(r, z, acc[2]);
+        acc[3] = ops.fma(ops.mul(r, z), z, acc[3]);
+        acc[4] = ops.fma(zw, z, acc[4]);
+        if let Some(u) = update.as_mut() {
+            let coeff = ops.fma(z, Block::splat(-u.cz), Block::splat(u.cr));
+            let psi2 = ops.fma(r, coeff, ops.mul(Block::splat(u.cw), zw));
+            let terms = ops.sub(psi2, ops.mul(tw, Block::splat(u.inv_den)));
+            let zt = &mut u.zt[a0..(a0 + LANES).min(m)];
+            ops.add(Block::load_partial(zt), terms).store_partial(zt);
         }
     }
     acc

@@ -17,6 +17,9 @@ pub(super) fn padded_len(m: usize) -> usize {
     (m + 7).next_multiple_of(8)
 }
 
+/// The tile pass's sums advance this many dims side by side (independent FMA chains).
+pub(super) const TILE_DIMS: usize = 8;
+
 /// A zeroed buffer whose first entry sits on a 64-byte boundary, so that blocks of eight
 /// entries at multiples of eight are whole cache lines (a `Vec<f64>` is only 16-aligned).
 /// The buffer is never resized, so the aligned start found at construction stays valid.
@@ -67,6 +70,9 @@ pub struct PsiPrep {
     pub(super) inv_l2: Vec<f64>,
     /// Z (mp x Q row-major), zero past M: the tile pass reads whole tiles' rows of it.
     pub(super) z: Vec<f64>,
+    /// The tile pass's weights, Z with a column of ones (its `T` sums plain, as `fma(t, 1,
+    /// s)` is `t + s` exactly) and zero columns up to a multiple of [`TILE_DIMS`].
+    pub(super) z_ones: Vec<f64>,
     /// Packed block length P.
     p_len: usize,
     /// The flat form's per-pair tables, built on its first use: the row form, which
@@ -100,6 +106,15 @@ impl PsiPrep {
             .collect();
         let mut z_pad = vec![0.0; mp * q];
         z_pad[..m * q].copy_from_slice(z.data());
+        let tile_dims = (q + 1).next_multiple_of(TILE_DIMS);
+        let mut z_ones = vec![0.0; mp * tile_dims];
+        for (row, zr) in z_ones
+            .chunks_exact_mut(tile_dims)
+            .zip(z_pad.chunks_exact(q))
+        {
+            row[..q].copy_from_slice(zr);
+            row[q] = 1.0;
+        }
         Self {
             m,
             q,
@@ -108,6 +123,7 @@ impl PsiPrep {
             l2,
             inv_l2,
             z: z_pad,
+            z_ones,
             p_len,
             flat: OnceLock::new(),
             mp,

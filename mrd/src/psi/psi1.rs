@@ -2,14 +2,17 @@
 //! exponentiated, as GPy does.
 use super::prep::PsiPrep;
 use crate::exp::exp_in_place;
+use crate::lanes::Simd;
 
 simd_dispatch! {
     /// One point's psi1 row: `out[m] = psi1[n, m]`.
-    pub fn psi1_row => psi1_row_impl(prep: &PsiPrep, mu: &[f64], s: &[f64], out: &mut [f64])
+    pub fn psi1_row => psi1_row_impl(
+        prep: &'a PsiPrep, mu: &'a [f64], s: &'a [f64], out: &'a mut [f64],
+    )
 }
 
 #[inline(always)]
-fn psi1_row_impl(prep: &PsiPrep, mu: &[f64], s: &[f64], out: &mut [f64]) {
+fn psi1_row_impl<S: Simd>(simd: S, prep: &PsiPrep, mu: &[f64], s: &[f64], out: &mut [f64]) {
     let log_det: f64 = (0..prep.q).map(|d| (s[d] * prep.inv_l2[d]).ln_1p()).sum();
     out.fill(prep.variance.ln() - 0.5 * log_det);
     for d in 0..prep.q {
@@ -19,5 +22,5 @@ fn psi1_row_impl(prep: &PsiPrep, mu: &[f64], s: &[f64], out: &mut [f64]) {
             *o -= diff * diff * half_inv_den;
         }
     }
-    exp_in_place(out);
+    exp_in_place(simd, out);
 }

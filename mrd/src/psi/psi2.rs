@@ -1,11 +1,9 @@
 //! psi2's forward pass: which of the two forms of the exponent a set of points takes (the
 //! row form of [`super::rows`] or the flat tiles of [`super::flat`]), each point's
-//! coefficients for it, and the dispatch of each form to the AVX-512 kernels.
-#[cfg(target_arch = "x86_64")]
-use super::avx512;
-use super::flat::psi2_tiles_from;
+//! coefficients for it.
+use super::flat::psi2_tiles;
 use super::prep::{Psi2Scratch, PsiPrep};
-use super::rows::{psi2_rows_from, row_factors, RowExp};
+use super::rows::{psi2_rows, row_factors, RowExp};
 
 /// Largest bound on the row form's cross term `|x|` for which `exp(x)` is
 /// [`CROSS_COEFFS`](super::rows::CROSS_COEFFS)' polynomial.
@@ -101,34 +99,4 @@ pub fn psi2_packed(
         }
     }
     psi2_tiles(prep, scratch, out, sum);
-}
-
-/// The row form of [`psi2_packed`], `exp(x)` as `exp` says: on AVX-512 eight points at a
-/// time ([`avx512::row_points`]), the rest by [`psi2_rows_from`].
-fn psi2_rows(
-    prep: &PsiPrep,
-    scratch: &mut Psi2Scratch,
-    exp: RowExp,
-    out: &mut [f64],
-    mut sum: Option<&mut [f64]>,
-) {
-    let mut first = 0;
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx512f") {
-        // SAFETY: the CPU supports AVX-512F.
-        first = unsafe { avx512::row_points(prep, scratch, exp, out, sum.as_deref_mut()) };
-    }
-    psi2_rows_from(prep, scratch, first, exp, out, sum)
-}
-
-/// The exponents and `exp` of [`psi2_packed`]: on AVX-512 eight points at a time for the
-/// whole tiles of pairs ([`avx512::pair_tiles`]), the rest by [`psi2_tiles_from`].
-fn psi2_tiles(prep: &PsiPrep, scratch: &Psi2Scratch, out: &mut [f64], mut sum: Option<&mut [f64]>) {
-    let mut first = 0;
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx512f") {
-        // SAFETY: the CPU supports AVX-512F.
-        first = unsafe { avx512::pair_tiles(prep, scratch, out, sum.as_deref_mut()) };
-    }
-    psi2_tiles_from(prep, scratch, first, out, sum)
 }

@@ -1,9 +1,14 @@
 //! psi2's row form, taken where the points' variances are small against the lengthscales:
 //! `psi2n[a, b] = F[a] F[b] exp(x_ab)` from per-row factors `F` and a small cross term
-//! `x_ab`, whose `exp` is a short polynomial where its bound allows ([`RowExp`]). Portable
-//! kernels, four points at a time; [`super::avx512::row_points`] takes eight.
+//! `x_ab`, whose `exp` is a short polynomial where its bound allows ([`RowExp`]), in blocks
+//! of eight entries of a row, for eight points at a time where a block is one register
+//! (AVX-512), else four (the blocks of more would not fit the registers).
 use super::prep::{Psi2Scratch, PsiPrep};
-use crate::exp::{exp_in_place, exp_lanes, EXP_COEFFS};
+use crate::exp::{exp_blocks, exp_in_place, EXP_COEFFS};
+use crate::lanes::{prefetch_write, Block, Ops, Simd, LANES};
+
+/// How far ahead of its stores the row kernel prefetches a point's block, in entries.
+const STORE_AHEAD: usize = 128;
 
 /// `exp(x) = sum_k x^k / k!` to degree 8, highest first (the tail of [`EXP_COEFFS`]): for
 /// `|x| <= CROSS_SHORT` the remainder is below 4e-17 relative, so no range reduction is
@@ -11,7 +16,7 @@ use crate::exp::{exp_in_place, exp_lanes, EXP_COEFFS};
 pub(super) const CROSS_COEFFS: &[f64] = EXP_COEFFS.split_at(3).1;
 /// `exp(x / 2) = sum_k x^k / (2^k k!)` to degree 14, highest first: for `|x| <= 1` the
 /// remainder is below 4e-17 relative, and the square is `exp(x)` within about 2 ulp, as
-/// [`exp_lanes`], in 15 operations instead of 19.
+/// [`exp_blocks`], in 15 operations instead of 19.
 pub(super) const HALF_COEFFS: [f64; 15] = {
     let mut c = [0.0; 15];
     let (mut k, mut term) = (0, 1.0);
@@ -32,37 +37,39 @@ pub enum RowExp {
     Short,
     /// The square of [`HALF_COEFFS`]' polynomial.
     HalfSquared,
-    /// Range-reduced ([`exp_lanes`]).
+    /// Range-reduced ([`exp_blocks`]).
     Reduced,
 }
 
-/// `exp` of a row form's lanes as `EXP` ([`RowExp`] as `u8`) says.
+/// `exp` of a row form's blocks as `EXP` ([`RowExp`] as `u8`) says.
 #[inline(always)]
-pub(super) fn row_exp<const EXP: u8, const NP: usize, const L: usize>(
-    x: &[[f64; L]; NP],
-) -> [[f64; L]; NP] {
-    let horner = |coeffs: &[f64]| {
-        let mut h = [[coeffs[0]; L]; NP];
-        for c in &coeffs[1..] {
-            for (hj, xj) in h.iter_mut().zip(x) {
-                for l in 0..L {
-                    hj[l] = hj[l].mul_add(xj[l], *c);
-                }
-            }
-        }
-        h
-    };
+pub(super) fn row_exp<S: Simd, const EXP: u8, const NP: usize>(
+    simd: S,
+    x: &[Block; NP],
+) -> [Block; NP] {
+    let ops = Ops(simd);
     if EXP == RowExp::Reduced as u8 {
         let mut e = *x;
-        e.iter_mut().for_each(exp_lanes);
-        e
-    } else if EXP == RowExp::HalfSquared as u8 {
-        let mut h = horner(&HALF_COEFFS);
-        h.iter_mut().flatten().for_each(|v| *v *= *v);
-        h
-    } else {
-        horner(CROSS_COEFFS)
+        exp_blocks(simd, &mut e);
+        return e;
     }
+    let coeffs: &[f64] = if EXP == RowExp::HalfSquared as u8 {
+        &HALF_COEFFS
+    } else {
+        CROSS_COEFFS
+    };
+    let mut h = [Block::splat(coeffs[0]); NP];
+    for &c in &coeffs[1..] {
+        for (hj, xj) in h.iter_mut().zip(x) {
+            *hj = ops.fma(*hj, *xj, Block::splat(c));
+        }
+    }
+    if EXP == RowExp::HalfSquared as u8 {
+        for hj in &mut h {
+            *hj = ops.mul(*hj, *hj);
+        }
+    }
+    h
 }
 
 simd_dispatch! {
@@ -71,12 +78,14 @@ simd_dispatch! {
     /// ([`cross_terms`](super::psi2::cross_terms)); `half_log_c` is half the log of the
     /// constant factor.
     pub fn row_factors => row_factors_impl(
-        prep: &PsiPrep, point: (&[f64], &[f64], &[f64]), half_log_c: f64, out: &mut [f64],
+        prep: &'a PsiPrep, point: (&'a [f64], &'a [f64], &'a [f64]), half_log_c: f64,
+        out: &'a mut [f64],
     )
 }
 
 #[inline(always)]
-fn row_factors_impl(
+fn row_factors_impl<S: Simd>(
+    simd: S,
     prep: &PsiPrep,
     (mu, s, cross): (&[f64], &[f64], &[f64]),
     half_log_c: f64,
@@ -91,23 +100,22 @@ fn row_factors_impl(
             *o -= half_d * u * u + half_c * zv * zv;
         }
     }
-    exp_in_place(out);
+    exp_in_place(simd, out);
 }
 
 simd_dispatch! {
-    /// The row form of [`psi2_packed`](super::psi2_packed) for the points from `first`, four
-    /// at a time.
-    pub fn psi2_rows_from => psi2_rows_impl(
-        prep: &PsiPrep, scratch: &mut Psi2Scratch, first: usize, exp: RowExp,
-        out: &mut [f64], sum: Option<&mut [f64]>,
+    /// The row form of [`psi2_packed`](super::psi2_packed), `exp(x)` as `exp` says.
+    pub fn psi2_rows => psi2_rows_impl(
+        prep: &'a PsiPrep, scratch: &'a mut Psi2Scratch, exp: RowExp,
+        out: &'a mut [f64], sum: Option<&'a mut [f64]>,
     )
 }
 
 #[inline(always)]
-pub(super) fn psi2_rows_impl(
+fn psi2_rows_impl<S: Simd>(
+    simd: S,
     prep: &PsiPrep,
     scratch: &mut Psi2Scratch,
-    first: usize,
     exp: RowExp,
     out: &mut [f64],
     sum: Option<&mut [f64]>,
@@ -115,56 +123,74 @@ pub(super) fn psi2_rows_impl(
     const SHORT: u8 = RowExp::Short as u8;
     const HALF_SQUARED: u8 = RowExp::HalfSquared as u8;
     const REDUCED: u8 = RowExp::Reduced as u8;
-    match exp {
-        RowExp::Short => psi2_row_groups::<SHORT>(prep, scratch, first, out, sum),
-        RowExp::HalfSquared => psi2_row_groups::<HALF_SQUARED>(prep, scratch, first, out, sum),
-        RowExp::Reduced => psi2_row_groups::<REDUCED>(prep, scratch, first, out, sum),
+    // Direct calls, not a function pointer: a call through a pointer is not inlined, and
+    // only what is inlined into the dispatch is compiled for the tier.
+    // The recipe's Q is compiled as a constant too: the dim loops unroll.
+    match (exp, prep.q) {
+        (RowExp::Short, 8) => psi2_row_groups::<S, SHORT, 8>(simd, prep, scratch, out, sum),
+        (RowExp::Short, _) => psi2_row_groups::<S, SHORT, 0>(simd, prep, scratch, out, sum),
+        (RowExp::HalfSquared, 8) => {
+            psi2_row_groups::<S, HALF_SQUARED, 8>(simd, prep, scratch, out, sum)
+        }
+        (RowExp::HalfSquared, _) => {
+            psi2_row_groups::<S, HALF_SQUARED, 0>(simd, prep, scratch, out, sum)
+        }
+        (RowExp::Reduced, 8) => psi2_row_groups::<S, REDUCED, 8>(simd, prep, scratch, out, sum),
+        (RowExp::Reduced, _) => psi2_row_groups::<S, REDUCED, 0>(simd, prep, scratch, out, sum),
     }
 }
 
 #[inline(always)]
-fn psi2_row_groups<const EXP: u8>(
+fn psi2_row_groups<S: Simd, const EXP: u8, const Q: usize>(
+    simd: S,
     prep: &PsiPrep,
     scratch: &mut Psi2Scratch,
-    first: usize,
     out: &mut [f64],
     mut sum: Option<&mut [f64]>,
 ) {
     let k = out.len() / prep.num_pairs();
-    let mut start = first;
+    let mut start = 0;
+    if S::F64_LANES >= LANES {
+        while start + 8 <= k {
+            psi2_row_points::<S, 8, EXP, Q>(simd, prep, scratch, start, out, sum.as_deref_mut());
+            start += 8;
+        }
+    }
     while start + 4 <= k {
-        psi2_row_points::<4, EXP>(prep, scratch, start, out, sum.as_deref_mut());
+        psi2_row_points::<S, 4, EXP, Q>(simd, prep, scratch, start, out, sum.as_deref_mut());
         start += 4;
     }
     while start < k {
-        psi2_row_points::<1, EXP>(prep, scratch, start, out, sum.as_deref_mut());
+        psi2_row_points::<S, 1, EXP, Q>(simd, prep, scratch, start, out, sum.as_deref_mut());
         start += 1;
     }
 }
 
-/// The row form for the `NP` points from `start`: row `a` of every point, eight entries
-/// `b..b + 8` at a time (the last block of a row reads into the zero padding and stores
-/// only the row's entries), each added into `sum` in point order. Per lane:
-/// `x = sum_q (c_q z_aq) z_bq` from `q = 0` up, `exp(x)` by [`row_exp`], then
-/// `(F[a] F[b]) exp(x)`: [`row_points`](super::avx512::row_points)
-/// performs the same operations.
+/// The row form for the `NP` points from `start` (`Q` latent dims, 0: any): row `a` of every point, one block of
+/// entries `b..b + 8` at a time (the last block of a row reads into the zero padding and
+/// stores only the row's entries), each added into `sum` in point order. Per lane: `x =
+/// sum_q (c_q z_aq) z_bq` from `q = 0` up, `exp(x)` by [`row_exp`], then `(F[a] F[b]) exp(x)`.
 #[inline(always)]
-fn psi2_row_points<const NP: usize, const EXP: u8>(
+fn psi2_row_points<S: Simd, const NP: usize, const EXP: u8, const Q: usize>(
+    simd: S,
     prep: &PsiPrep,
     scratch: &mut Psi2Scratch,
     start: usize,
     out: &mut [f64],
     mut sum: Option<&mut [f64]>,
 ) {
-    const L: usize = 8;
-    let (m, q, mp, p_len) = (prep.m, prep.q, prep.mp, prep.num_pairs());
+    let ops = Ops(simd);
+    let (m, mp, p_len) = (prep.m, prep.mp, prep.num_pairs());
+    // `Q` dims (0: `prep.q`).
+    let q = if Q > 0 { Q } else { prep.q };
     let Psi2Scratch {
         cross,
         factor,
         row_coeffs,
         ..
     } = scratch;
-    let factor: [&[f64]; NP] = std::array::from_fn(|j| &factor[(start + j) * mp..][..mp]);
+    let factor = &factor[start * mp..(start + NP) * mp];
+    let zt = prep.zt_pad();
     let mut row_start = 0;
     for a in 0..m {
         for j in 0..NP {
@@ -172,38 +198,35 @@ fn psi2_row_points<const NP: usize, const EXP: u8>(
                 row_coeffs[j * q + d] = cross[(start + j) * q + d] * prep.z[a * q + d];
             }
         }
-        for b0 in (a..m).step_by(L) {
-            let mut x = [[0.0; L]; NP];
-            let zt = &prep.zt_pad()[b0..b0 + L];
+        for b0 in (a..m).step_by(LANES) {
+            let z0 = Block::load(&zt[b0..]);
+            let mut x = [Block::ZERO; NP];
             for (j, xj) in x.iter_mut().enumerate() {
-                for l in 0..L {
-                    xj[l] = row_coeffs[j * q] * zt[l];
-                }
+                *xj = ops.mul(Block::splat(row_coeffs[j * q]), z0);
             }
             for d in 1..q {
-                let zt = &prep.zt_pad()[d * mp + b0..][..L];
+                let zd = Block::load(&zt[d * mp + b0..]);
                 for (j, xj) in x.iter_mut().enumerate() {
-                    let c = row_coeffs[j * q + d];
-                    for l in 0..L {
-                        xj[l] = c.mul_add(zt[l], xj[l]);
-                    }
+                    *xj = ops.fma(Block::splat(row_coeffs[j * q + d]), zd, *xj);
                 }
             }
-            let mut p = row_exp::<EXP, NP, L>(&x);
-            let (off, len) = (row_start + b0 - a, (m - b0).min(L));
+            let mut p = row_exp::<S, EXP, NP>(simd, &x);
+            let (off, len) = (row_start + b0 - a, (m - b0).min(LANES));
             for (j, pj) in p.iter_mut().enumerate() {
-                let (fa, fb) = (factor[j][a], &factor[j][b0..b0 + L]);
-                for l in 0..L {
-                    pj[l] *= fa * fb[l];
-                }
-                out[(start + j) * p_len + off..][..len].copy_from_slice(&pj[..len]);
+                let row = (start + j) * p_len + off;
+                prefetch_write(out.as_ptr().wrapping_add(row + STORE_AHEAD));
+                let fj = &factor[j * mp..(j + 1) * mp];
+                let fab = ops.mul(Block::splat(fj[a]), Block::load(&fj[b0..]));
+                *pj = ops.mul(*pj, fab);
+                pj.store_partial(&mut out[row..][..len]);
             }
             if let Some(sum) = sum.as_deref_mut() {
-                for (l, acc) in sum[off..off + len].iter_mut().enumerate() {
-                    for pj in &p {
-                        *acc += pj[l];
-                    }
+                let acc = &mut sum[off..off + len];
+                let mut total = Block::load_partial(acc);
+                for pj in &p {
+                    total = ops.add(total, *pj);
                 }
+                total.store_partial(acc);
             }
         }
         row_start += m - a;

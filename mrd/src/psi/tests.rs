@@ -1,15 +1,33 @@
-//! psi's kernels against GPy's formula, and every SIMD tier against the portable kernels bit
-//! for bit (the AVX-512 kernels where the CPU has them).
-use super::chain::{point_sums, psi2_tile_sums};
-use super::flat::psi2_tiles_impl;
-use super::point_sums::{point_sums_portable, ZUpdate};
+//! psi's kernels against GPy's formula on every SIMD tier the CPU has, and every tier against
+//! the scalar one bit for bit.
+use super::point_sums::{point_sums, ZUpdate};
 use super::prep::{packed_row_start, padded_len, pairs, Psi2Scratch, PsiPrep};
 use super::psi2::{cross_terms, psi2_packed, Psi2Form, CROSS_SHORT, CROSS_SQUARED};
-use super::rows::{psi2_rows_impl, row_exp, RowExp};
-use super::tiles::{psi2_tile_sums_impl, TileSums, TILE};
+use super::rows::{row_exp, RowExp};
+use super::tiles::{psi2_tile_sums, TileSums, TILE};
 use super::Psi2GradScratch;
 use crate::kern::Rbf;
+use crate::lanes::{Block, Simd};
 use crate::matrix::Matrix;
+use crate::simd::{assert_same_bits_on_every_tier, on_every_tier};
+
+simd_dispatch! {
+    /// [`point_sums`] on the active tier, as [`point_terms`](super::chain::point_terms) runs it.
+    fn point_sums_on_tier => point_sums_with(
+        inputs: [&'a [f64]; 5], m: usize, mu: f64, update: Option<ZUpdate<'a>>,
+    ) -> [Block; 5]
+}
+
+#[inline(always)]
+fn point_sums_with<S: Simd>(
+    simd: S,
+    inputs: [&[f64]; 5],
+    m: usize,
+    mu: f64,
+    update: Option<ZUpdate<'_>>,
+) -> [Block; 5] {
+    point_sums(simd, inputs, m, mu, update)
+}
 
 /// psi2n[a, b] straight from GPy's formula, in log space.
 fn psi2_direct(kern: &Rbf, z: &Matrix, mu: &[f64], s: &[f64], a: usize, b: usize) -> f64 {
@@ -86,10 +104,15 @@ const FORMS: [Psi2Form; 4] = [
     Psi2Form::Flat,
 ];
 
-/// Every form against GPy's formula, entry by entry and summed: 19 points (groups of
-/// eight and four, and single points), 231 pairs (whole tiles and rows' partial blocks).
+/// Every form against GPy's formula on every tier, entry by entry and summed: 19 points
+/// (groups of eight and four, and single points), 231 pairs (whole tiles and rows' partial
+/// blocks).
 #[test]
 fn packed_psi2_matches_the_formula() {
+    on_every_tier(|_| packed_psi2_matches_the_formula_on_this_tier());
+}
+
+fn packed_psi2_matches_the_formula_on_this_tier() {
     for form in FORMS {
         let FormCase {
             z,
@@ -129,9 +152,8 @@ fn packed_psi2_matches_the_formula() {
     }
 }
 
-/// The CPU's tier (AVX-512 groups of eight points where the CPU has them) against the
-/// portable kernels, bit for bit, in every form; the flat case reaches the clamped
-/// underflow.
+/// Every tier against the scalar one, bit for bit, in every form; the flat case reaches
+/// the clamped underflow.
 #[test]
 fn every_tier_gives_the_same_blocks() {
     for form in FORMS {
@@ -143,24 +165,20 @@ fn every_tier_gives_the_same_blocks() {
             ..
         } = form_case(form);
         let (p_len, k) = (prep.num_pairs(), mu.len() / prep.q);
-        let (mut fast, mut portable) = (vec![0.0; k * p_len], vec![0.0; k * p_len]);
-        let (mut fast_sum, mut portable_sum) = (vec![0.0; p_len], vec![0.0; p_len]);
-        psi2_packed(&prep, &mu, &s, &mut scratch, &mut fast, Some(&mut fast_sum));
-        let (out, sum) = (&mut portable, Some(&mut portable_sum[..]));
-        match form {
-            Psi2Form::Flat => psi2_tiles_impl(&prep, &scratch, 0, out, sum),
-            Psi2Form::Rows(exp) => psi2_rows_impl(&prep, &mut scratch, 0, exp, out, sum),
-        }
+        let mut run = || {
+            let (mut out, mut sum) = (vec![0.0; k * p_len], vec![0.0; p_len]);
+            psi2_packed(&prep, &mu, &s, &mut scratch, &mut out, Some(&mut sum));
+            out.extend(sum);
+            out
+        };
         if form == Psi2Form::Flat {
-            let smallest = portable.iter().copied().fold(f64::INFINITY, f64::min);
+            let smallest = run().into_iter().fold(f64::INFINITY, f64::min);
             assert!(
                 smallest < 1e-300,
                 "the case should reach the clamp, smallest {smallest}"
             );
         }
-        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-        assert_eq!(bits(&fast), bits(&portable), "{form:?}");
-        assert_eq!(bits(&fast_sum), bits(&portable_sum), "{form:?}");
+        assert_same_bits_on_every_tier(&format!("{form:?}"), run);
     }
 }
 
@@ -183,10 +201,9 @@ fn every_tier_gives_the_same_tile_sums() {
     let g: Vec<f64> = (0..p_len)
         .map(|p| (p * 7919 % 23) as f64 / 11.0 - 1.0)
         .collect();
-    let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
     let mp = prep.mp;
     for block in blocks.chunks_exact(p_len) {
-        let run = |fast: bool| {
+        let run = || {
             let mut sc = Psi2GradScratch::new(m, q);
             sc.y.fill(0.5);
             let out = TileSums {
@@ -194,18 +211,14 @@ fn every_tier_gives_the_same_tile_sums() {
                 y: &mut sc.y,
                 along: &mut sc.along,
             };
-            if fast {
-                psi2_tile_sums(&prep, &g, block, out);
-            } else {
-                psi2_tile_sums_impl(&prep, &g, block, out);
-            }
+            psi2_tile_sums(&prep, &g, block, out);
             (sc.diag[..m].to_vec(), sc.y)
         };
-        let (diag, y) = run(true);
-        assert_eq!((bits(&diag), bits(&y)), {
-            let (d, y) = run(false);
-            (bits(&d), bits(&y))
+        assert_same_bits_on_every_tier("tile sums", || {
+            let (diag, y) = run();
+            [diag, y].concat()
         });
+        let (diag, y) = run();
         // Against the full symmetric T, entry by entry.
         let t = |a: usize, b: usize| {
             let p = packed_row_start(m, a.min(b)) + a.max(b) - a.min(b);
@@ -248,9 +261,7 @@ fn every_tier_gives_the_same_point_sums() {
         })
         .collect();
     let inputs: [&[f64]; 5] = std::array::from_fn(|k| &inputs[k][..]);
-    let bits = |v: [[f64; 8]; 5]| v.map(|l| l.map(f64::to_bits));
     let start: Vec<f64> = (0..m).map(|a| (a as f64 * 0.7).cos()).collect();
-    let (mut zt_fast, mut zt_portable) = (start.clone(), start.clone());
     fn update(zt: &mut [f64]) -> ZUpdate<'_> {
         let (cr, cz, cw, inv_den) = (0.4, 1.3, -0.6, 2.1);
         ZUpdate {
@@ -261,12 +272,18 @@ fn every_tier_gives_the_same_point_sums() {
             zt,
         }
     }
-    let fast = point_sums(inputs, m, 0.3, Some(update(&mut zt_fast)));
-    let portable = point_sums_portable(inputs, m, 0.3, Some(update(&mut zt_portable)));
-    assert_eq!(bits(fast), bits(portable));
-    assert_eq!(bits(fast), bits(point_sums(inputs, m, 0.3, None)));
-    let zt_bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-    assert_eq!(zt_bits(&zt_fast), zt_bits(&zt_portable));
+    let flat = |sums: [Block; 5]| sums.iter().flat_map(|b| b.0).collect::<Vec<_>>();
+    let run = || {
+        let mut zt = start.clone();
+        let sums = point_sums_on_tier(inputs, m, 0.3, Some(update(&mut zt)));
+        assert_eq!(flat(sums), flat(point_sums_on_tier(inputs, m, 0.3, None)));
+        (sums, zt)
+    };
+    assert_same_bits_on_every_tier("point sums", || {
+        let (sums, zt) = run();
+        [flat(sums), zt].concat()
+    });
+    let (fast, zt_fast) = run();
     // Z's terms, entry by entry as the update's doc says.
     let [z, t1, r, dg, y] = inputs;
     for a in 0..m {
@@ -280,7 +297,7 @@ fn every_tier_gives_the_same_point_sums() {
     }
     // The padding adds exact zeros: the sums are those of the M entries.
     let want: f64 = (0..m).map(|a| inputs[2][a] * inputs[0][a]).sum();
-    let got: f64 = fast[2].iter().sum();
+    let got = fast[2].sum();
     assert!((got - want).abs() < 1e-14, "{got} {want}");
 }
 
@@ -293,10 +310,12 @@ fn row_polynomials_match_libm_on_their_ranges() {
         let worst = (0..=20_000)
             .map(|k| limit * (k as f64 / 10_000.0 - 1.0))
             .map(|x| {
+                let (scalar, x1) = (pulp::Scalar::new(), [Block::splat(x)]);
                 let y = match exp {
-                    RowExp::Short => row_exp::<{ RowExp::Short as u8 }, 1, 1>(&[[x]]),
-                    _ => row_exp::<{ RowExp::HalfSquared as u8 }, 1, 1>(&[[x]]),
-                }[0][0];
+                    RowExp::Short => row_exp::<_, { RowExp::Short as u8 }, 1>(scalar, &x1),
+                    _ => row_exp::<_, { RowExp::HalfSquared as u8 }, 1>(scalar, &x1),
+                }[0]
+                .0[0];
                 ((y - x.exp()) / x.exp()).abs()
             })
             .fold(0.0, f64::max);

@@ -1,7 +1,7 @@
 //! The tile pass of psi2's chain rule over one point's packed block: `T = dL_dpsi2 .* psi2n`
-//! reduced to `T Z`, its row sums and diagonal in one read, lane by lane (the AVX-512 form
-//! is [`super::avx512::tile_sums`]).
-use super::prep::{packed_row_start, PsiPrep};
+//! reduced to `T Z`, its row sums and diagonal in one read, in blocks of eight lanes.
+use super::prep::{packed_row_start, PsiPrep, TILE_DIMS};
+use crate::lanes::{prefetch_read, Block, Ops, Simd, LANES};
 
 /// Where the tile pass of the psi2 chain rule writes one point's sums of `T = g .* block`.
 pub struct TileSums<'a> {
@@ -14,69 +14,183 @@ pub struct TileSums<'a> {
     pub(super) along: &'a mut [f64],
 }
 
+/// Cache lines of the next block prefetched per tile: M = 100 has 91 tiles, 728 lines for
+/// the 632 of a block.
+const PREFETCH_LINES: usize = 8;
+
 /// Rows per tile of the tile pass, and its columns: one register of lanes.
-pub(super) const TILE: usize = 8;
+pub(super) const TILE: usize = crate::lanes::LANES;
 
 simd_dispatch! {
-    /// [`psi2_tile_sums`](super::chain::psi2_tile_sums) lane by lane.
-    pub fn psi2_tile_sums_portable => psi2_tile_sums_impl(
-        prep: &PsiPrep, g: &[f64], block: &[f64], out: TileSums<'_>,
+    /// The tile pass over one point's packed block. `T` is symmetric and only its strict
+    /// upper triangle is stored, so each entry serves two sums: the 8 x 8 tiles `(a0, b0)`,
+    /// `b0 >= a0`, of that triangle (entries outside `a < b < M` zero) are summed down their
+    /// columns, weighted by `z_a` (into `y`, read and written per tile), and, turned once,
+    /// along their rows, weighted by `z_b` (into a row group's `along`, added to `y` after its
+    /// tiles). One read of the block gives the full `T Z` and the row sums. The first row
+    /// group's tiles start `y`'s sums, so it needs no clearing.
+    pub fn psi2_tile_sums => psi2_tile_sums_impl(
+        prep: &'a PsiPrep, g: &'a [f64], block: &'a [f64], out: TileSums<'a>,
     )
 }
 
 #[inline(always)]
-pub(super) fn psi2_tile_sums_impl(prep: &PsiPrep, g: &[f64], block: &[f64], out: TileSums<'_>) {
-    let (m, q, mp) = (prep.m, prep.q, prep.mp);
+fn psi2_tile_sums_impl<S: Simd>(
+    simd: S,
+    prep: &PsiPrep,
+    g: &[f64],
+    block: &[f64],
+    out: TileSums<'_>,
+) {
+    // The recipe's Q compiled as a constant: its loops unroll and their bounds checks fold.
+    match prep.q {
+        8 => tile_sums_q::<S, 8>(simd, prep, g, block, out),
+        _ => tile_sums_q::<S, 0>(simd, prep, g, block, out),
+    }
+}
+
+/// [`psi2_tile_sums`] with `Q` latent dims (0: `prep.q`, whatever it is).
+#[inline(always)]
+fn tile_sums_q<S: Simd, const Q: usize>(
+    simd: S,
+    prep: &PsiPrep,
+    g: &[f64],
+    block: &[f64],
+    out: TileSums<'_>,
+) {
+    let ops = Ops(simd);
+    let (m, mp) = (prep.m, prep.mp);
+    let q = if Q > 0 { Q } else { prep.q };
     let TileSums { diag, y, along } = out;
-    let z = &prep.z;
+    let (w, dims) = (&prep.z_ones, (q + 1).next_multiple_of(TILE_DIMS));
+    // The next point's block follows this one: fetched a few lines per tile, it is in the
+    // cache when its pass starts (`wrapping_add`: past the last block the address is
+    // outside the buffer, which a prefetch may be).
+    let mut ahead = block.as_ptr().wrapping_add(block.len());
     for a0 in (0..m).step_by(TILE) {
         along.fill(0.0);
         for b0 in (a0..m).step_by(TILE) {
-            let mut tile = [[0.0; TILE]; TILE];
-            for (i, row) in tile.iter_mut().enumerate() {
-                let a = a0 + i;
-                for (l, t) in row.iter_mut().enumerate() {
-                    let b = b0 + l;
-                    if a < b && b < m {
-                        let p = packed_row_start(m, a) + b - a;
-                        *t = g[p] * block[p];
-                    }
+            for _ in 0..PREFETCH_LINES {
+                prefetch_read(ahead);
+                ahead = ahead.wrapping_add(LANES);
+            }
+            let rows = tile(simd, m, (a0, b0), g, block);
+            let mut cols = [Block::ZERO; TILE];
+            for (i, row) in rows.iter().enumerate() {
+                for (l, col) in cols.iter_mut().enumerate() {
+                    col.0[i] = row.0[l];
                 }
             }
-            for d in 0..=q {
-                let yd = &mut y[d * mp + b0..][..TILE];
-                if a0 == 0 {
-                    yd.fill(0.0);
-                }
-                for (i, row) in tile.iter().enumerate() {
-                    for l in 0..TILE {
-                        yd[l] = if d < q {
-                            row[l].mul_add(z[(a0 + i) * q + d], yd[l])
-                        } else {
-                            yd[l] + row[l]
-                        };
-                    }
-                }
-                let ad = &mut along[d * TILE..][..TILE];
-                for l in 0..TILE {
-                    for (i, row) in tile.iter().enumerate() {
-                        ad[i] = if d < q {
-                            row[l].mul_add(z[(b0 + l) * q + d], ad[i])
-                        } else {
-                            ad[i] + row[l]
-                        };
-                    }
-                }
+            // Whole chunks of dims, then the rest: each call's `used` is a constant where Q
+            // is, so its loops unroll.
+            let full = (q + 1) / TILE_DIMS * TILE_DIMS;
+            let sums = TileDims {
+                w,
+                dims,
+                mp,
+                at: (a0, b0),
+            };
+            for d0 in (0..full).step_by(TILE_DIMS) {
+                sums.add(simd, (&rows, &cols), (d0, TILE_DIMS), y, along);
+            }
+            if full <= q {
+                sums.add(simd, (&rows, &cols), (full, q + 1 - full), y, along);
             }
         }
         for d in 0..=q {
-            for (yv, &av) in y[d * mp + a0..][..TILE].iter_mut().zip(&along[d * TILE..]) {
-                *yv += av;
-            }
+            let yd = &mut y[d * mp + a0..][..TILE];
+            ops.add(Block::load(yd), Block::load(&along[d * TILE..]))
+                .store(yd);
         }
     }
     for (a, dv) in diag.iter_mut().enumerate() {
         let p = packed_row_start(m, a);
         *dv = g[p] * block[p];
     }
+}
+
+/// One tile's share of [`psi2_tile_sums`] for a chunk of dims, given the weights `w` (`z_ones`,
+/// `dims` columns) and where the tile is.
+struct TileDims<'a> {
+    w: &'a [f64],
+    dims: usize,
+    mp: usize,
+    at: (usize, usize),
+}
+
+impl TileDims<'_> {
+    /// The dims `d0..d0 + used` (`used <= TILE_DIMS`): down the columns into `y`, each
+    /// dim's sum adding the rows in order, and along the rows into `along`, adding the
+    /// columns in order.
+    #[inline(always)]
+    fn add<S: Simd>(
+        &self,
+        simd: S,
+        (rows, cols): (&[Block; TILE], &[Block; TILE]),
+        (d0, used): (usize, usize),
+        y: &mut [f64],
+        along: &mut [f64],
+    ) {
+        let ops = Ops(simd);
+        let (w, dims, mp, (a0, b0)) = (self.w, self.dims, self.mp, self.at);
+        let mut down = [Block::ZERO; TILE_DIMS];
+        if a0 > 0 {
+            for (k, s) in down.iter_mut().enumerate().take(used) {
+                *s = Block::load(&y[(d0 + k) * mp + b0..]);
+            }
+        }
+        for (i, row) in rows.iter().enumerate() {
+            let wr = &w[(a0 + i) * dims + d0..][..TILE_DIMS];
+            for (s, &wv) in down.iter_mut().zip(wr).take(used) {
+                *s = ops.fma(*row, Block::splat(wv), *s);
+            }
+        }
+        for (k, s) in down.iter().enumerate().take(used) {
+            s.store(&mut y[(d0 + k) * mp + b0..]);
+        }
+        let mut sums = [Block::ZERO; TILE_DIMS];
+        for (k, s) in sums.iter_mut().enumerate().take(used) {
+            *s = Block::load(&along[(d0 + k) * TILE..]);
+        }
+        for (l, col) in cols.iter().enumerate() {
+            let wc = &w[(b0 + l) * dims + d0..][..TILE_DIMS];
+            for (s, &wv) in sums.iter_mut().zip(wc).take(used) {
+                *s = ops.fma(*col, Block::splat(wv), *s);
+            }
+        }
+        for (k, s) in sums.iter().enumerate().take(used) {
+            s.store(&mut along[(d0 + k) * TILE..]);
+        }
+    }
+}
+
+/// The rows of tile `(a0, b0)` of `T = g .* block`: lanes `b` with `a < b < M`, zero
+/// elsewhere (the packed entry of `(a, b)` is `row_start(a) + b - a`).
+#[inline(always)]
+fn tile<S: Simd>(
+    simd: S,
+    m: usize,
+    (a0, b0): (usize, usize),
+    g: &[f64],
+    block: &[f64],
+) -> [Block; TILE] {
+    let mut rows = [Block::ZERO; TILE];
+    if b0 > a0 && b0 + TILE <= m {
+        // Off the diagonal and inside the triangle: every row whole (a fixed trip count, so
+        // the rows stay in registers).
+        for (i, row) in rows.iter_mut().enumerate() {
+            let p = packed_row_start(m, a0 + i) + b0 - a0 - i;
+            *row = Ops(simd).mul(Block::load(&g[p..]), Block::load(&block[p..]));
+        }
+        return rows;
+    }
+    for (i, row) in rows.iter_mut().enumerate().take(m.saturating_sub(a0)) {
+        let a = a0 + i;
+        let first = if b0 == a0 { i + 1 } else { 0 };
+        let p = packed_row_start(m, a) + b0 + first - a;
+        for l in first..(m - b0).min(TILE) {
+            row.0[l] = g[p + l - first] * block[p + l - first];
+        }
+    }
+    rows
 }

@@ -171,3 +171,14 @@ pub fn demo1() -> (Matrix, Vec<f64>) {
 pub fn mean(v: &[f64]) -> f64 {
     v.iter().sum::<f64>() / v.len() as f64
 }
+
+/// Runs `check` once on every SIMD tier this CPU has, so that each golden check holds on each
+/// tier, then leaves the best tier active.
+pub fn on_every_tier(mut check: impl FnMut()) {
+    for tier in mrd::simd::available() {
+        mrd::simd::force(tier).unwrap();
+        println!("SIMD tier {tier}");
+        check();
+    }
+    mrd::simd::force(mrd::simd::best()).unwrap();
+}
