@@ -39,6 +39,7 @@ pub struct BenchMrdArgs {
 }
 
 pub fn bench(args: BenchMrdArgs) -> Result<()> {
+    mrd::simd::from_env()?;
     let golden_path = args.data.join("gpy-golden/hsi2020-demo3.json");
     let demo1 = args.data.join("hsi2020/joint_angles_1.csv");
     let golden: serde_json::Value = serde_json::from_str(
@@ -381,6 +382,18 @@ fn run_gpy<T: serde::de::DeserializeOwned>(
     serde_json::from_slice(&out.stdout).context("reading the GPy script's JSON output")
 }
 
+/// The CPU's model name as /proc/cpuinfo gives it ("unknown" where it does not).
+fn cpu_model() -> String {
+    std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|info| {
+            info.lines()
+                .find_map(|l| l.strip_prefix("model name"))
+                .map(|v| v.trim_start_matches([' ', '\t', ':']).to_string())
+        })
+        .unwrap_or_else(|| "unknown".to_string())
+}
+
 fn run(cmd: &mut Command) -> Result<()> {
     let status = cmd.status().with_context(|| format!("running {cmd:?}"))?;
     ensure!(status.success(), "{cmd:?} failed with {status}");
@@ -389,6 +402,17 @@ fn run(cmd: &mut Command) -> Result<()> {
 
 fn print_bench(ours: &BenchFigures, gpy: Option<&GpyFigures>) {
     println!("MRD, HSI2020 demo 3, published recipe from GPy's initialisation");
+    // Which instructions ran: the tier (DRESSFLOW_SIMD forces one) and the CPU.
+    println!(
+        "SIMD tier {} (this CPU has: {}); CPU {}",
+        mrd::simd::active(),
+        mrd::simd::available()
+            .iter()
+            .map(|t| t.name())
+            .collect::<Vec<_>>()
+            .join(", "),
+        cpu_model()
+    );
     // Like for like: our default and GPy both optimise the exact bound (GPy with every view
     // refreshed); our frozen mode and GPy as shipped both hold a view whose kernel and noise
     // a phase fixes (paramz), so their phases 2 and 3 evaluate one view.

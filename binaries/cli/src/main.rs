@@ -85,6 +85,11 @@ enum Command {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     runtime::init_tracing();
+    // A DRESSFLOW_SIMD this CPU cannot run is refused before any work, whatever the command.
+    if let Err(e) = mrd::simd::from_env() {
+        eprintln!("error: {e}");
+        return ExitCode::FAILURE;
+    }
     let result = match cli.command {
         Command::Validate(a) => graph_commands::validate(a),
         Command::Launch(a) => graph_commands::launch(a),

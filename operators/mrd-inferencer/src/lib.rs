@@ -27,6 +27,8 @@ pub struct Inferencer {
 
 impl Inferencer {
     pub fn new(model_path: &Path, p: &MrdInferencerParams) -> Result<Inferencer, StepError> {
+        // A DRESSFLOW_SIMD this CPU cannot run fails the node's start, not a silent fallback.
+        mrd::simd::from_env()?;
         let mut model = LoadedModel::load(model_path)?;
         let cross = CrossView::new(&mut model.mrd, 0, 1, ARD_THRESHOLD)?;
         let whill = model.mrd.posterior(1)?;
