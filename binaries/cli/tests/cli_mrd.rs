@@ -336,3 +336,40 @@ fn train_can_start_from_gpys_exported_initialisation() {
         .arg(shared("gpy-golden/hsi2020-demo3.json")));
     assert!(model_show(&out).contains("gpy json"));
 }
+
+/// A `DRESSFLOW_SIMD` naming no tier, or a tier this CPU lacks, is refused by name before
+/// any work; on every tier the CPU has, the same training gives the same model, whose
+/// `paper` predictions agree to the last printed digit.
+#[test]
+fn simd_tiers_are_chosen_by_name_and_agree() {
+    let dir = scratch("tiers");
+    let config = config_file(&dir, "quick.yaml", QUICK);
+    let err = fails(train_demo3(&dir.join("x.mrd"), &config).env(mrd::simd::ENV, "sse9"));
+    assert!(
+        err.contains("\"sse9\" is not a SIMD tier: use one of scalar"),
+        "{err}"
+    );
+    if let Some(absent) = mrd::simd::TIERS.into_iter().find(|t| !t.is_available()) {
+        let err = fails(bin().args(["validate"]).env(mrd::simd::ENV, absent.name()));
+        assert!(err.contains(&format!("this CPU has no {absent}")), "{err}");
+    }
+    let predictions: Vec<(mrd::simd::Tier, String)> = mrd::simd::available()
+        .into_iter()
+        .map(|tier| {
+            let out = dir.join(format!("{tier}.mrd"));
+            run(train_demo3(&out, &config).env(mrd::simd::ENV, tier.name()));
+            let o = run(bin()
+                .arg("infer")
+                .arg(&out)
+                .arg("--joints")
+                .arg(shared("hsi2020/joint_angles_1.csv"))
+                .args(["--method", "paper"])
+                .env(mrd::simd::ENV, tier.name()));
+            (tier, String::from_utf8(o.stdout).unwrap())
+        })
+        .collect();
+    let (scalar, want) = &predictions[0];
+    for (tier, got) in &predictions[1..] {
+        assert_eq!(got, want, "{tier} against {scalar}");
+    }
+}
