@@ -19,32 +19,23 @@ impl Simd for pulp::Scalar {
     }
 }
 
-#[cfg(target_arch = "x86_64")]
-impl Simd for pulp::x86::V3 {
-    #[inline(always)]
-    fn pow2_of_shifted(self, t: Self::f64s) -> Self::f64s {
-        let biased = self.add_u64s(self.transmute_u64s_f64s(t), self.splat_u64s(1023));
-        self.transmute_f64s_u64s(self.shl_const_u64x4::<52>(biased))
-    }
+/// `pow2_of_shifted` of a vector tier: add the bias, shift into the exponent with `$shl`.
+macro_rules! pow2_by_shift {
+    ($(#[$cfg:meta])* $tier:ty => $shl:ident) => {
+        $(#[$cfg])*
+        impl Simd for $tier {
+            #[inline(always)]
+            fn pow2_of_shifted(self, t: Self::f64s) -> Self::f64s {
+                let biased = self.add_u64s(self.transmute_u64s_f64s(t), self.splat_u64s(1023));
+                self.transmute_f64s_u64s(self.$shl::<52>(biased))
+            }
+        }
+    };
 }
 
-#[cfg(target_arch = "x86_64")]
-impl Simd for pulp::x86::V4 {
-    #[inline(always)]
-    fn pow2_of_shifted(self, t: Self::f64s) -> Self::f64s {
-        let biased = self.add_u64s(self.transmute_u64s_f64s(t), self.splat_u64s(1023));
-        self.transmute_f64s_u64s(self.shl_const_u64x8::<52>(biased))
-    }
-}
-
-#[cfg(target_arch = "aarch64")]
-impl Simd for pulp::aarch64::Neon {
-    #[inline(always)]
-    fn pow2_of_shifted(self, t: Self::f64s) -> Self::f64s {
-        let biased = self.add_u64s(self.transmute_u64s_f64s(t), self.splat_u64s(1023));
-        self.transmute_f64s_u64s(self.shl_const_u64x2::<52>(biased))
-    }
-}
+pow2_by_shift!(#[cfg(target_arch = "x86_64")] pulp::x86::V3 => shl_const_u64x4);
+pow2_by_shift!(#[cfg(target_arch = "x86_64")] pulp::x86::V4 => shl_const_u64x8);
+pow2_by_shift!(#[cfg(target_arch = "aarch64")] pulp::aarch64::Neon => shl_const_u64x2);
 
 /// Lanes per block.
 pub(crate) const LANES: usize = 8;
