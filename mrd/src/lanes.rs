@@ -168,10 +168,7 @@ impl<S: Simd> Ops<S> {
 #[inline(always)]
 pub(crate) fn prefetch_read(p: *const f64) {
     #[cfg(target_arch = "x86_64")]
-    // SAFETY: PREFETCHT1 (SSE, in every x86-64) only hints the cache; it never faults.
-    unsafe {
-        std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T1 }>(p.cast())
-    };
+    prefetch::<{ std::arch::x86_64::_MM_HINT_T1 }>(p);
     #[cfg(not(target_arch = "x86_64"))]
     let _ = p;
 }
@@ -180,10 +177,14 @@ pub(crate) fn prefetch_read(p: *const f64) {
 #[inline(always)]
 pub(crate) fn prefetch_write(p: *const f64) {
     #[cfg(target_arch = "x86_64")]
-    // SAFETY: as in `prefetch_read`: a hint that never faults.
-    unsafe {
-        std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_ET0 }>(p.cast())
-    };
+    prefetch::<{ std::arch::x86_64::_MM_HINT_ET0 }>(p);
     #[cfg(not(target_arch = "x86_64"))]
     let _ = p;
+}
+
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+fn prefetch<const HINT: i32>(p: *const f64) {
+    // SAFETY: PREFETCH (SSE, in every x86-64) only hints the cache; it never faults.
+    unsafe { std::arch::x86_64::_mm_prefetch::<HINT>(p.cast()) };
 }
