@@ -12,7 +12,7 @@ use crate::inference::{InferredX, NewPointInference};
 use crate::matrix::{check_finite, check_len, Matrix};
 use crate::model::Mrd;
 use crate::optimize::{Curvature, LbfgsbOptions};
-use crate::posterior::Posterior;
+use crate::posterior::{Posterior, Prediction};
 
 /// Index of the row of `rows` nearest to `y` in squared Euclidean distance (first on ties,
 /// like numpy's argmin); `dims` restricts the comparison to some columns.
@@ -189,6 +189,14 @@ impl CrossView {
         self.target
             .predict_mean_into(self.mu.row(train_row), &mut mean)?;
         Ok(NnPrediction { train_row, mean })
+    }
+
+    /// The target's predictive mean and variance (with noise) at training row `row`'s latent
+    /// mean: [`nn`](Self::nn)'s prediction with its uncertainty.
+    pub fn at_train_row(&self, row: usize) -> Result<Prediction> {
+        let latent = self.mu.row(row).to_vec();
+        self.target
+            .predict(&Matrix::new(1, latent.len(), latent)?, true)
     }
 
     /// infer_newX on the source view from the nearest training row (GPy's start), then the

@@ -239,33 +239,40 @@ pub fn infer(args: InferArgs) -> Result<()> {
         joints.cols()
     );
     let predictor = CrossView::new(&mut model, 0, 1, args.threshold)?;
-    let whill = model.posterior(1)?;
     let mut out = std::io::stdout().lock();
     writeln!(out, "row,whill_mean,whill_variance")?;
     for i in 0..joints.rows() {
-        let y = joints.row(i);
-        let (mean, variance) = match args.method {
-            PredictionMethod::Paper => {
-                let p = predictor.paper(y)?;
-                (average(&p.mean), p.variance)
-            }
-            PredictionMethod::Nn => {
-                let row = predictor.nn(y)?.train_row;
-                let latent = model.params().mu.row(row).to_vec();
-                let pred = whill.predict(&Matrix::new(1, latent.len(), latent)?, true)?;
-                (average(pred.mean.row(0)), pred.variance.get(0, 0))
-            }
-            PredictionMethod::Teleop => {
-                bail!("method `teleop` is a person's input (the teleop operator), not a model: use `paper` or `nn`")
-            }
-        };
+        let (mean, variance) = predict_tilt(&predictor, args.method, joints.row(i))?;
         writeln!(out, "{i},{mean},{variance}")?;
     }
     Ok(())
 }
 
+/// (mean, variance) of the tilt that `method` predicts from one row of joints: what `infer`
+/// prints, and what `report` draws.
+pub(crate) fn predict_tilt(
+    predictor: &CrossView,
+    method: PredictionMethod,
+    joints: &[f64],
+) -> Result<(f64, f64)> {
+    match method {
+        PredictionMethod::Paper => {
+            let p = predictor.paper(joints)?;
+            Ok((average(&p.mean), p.variance))
+        }
+        PredictionMethod::Nn => {
+            let row = predictor.nn(joints)?.train_row;
+            let pred = predictor.at_train_row(row)?;
+            Ok((average(pred.mean.row(0)), pred.variance.get(0, 0)))
+        }
+        PredictionMethod::Teleop => {
+            bail!("method `teleop` is a person's input (the teleop operator), not a model: use `paper` or `nn`")
+        }
+    }
+}
+
 /// The WHILL view is the one column tiled; its prediction is the average of the copies.
-fn average(v: &[f64]) -> f64 {
+pub(crate) fn average(v: &[f64]) -> f64 {
     v.iter().sum::<f64>() / v.len() as f64
 }
 

@@ -11,6 +11,8 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::{anyhow, bail, ensure, Context as _, Result};
+
+use crate::model_commands::{average, predict_tilt};
 use clap::Args;
 use figures::{
     Axes, BarChart, BarSeries, Figure, Heat, LatentMap, Limit, LineChart, Panel, Rgb, Series,
@@ -23,7 +25,7 @@ use mrd::file::Header;
 use mrd::matrix::Matrix;
 use mrd::model::Mrd;
 use mrd::posterior::Posterior;
-use msg::{Body, SafetyReason, TrajectoryPhase, JOINT_NAMES};
+use msg::{Body, PredictionMethod, SafetyReason, TrajectoryPhase, JOINT_NAMES};
 use operator::{Operator, OperatorKind, Port};
 use record::{RecordedMessage, RecordingReader};
 use serde_json::{json, Value};
@@ -113,7 +115,6 @@ impl Demo {
 struct Predictors {
     cross: CrossView,
     tilt: Posterior,
-    mu: Matrix,
     trajectory: Matrix,
 }
 
@@ -123,38 +124,20 @@ impl Predictors {
     /// trajectory's normalised time i / (n - 1), ignoring the joints.
     fn tilt(&self, method: Method, joints: &Matrix) -> Result<Vec<(f64, f64)>> {
         let rows = 0..joints.rows();
-        match method {
-            Method::Paper => rows
-                .map(|i| {
-                    let p = self.cross.paper(joints.row(i))?;
-                    Ok((average(&p.mean), p.variance))
-                })
-                .collect(),
-            Method::Nn => rows
-                .map(|i| {
-                    let row = self.cross.nn(joints.row(i))?.train_row;
-                    let latent = self.mu.row(row).to_vec();
-                    let pred = self
-                        .tilt
-                        .predict(&Matrix::new(1, latent.len(), latent)?, true)?;
-                    Ok((average(pred.mean.row(0)), pred.variance.get(0, 0)))
-                })
-                .collect(),
+        let infer = match method {
+            Method::Paper => PredictionMethod::Paper,
+            Method::Nn => PredictionMethod::Nn,
             Method::Latent => {
-                let pred =
-                    self.tilt
-                        .predict_along(&self.trajectory, &unit_times(joints.rows()), true)?;
-                Ok(rows
+                let times = unit_times(joints.rows());
+                let pred = self.tilt.predict_along(&self.trajectory, &times, true)?;
+                return Ok(rows
                     .map(|i| (average(pred.mean.row(i)), pred.variance.get(i, 0)))
-                    .collect())
+                    .collect());
             }
-        }
+        };
+        rows.map(|i| predict_tilt(&self.cross, infer, joints.row(i)))
+            .collect()
     }
-}
-
-/// The WHILL view is the one column tiled; its prediction is the average of the copies.
-fn average(v: &[f64]) -> f64 {
-    v.iter().sum::<f64>() / v.len() as f64
 }
 
 /// `n` evenly spaced normalised times 0..1 (how training and the sampler place rows in time).
@@ -212,7 +195,6 @@ pub fn report(args: ReportArgs) -> Result<()> {
     let predictors = Predictors {
         cross: CrossView::new(&mut model, 0, 1, args.threshold)?,
         tilt: model.posterior(1)?,
-        mu: model.params().mu.clone(),
         trajectory: sampler_trajectory(model_path)?,
     };
     let mut predictions = Vec::new();

@@ -8,8 +8,6 @@
 mod params;
 use dressing_model::LoadedModel;
 use mrd::cross_view::{CrossView, PaperStream, ARD_THRESHOLD};
-use mrd::matrix::Matrix;
-use mrd::posterior::Posterior;
 use msg::{Body, JointVector, PredictionMethod, WheelchairPrediction};
 use operator::{Context, Event, Operator, StepError};
 pub use params::*;
@@ -18,7 +16,6 @@ use std::path::Path;
 pub struct Inferencer {
     model: LoadedModel,
     cross: CrossView,
-    whill: Posterior,
     method: PredictionMethod,
     /// The warm start carried between samples; `None` with `warm_start: false`.
     stream: Option<PaperStream>,
@@ -31,12 +28,10 @@ impl Inferencer {
         mrd::simd::from_env()?;
         let mut model = LoadedModel::load(model_path)?;
         let cross = CrossView::new(&mut model.mrd, 0, 1, ARD_THRESHOLD)?;
-        let whill = model.mrd.posterior(1)?;
         Ok(Inferencer {
             y: vec![0.0; model.columns.len()],
             model,
             cross,
-            whill,
             method: p.method,
             stream: p.warm_start.then(PaperStream::default),
         })
@@ -55,9 +50,7 @@ impl Inferencer {
             }
             PredictionMethod::Nn => {
                 let p = self.cross.nn(&self.y)?;
-                let mu = self.model.mrd.params().mu.row(p.train_row).to_vec();
-                let at = Matrix::new(1, mu.len(), mu)?;
-                let variance = self.whill.predict(&at, true)?.variance.get(0, 0);
+                let variance = self.cross.at_train_row(p.train_row)?.variance.get(0, 0);
                 (p.mean, variance)
             }
             // Refused by the params' check; a model cannot play a person's input.
