@@ -20,6 +20,12 @@ pub(super) fn padded_len(m: usize) -> usize {
 /// The tile pass's sums advance this many dims side by side (independent FMA chains).
 pub(super) const TILE_DIMS: usize = 8;
 
+/// Columns of [`PsiPrep`]'s tile weights for `q` latent dims: the Q dims and the ones column,
+/// rounded up to whole chunks of [`TILE_DIMS`].
+pub(super) fn tile_dims(q: usize) -> usize {
+    (q + 1).next_multiple_of(TILE_DIMS)
+}
+
 /// A zeroed buffer whose first entry sits on a 64-byte boundary, so that blocks of eight
 /// entries at multiples of eight are whole cache lines (a `Vec<f64>` is only 16-aligned).
 /// The buffer is never resized, so the aligned start found at construction stays valid.
@@ -68,10 +74,11 @@ pub struct PsiPrep {
     pub(super) lengthscale: Vec<f64>,
     pub(super) l2: Vec<f64>,
     pub(super) inv_l2: Vec<f64>,
-    /// Z (mp x Q row-major), zero past M: the tile pass reads whole tiles' rows of it.
+    /// Z (mp x Q row-major), zero past M: the row form's per-row coefficients and the flat
+    /// form's tables read it.
     pub(super) z: Vec<f64>,
     /// The tile pass's weights, Z with a column of ones (its `T` sums plain, as `fma(t, 1,
-    /// s)` is `t + s` exactly) and zero columns up to a multiple of [`TILE_DIMS`].
+    /// s)` is `t + s` exactly) and zero columns up to [`tile_dims`] (mp x `tile_dims(Q)`).
     pub(super) z_ones: Vec<f64>,
     /// Packed block length P.
     p_len: usize,
@@ -106,10 +113,9 @@ impl PsiPrep {
             .collect();
         let mut z_pad = vec![0.0; mp * q];
         z_pad[..m * q].copy_from_slice(z.data());
-        let tile_dims = (q + 1).next_multiple_of(TILE_DIMS);
-        let mut z_ones = vec![0.0; mp * tile_dims];
+        let mut z_ones = vec![0.0; mp * tile_dims(q)];
         for (row, zr) in z_ones
-            .chunks_exact_mut(tile_dims)
+            .chunks_exact_mut(tile_dims(q))
             .zip(z_pad.chunks_exact(q))
         {
             row[..q].copy_from_slice(zr);

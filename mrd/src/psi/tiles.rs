@@ -1,6 +1,6 @@
 //! The tile pass of psi2's chain rule over one point's packed block: `T = dL_dpsi2 .* psi2n`
 //! reduced to `T Z`, its row sums and diagonal in one read, in blocks of eight lanes.
-use super::prep::{packed_row_start, PsiPrep, TILE_DIMS};
+use super::prep::{packed_row_start, tile_dims, PsiPrep, TILE_DIMS};
 use crate::lanes::{prefetch_read, Block, Ops, Simd, LANES};
 
 /// Where the tile pass of the psi2 chain rule writes one point's sums of `T = g .* block`.
@@ -62,7 +62,7 @@ fn tile_sums_q<S: Simd, const Q: usize>(
     let (m, mp) = (prep.m, prep.mp);
     let q = if Q > 0 { Q } else { prep.q };
     let TileSums { diag, y, along } = out;
-    let (w, dims) = (&prep.z_ones, (q + 1).next_multiple_of(TILE_DIMS));
+    let (w, dims) = (&prep.z_ones, tile_dims(q));
     // The next point's block follows this one: fetched a few lines per tile, it is in the
     // cache when its pass starts (`wrapping_add`: past the last block the address is
     // outside the buffer, which a prefetch may be).
