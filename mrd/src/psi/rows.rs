@@ -168,8 +168,8 @@ fn psi2_row_groups<S: Simd, const EXP: u8, const Q: usize>(
 
 /// The row form for the `NP` points from `start` (`Q` latent dims, 0: any): row `a` of
 /// every point, one block of entries `b..b + 8` at a time (the last block of a row reads
-/// into the zero padding and stores only the row's entries), each added into `sum` in point
-/// order. Per lane: `x = sum_q (c_q z_aq) z_bq` from `q = 0` up, `exp(x)` by [`row_exp`],
+/// into the zero padding, and its zeros past the row are stored whole but at the block's
+/// end), each added into `sum` in point order. Per lane: `x = sum_q (c_q z_aq) z_bq` from `q = 0` up, `exp(x)` by [`row_exp`],
 /// then `(F[a] F[b]) exp(x)`.
 #[inline(always)]
 fn psi2_row_points<S: Simd, const NP: usize, const EXP: u8, const Q: usize>(
@@ -212,7 +212,15 @@ fn psi2_row_points<S: Simd, const NP: usize, const EXP: u8, const Q: usize>(
                 }
             }
             let mut p = row_exp::<S, EXP, NP>(simd, &x);
-            let (off, len) = (row_start + b0 - a, (m - b0).min(LANES));
+            // A row's last block is stored whole where the point's block goes on: its lanes
+            // past M are exact zeros (F is zero there), and they land on entries of later
+            // rows, which are stored (and added into `sum`) after them.
+            let off = row_start + b0 - a;
+            let len = if off + LANES <= p_len {
+                LANES
+            } else {
+                (m - b0).min(LANES)
+            };
             for (j, pj) in p.iter_mut().enumerate() {
                 let row = (start + j) * p_len + off;
                 prefetch_write(out.as_ptr().wrapping_add(row + STORE_AHEAD));

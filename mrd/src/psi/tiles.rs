@@ -75,23 +75,24 @@ fn tile_sums_q<S: Simd, const Q: usize>(
                 ahead = ahead.wrapping_add(LANES);
             }
             let rows = tile(simd, m, (a0, b0), g, block);
-            let mut cols = [Block::ZERO; TILE];
-            for (i, row) in rows.iter().enumerate() {
-                for (l, col) in cols.iter_mut().enumerate() {
-                    col.0[i] = row.0[l];
-                }
-            }
+            let cols = ops.transpose(&rows);
             // Whole chunks of dims, then the rest: each call's `used` is a constant where Q
-            // is, so its loops unroll.
-            let full = (q + 1) / TILE_DIMS * TILE_DIMS;
+            // is, so its loops unroll. Where a block is two registers or more, half a chunk
+            // at a time keeps its sums in registers (16 on AVX2); each dim's sum is the same.
+            let chunk = if S::F64_LANES >= LANES {
+                TILE_DIMS
+            } else {
+                TILE_DIMS / 2
+            };
+            let full = (q + 1) / chunk * chunk;
             let sums = TileDims {
                 w,
                 dims,
                 mp,
                 at: (a0, b0),
             };
-            for d0 in (0..full).step_by(TILE_DIMS) {
-                sums.add(simd, (&rows, &cols), (d0, TILE_DIMS), y, along);
+            for d0 in (0..full).step_by(chunk) {
+                sums.add(simd, (&rows, &cols), (d0, chunk), y, along);
             }
             if full <= q {
                 sums.add(simd, (&rows, &cols), (full, q + 1 - full), y, along);
@@ -174,22 +175,33 @@ fn tile<S: Simd>(
     g: &[f64],
     block: &[f64],
 ) -> [Block; TILE] {
+    let ops = Ops(simd);
     let mut rows = [Block::ZERO; TILE];
     if b0 > a0 && b0 + TILE <= m {
         // Off the diagonal and inside the triangle: every row whole (a fixed trip count, so
         // the rows stay in registers).
         for (i, row) in rows.iter_mut().enumerate() {
             let p = packed_row_start(m, a0 + i) + b0 - a0 - i;
-            *row = Ops(simd).mul(Block::load(&g[p..]), Block::load(&block[p..]));
+            *row = ops.mul(Block::load(&g[p..]), Block::load(&block[p..]));
         }
         return rows;
     }
+    // On the diagonal or at the right edge: whole blocks with the lanes outside the
+    // triangle cleared (their entries, of the rows around, are finite), but where a block
+    // would run past the end.
     for (i, row) in rows.iter_mut().enumerate().take(m.saturating_sub(a0)) {
         let a = a0 + i;
-        let first = if b0 == a0 { i + 1 } else { 0 };
-        let p = packed_row_start(m, a) + b0 + first - a;
-        for l in first..(m - b0).min(TILE) {
-            row.0[l] = g[p + l - first] * block[p + l - first];
+        let (first, last) = (if b0 == a0 { i + 1 } else { 0 }, (m - b0).min(TILE));
+        // Entry (a, b0), before the row's first where b0 < a (never before the block's
+        // start: row_start(a) >= a).
+        let p = packed_row_start(m, a) + b0 - a;
+        if p + TILE <= block.len() {
+            let t = ops.mul(Block::load(&g[p..]), Block::load(&block[p..]));
+            *row = ops.keep(t, first, last);
+        } else {
+            for l in first..last {
+                row.0[l] = g[p + l] * block[p + l];
+            }
         }
     }
     rows
