@@ -212,32 +212,48 @@ fn psi2_row_points<S: Simd, const NP: usize, const EXP: u8, const Q: usize>(
                 }
             }
             let mut p = row_exp::<S, EXP, NP>(simd, &x);
+            for (j, pj) in p.iter_mut().enumerate() {
+                let fj = &factor[j * mp..][..mp];
+                *pj = ops.mul(*pj, ops.mul(Block::splat(fj[a]), Block::load(&fj[b0..])));
+            }
             // A row's last block is stored whole where the point's block goes on: its lanes
             // past M are exact zeros (F is zero there), and they land on entries of later
             // rows, which are stored (and added into `sum`) after them.
             let off = row_start + b0 - a;
-            let len = if off + LANES <= p_len {
-                LANES
+            let at = (start, off, p_len);
+            if off + LANES <= p_len {
+                store_points(simd, &p, at, LANES, out, sum.as_deref_mut());
             } else {
-                (m - b0).min(LANES)
-            };
-            for (j, pj) in p.iter_mut().enumerate() {
-                let row = (start + j) * p_len + off;
-                prefetch_write(out.as_ptr().wrapping_add(row + STORE_AHEAD));
-                let fj = &factor[j * mp..(j + 1) * mp];
-                let fab = ops.mul(Block::splat(fj[a]), Block::load(&fj[b0..]));
-                *pj = ops.mul(*pj, fab);
-                pj.store_partial(&mut out[row..][..len]);
-            }
-            if let Some(sum) = sum.as_deref_mut() {
-                let acc = &mut sum[off..off + len];
-                let mut total = Block::load_partial(acc);
-                for pj in &p {
-                    total = ops.add(total, *pj);
-                }
-                total.store_partial(acc);
+                store_points(simd, &p, at, (m - b0).min(LANES), out, sum.as_deref_mut());
             }
         }
         row_start += m - a;
+    }
+}
+
+/// The first `len` lanes of the blocks `p` of the points from `start`, at entry `off` of
+/// each point's block in `out` (P = `p_len` each), each also added into `sum` in point
+/// order. Inlined where `len` is a constant, so whole blocks are plain stores.
+#[inline(always)]
+fn store_points<S: Simd, const NP: usize>(
+    simd: S,
+    p: &[Block; NP],
+    (start, off, p_len): (usize, usize, usize),
+    len: usize,
+    out: &mut [f64],
+    sum: Option<&mut [f64]>,
+) {
+    for (j, pj) in p.iter().enumerate() {
+        let row = (start + j) * p_len + off;
+        prefetch_write(out.as_ptr().wrapping_add(row + STORE_AHEAD));
+        pj.store_partial(&mut out[row..][..len]);
+    }
+    if let Some(sum) = sum {
+        let acc = &mut sum[off..off + len];
+        let mut total = Block::load_partial(acc);
+        for pj in p {
+            total = Ops(simd).add(total, *pj);
+        }
+        total.store_partial(acc);
     }
 }

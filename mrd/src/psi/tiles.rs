@@ -189,8 +189,12 @@ fn tile<S: Simd>(
     // On the diagonal or at the right edge: whole blocks with the lanes outside the
     // triangle cleared (their entries, of the rows around, are finite), but where a block
     // would run past the end.
-    for (i, row) in rows.iter_mut().enumerate().take(m.saturating_sub(a0)) {
+    for (i, row) in rows.iter_mut().enumerate() {
+        // A fixed trip count (rows past M stay zero), so the rows stay in registers.
         let a = a0 + i;
+        if a >= m {
+            continue;
+        }
         let (first, last) = (if b0 == a0 { i + 1 } else { 0 }, (m - b0).min(TILE));
         // Entry (a, b0), before the row's first where b0 < a (never before the block's
         // start: row_start(a) >= a).
