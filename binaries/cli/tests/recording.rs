@@ -303,6 +303,25 @@ fn export_writes_json_that_validates_against_its_schemas() {
     let py = python_read(&output, &["--validate"]);
     assert_eq!(py["error"], Value::Null, "{py}");
     assert_eq!(py["validated"], 150);
+    // And Foxglove's reader (tests/py/foxglove_schema.py) takes every schema, or it shows
+    // nothing of the file's channels.
+    for (name, why) in py["unreadable"].as_object().expect("per schema") {
+        assert_eq!(why, &Value::Array(vec![]), "Foxglove refuses {name}");
+    }
+    assert_eq!(
+        py["unreadable"].as_object().map(|u| u.len()),
+        Some(3),
+        "{py}"
+    );
+    // The latent point's NaN variance has no JSON form: it goes out as null, which the one
+    // type Foxglove's reader takes ("number") refuses. Every other message is valid.
+    let latent = format!("{}/{}", rig.graph.graph.prefix(), KEYS[2].0);
+    let mut invalid = serde_json::Map::new();
+    invalid.insert(
+        latent,
+        serde_json::json!([50, "$.body.variance[1]: None is not of type 'number'"]),
+    );
+    assert_eq!(py["invalid"], Value::Object(invalid), "{py}");
     assert_channels(&py, &rig.graph, 50, "json");
     assert_eq!(
         py["metadata"]["dressflow"]["graph"],

@@ -2,7 +2,8 @@
 //! served over the Foxglove WebSocket protocol, checked by an independent client of that
 //! protocol (tests/py/foxglove_client.py: Python `websockets`, no Foxglove SDK) that subscribes,
 //! decodes the binary message frames and validates each JSON payload against the advertised
-//! jsonschema.
+//! jsonschema, and checks every advertised schema against the rules of Foxglove's JSON-schema
+//! reader (tests/py/foxglove_schema.py), which refuses a whole channel it cannot read.
 mod common;
 
 use common::*;
@@ -73,6 +74,37 @@ fn served<'a>(lines: &'a [Value], topic: &str, schema: &str, count: usize) -> Ve
     got
 }
 
+/// Every channel the view advertised (at least `types` message types of them) has a schema that
+/// Foxglove's reader takes: one it refuses leaves that channel's panels empty, payloads or not.
+fn foxglove_reads_every_schema(lines: &[Value], types: usize) {
+    let ads: Vec<&Value> = lines
+        .iter()
+        .filter(|l| l["advertised"].is_string())
+        .collect();
+    let names: std::collections::BTreeSet<&str> = ads
+        .iter()
+        .filter_map(|a| a["schema_name"].as_str())
+        .collect();
+    assert!(names.len() >= types, "advertised only {names:?}");
+    let refused: Vec<String> = ads
+        .iter()
+        .filter(|a| a["unreadable"] != Value::Array(vec![]))
+        .map(|a| {
+            format!(
+                "{} ({}): {}",
+                a["advertised"], a["schema_name"], a["unreadable"]
+            )
+        })
+        .collect();
+    assert!(
+        refused.is_empty(),
+        "Foxglove's schema reader refuses {} of {} channels:\n{}",
+        refused.len(),
+        ads.len(),
+        refused.join("\n")
+    );
+}
+
 #[test]
 fn a_live_session_is_served_to_an_independent_foxglove_client() {
     let dir = TempDir::new("view-live");
@@ -102,6 +134,7 @@ fn a_live_session_is_served_to_an_independent_foxglove_client() {
     );
 
     let lines = foxglove_client(&url, &["safety-gate/status", "whill-bridge/state"], 20);
+    foxglove_reads_every_schema(&lines, 6);
     for m in served(&lines, "safety-gate/status", "dressflow.SafetyStatus", 20) {
         let body = &m["message"]["body"];
         assert!(body["state"].is_string(), "{m}");
@@ -145,6 +178,7 @@ fn a_replay_is_served_with_view_and_what_it_serves_is_what_it_records() {
         &[computed, "baxter-bridge/joint_state"],
         20,
     );
+    foxglove_reads_every_schema(&lines, 6);
     let predictions = served(&lines, computed, "dressflow.WheelchairPrediction", 20);
     served(
         &lines,

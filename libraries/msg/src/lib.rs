@@ -391,15 +391,34 @@ impl Body {
         }
     }
 
-    /// The body alone as JSON (the variant's content, without the enum tag).
+    /// The body alone as JSON (the variant's content, without the enum tag), without the
+    /// fields that have no value: `None`, and a non-finite float (which serde_json writes as
+    /// `null`). Foxglove's schema reader takes one type per field, so the schema (see
+    /// `record::sample_json_schema`) cannot admit `null`, while a field left out is valid if
+    /// optional and shows as missing. Inside an array a non-finite float stays `null`, keeping
+    /// the indices of the others.
     pub fn to_json(&self) -> serde_json::Value {
-        match serde_json::to_value(self) {
+        let mut v = match serde_json::to_value(self) {
             Ok(serde_json::Value::Object(map)) if map.len() == 1 => {
                 map.into_iter().next().map(|(_, v)| v).unwrap_or_default()
             }
             Ok(other) => other,
             Err(_) => serde_json::Value::Null,
+        };
+        drop_null_fields(&mut v);
+        v
+    }
+}
+
+/// Removes the `null` fields of every object in `v`.
+fn drop_null_fields(v: &mut serde_json::Value) {
+    match v {
+        serde_json::Value::Object(map) => {
+            map.retain(|_, x| !x.is_null());
+            map.values_mut().for_each(drop_null_fields);
         }
+        serde_json::Value::Array(items) => items.iter_mut().for_each(drop_null_fields),
+        _ => {}
     }
 }
 
@@ -565,6 +584,31 @@ mod tests {
             Sample::decode(&long),
             Err(DecodeError::Malformed(_))
         ));
+    }
+
+    #[test]
+    fn json_leaves_out_fields_without_a_value_but_keeps_array_indices() {
+        let state = Body::WheelchairState(WheelchairState {
+            speed_mps: f64::NAN,
+            travelled_m: 1.5,
+            distance_to_robot_m: Some(0.8),
+            distance_uncertainty_m: None,
+            applied: WheelchairCommand::default(),
+            powered: true,
+            host_control: true,
+        })
+        .to_json();
+        assert!(state.get("speed_mps").is_none(), "{state}");
+        assert!(state.get("distance_uncertainty_m").is_none(), "{state}");
+        assert_eq!(state["distance_to_robot_m"], 0.8);
+        let latent = Body::LatentPoint(LatentPoint {
+            mean: vec![1.0, f64::NAN],
+            variance: vec![],
+            progress: 0.0,
+            phase: TrajectoryPhase::Playing,
+        })
+        .to_json();
+        assert_eq!(latent["mean"], serde_json::json!([1.0, null]));
     }
 
     #[test]

@@ -11,8 +11,9 @@ It connects (retrying until the server listens), reads `serverInfo` and `adverti
 to the channels of the topics asked for as soon as they are advertised, decodes each binary
 `messageData` frame (opcode 0x01, subscription id u32 LE, log time u64 LE, payload), parses the
 payload as JSON and validates it against the channel's advertised jsonschema. It prints one JSON
-line per advertised topic asked for ({"advertised": topic, ...}) and one per message
-({"topic", "log_time", "valid", "error", "message"}), and exits when every topic has --count
+line per advertised channel ({"advertised": topic, ..., "unreadable": why Foxglove's schema
+reader would refuse its schema, see foxglove_schema.py}) and one per message of the topics asked
+for ({"topic", "log_time", "valid", "error", "message"}), and exits when every topic has --count
 messages; 2 if --timeout passes first.
 
     foxglove_client.py ws://127.0.0.1:8765 --topic safety-gate/status --count 5
@@ -26,6 +27,8 @@ import time
 
 import jsonschema
 import websockets
+
+import foxglove_schema
 
 SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
 MESSAGE_DATA = 0x01
@@ -75,20 +78,21 @@ async def run(args):
                 elif op.get("op") == "advertise":
                     subscribe = []
                     for ch in op["channels"]:
-                        if ch["topic"] not in wanted:
-                            continue
                         schema = json.loads(ch["schema"])
-                        cls = jsonschema.validators.validator_for(schema)
-                        cls.check_schema(schema)
-                        sub_id = len(subscriptions) + 1
-                        subscriptions[sub_id] = (ch["topic"], cls(schema))
-                        subscribe.append({"id": sub_id, "channelId": ch["id"]})
                         emit({
                             "advertised": ch["topic"],
                             "encoding": ch["encoding"],
                             "schema_name": ch["schemaName"],
                             "schema_encoding": ch.get("schemaEncoding"),
+                            "unreadable": foxglove_schema.problems(schema),
                         })
+                        if ch["topic"] not in wanted:
+                            continue
+                        cls = jsonschema.validators.validator_for(schema)
+                        cls.check_schema(schema)
+                        sub_id = len(subscriptions) + 1
+                        subscriptions[sub_id] = (ch["topic"], cls(schema))
+                        subscribe.append({"id": sub_id, "channelId": ch["id"]})
                     if subscribe:
                         await ws.send(json.dumps({"op": "subscribe", "subscriptions": subscribe}))
                 continue

@@ -5,7 +5,10 @@ Used by tests/recording.rs as a reader independent of dressflow's own.
     mcap_summary.py FILE            seeking reader: summary section + every message
     mcap_summary.py FILE --stream   non-seeking reader, as far as the file reads (killed files)
     mcap_summary.py FILE --validate also parse every message as JSON and validate it
-                                    against its channel's jsonschema
+                                    against its channel's jsonschema ("invalid": per topic,
+                                    how many were not and the first reason), and say per
+                                    schema why Foxglove's reader would refuse it
+                                    ("unreadable", see foxglove_schema.py)
 """
 import json
 import sys
@@ -18,7 +21,8 @@ def main():
     path = sys.argv[1]
     stream = "--stream" in sys.argv
     validate = "--validate" in sys.argv
-    out = {"channels": {}, "counts": Counter(), "metadata": {}, "error": None, "validated": 0}
+    out = {"channels": {}, "counts": Counter(), "metadata": {}, "error": None, "validated": 0,
+           "invalid": {}, "unreadable": {}}
     with open(path, "rb") as f:
         reader = NonSeekingReader(f, validate_crcs=True) if stream else make_reader(f)
         if not stream:
@@ -42,22 +46,30 @@ def main():
                 }
                 out["counts"][channel.topic] += 1
                 if validate:
-                    check(validators, schema, message.data)
+                    error = check(validators, out["unreadable"], schema, message.data)
                     out["validated"] += 1
+                    if error is not None:
+                        n, first = out["invalid"].get(channel.topic, (0, error))
+                        out["invalid"][channel.topic] = (n + 1, first)
         except Exception as e:  # a killed recording ends inside a chunk
             out["error"] = f"{type(e).__name__}: {e}"
     print(json.dumps(out))
 
 
-def check(validators, schema, data):
+def check(validators, unreadable, schema, data):
+    """Why the message `data` is not valid against `schema`, None if it is."""
     import jsonschema
+
+    import foxglove_schema
 
     v = validators.get(schema.id)
     if v is None:
         doc = json.loads(schema.data)
+        unreadable[schema.name] = foxglove_schema.problems(doc)
         jsonschema.Draft202012Validator.check_schema(doc)
         v = validators[schema.id] = jsonschema.Draft202012Validator(doc)
-    v.validate(json.loads(data))
+    error = jsonschema.exceptions.best_match(v.iter_errors(json.loads(data)))
+    return None if error is None else f"{error.json_path}: {error.message}"
 
 
 if __name__ == "__main__":
