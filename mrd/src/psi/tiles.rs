@@ -86,7 +86,8 @@ fn tile_sums_q<S: Simd, const Q: usize>(
             };
             let full = (q + 1) / chunk * chunk;
             let sums = TileDims {
-                w,
+                w_rows: &w[a0 * dims..][..TILE * dims],
+                w_cols: &w[b0 * dims..][..TILE * dims],
                 dims,
                 mp,
                 at: (a0, b0),
@@ -110,10 +111,13 @@ fn tile_sums_q<S: Simd, const Q: usize>(
     }
 }
 
-/// One tile's share of [`psi2_tile_sums`] for a chunk of dims, given the weights `w` (`z_ones`,
-/// `dims` columns) and where the tile is.
+/// One tile's share of [`psi2_tile_sums`] for a chunk of dims, given the weights (`z_ones`,
+/// `dims` columns) of the tile's rows and of its columns, and where the tile is.
 struct TileDims<'a> {
-    w: &'a [f64],
+    /// `z_ones` rows `a0..a0 + 8` and `b0..b0 + 8` (8 x `dims` each): sliced once per tile,
+    /// so where `dims` is a constant no weight is bounds-checked.
+    w_rows: &'a [f64],
+    w_cols: &'a [f64],
     dims: usize,
     mp: usize,
     at: (usize, usize),
@@ -133,7 +137,7 @@ impl TileDims<'_> {
         along: &mut [f64],
     ) {
         let ops = Ops(simd);
-        let (w, dims, mp, (a0, b0)) = (self.w, self.dims, self.mp, self.at);
+        let (dims, mp, (a0, b0)) = (self.dims, self.mp, self.at);
         let mut down = [Block::ZERO; TILE_DIMS];
         if a0 > 0 {
             for (k, s) in down.iter_mut().enumerate().take(used) {
@@ -141,7 +145,7 @@ impl TileDims<'_> {
             }
         }
         for (i, row) in rows.iter().enumerate() {
-            let wr = &w[(a0 + i) * dims + d0..][..TILE_DIMS];
+            let wr = &self.w_rows[i * dims + d0..];
             for (s, &wv) in down.iter_mut().zip(wr).take(used) {
                 *s = ops.fma(*row, Block::splat(wv), *s);
             }
@@ -154,7 +158,7 @@ impl TileDims<'_> {
             *s = Block::load(&along[(d0 + k) * TILE..]);
         }
         for (l, col) in cols.iter().enumerate() {
-            let wc = &w[(b0 + l) * dims + d0..][..TILE_DIMS];
+            let wc = &self.w_cols[l * dims + d0..];
             for (s, &wv) in sums.iter_mut().zip(wc).take(used) {
                 *s = ops.fma(*col, Block::splat(wv), *s);
             }
