@@ -36,13 +36,16 @@ def _object(schema, path, out):
         _field(field, f"{path}.{name}", out)
 
 
-def _field(field, path, out):
+def _field(field, path, out, item=False):
+    """One field's schema, or (`item`) an array's `items`: no `oneOf`, arrays or
+    `contentEncoding` there."""
+    what = "item " if item else ""
     if not isinstance(field, dict):
-        out.append(f"{path}: not a schema object ({field!r})")
+        out.append(f"{path}: {what}not a schema object ({field!r})")
         return
     if "$ref" in field:
         out.append(f"{path}: $ref {field['$ref']!r} is not followed")
-    if isinstance(field.get("oneOf"), list):
+    if not item and isinstance(field.get("oneOf"), list):
         if not all(_number_const(a) for a in field["oneOf"]):
             out.append(f"{path}: oneOf alternatives must all have number consts")
         return
@@ -50,32 +53,15 @@ def _field(field, path, out):
     if t in SCALARS:
         return
     if t == "string":
-        if field.get("contentEncoding") not in (None, "base64"):
-            out.append(f"{path}: contentEncoding {field['contentEncoding']!r}")
+        encoding = field.get("contentEncoding")
+        if encoding is not None and (item or encoding != "base64"):
+            out.append(f"{path}: {what}contentEncoding {encoding!r}")
     elif t == "object":
         _object(field, path, out)
-    elif t == "array":
-        _item(field.get("items"), f"{path}[]", out)
+    elif t == "array" and not item:
+        _field(field.get("items"), f"{path}[]", out, item=True)
     else:
-        out.append(f"{path}: unsupported type {_type(field)}")
-
-
-def _item(item, path, out):
-    if not isinstance(item, dict):
-        out.append(f"{path}: items is not one schema ({item!r})")
-        return
-    if "$ref" in item:
-        out.append(f"{path}: $ref {item['$ref']!r} is not followed")
-    t = item.get("type")
-    if t in SCALARS:
-        return
-    if t == "string":
-        if "contentEncoding" in item:
-            out.append(f"{path}: contentEncoding {item['contentEncoding']!r} on an item")
-    elif t == "object":
-        _object(item, path, out)
-    else:
-        out.append(f"{path}: unsupported item type {_type(item)}")
+        out.append(f"{path}: unsupported {what}type {_type(field)}")
 
 
 def _number_const(alternative):
