@@ -439,7 +439,10 @@ impl Launch {
 
     /// No attempt to link to itself anywhere in the log (zenoh warns "Attempt to establish
     /// transport to itself" at each retry and closes with CONNECTION_TO_SELF), and no error
-    /// among the launcher's own lines (its nodes' come prefixed `[node]`).
+    /// among the launcher's own lines (its nodes' come prefixed `[node]`). One zenoh error is
+    /// not the launcher's: its router's "Unknown id" when the other machine's nodes, leaving,
+    /// undeclare a queryable whose declaration it did not keep (zenoh 1.10's
+    /// `hat::peer::queries::unregister_queryable`, seen once in CI at the session's end).
     fn assert_never_dialled_itself(&self) {
         let text = self.text();
         let own: Vec<&str> = text
@@ -447,7 +450,7 @@ impl Launch {
             .filter(|l| {
                 l.contains("to itself")
                     || l.contains("CONNECTION_TO_SELF")
-                    || (!l.starts_with('[') && l.contains("ERROR"))
+                    || (!l.starts_with('[') && l.contains("ERROR") && !undeclared_unknown(l))
             })
             .collect();
         assert!(
@@ -455,6 +458,11 @@ impl Launch {
             "the launcher dialled itself or failed: {own:#?}"
         );
     }
+}
+
+/// zenoh's router logging the undeclaration of a queryable it has no record of.
+fn undeclared_unknown(l: &str) -> bool {
+    l.contains("zenoh::net::routing::hat::peer::queries") && l.contains("Unknown id")
 }
 
 /// The launcher's warning that nodes of another machine are not live.
