@@ -169,8 +169,8 @@ fn psi2_row_groups<S: Simd, const EXP: u8, const Q: usize>(
 /// The row form for the `NP` points from `start` (`Q` latent dims, 0: any): row `a` of
 /// every point, one block of entries `b..b + 8` at a time (the last block of a row reads
 /// into the zero padding, and its zeros past the row are stored whole but at the block's
-/// end), each added into `sum` in point order. Per lane: `x = sum_q (c_q z_aq) z_bq` from `q = 0` up, `exp(x)` by [`row_exp`],
-/// then `(F[a] F[b]) exp(x)`.
+/// end), each added into `sum` in point order. Per lane: `x = sum_q (c_q z_aq) z_bq` from
+/// `q = 0` up, `exp(x)` by [`row_exp`], then `(F[a] F[b]) exp(x)`.
 #[inline(always)]
 fn psi2_row_points<S: Simd, const NP: usize, const EXP: u8, const Q: usize>(
     simd: S,

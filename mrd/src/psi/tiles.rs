@@ -67,6 +67,15 @@ fn tile_sums_q<S: Simd, const Q: usize>(
     // cache when its pass starts (`wrapping_add`: past the last block the address is
     // outside the buffer, which a prefetch may be).
     let mut ahead = block.as_ptr().wrapping_add(block.len());
+    // Each tile's dims go in whole chunks, then the rest: each call's `used` is a constant
+    // where Q is, so its loops unroll. Where a block is two registers or more, half a chunk
+    // at a time keeps its sums in registers (16 on AVX2); each dim's sum is the same.
+    let chunk = if S::F64_LANES >= LANES {
+        TILE_DIMS
+    } else {
+        TILE_DIMS / 2
+    };
+    let full = (q + 1) / chunk * chunk;
     for a0 in (0..m).step_by(TILE) {
         along.fill(0.0);
         for b0 in (a0..m).step_by(TILE) {
@@ -76,15 +85,6 @@ fn tile_sums_q<S: Simd, const Q: usize>(
             }
             let rows = tile(simd, m, (a0, b0), g, block);
             let cols = ops.transpose(&rows);
-            // Whole chunks of dims, then the rest: each call's `used` is a constant where Q
-            // is, so its loops unroll. Where a block is two registers or more, half a chunk
-            // at a time keeps its sums in registers (16 on AVX2); each dim's sum is the same.
-            let chunk = if S::F64_LANES >= LANES {
-                TILE_DIMS
-            } else {
-                TILE_DIMS / 2
-            };
-            let full = (q + 1) / chunk * chunk;
             let sums = TileDims {
                 w_rows: &w[a0 * dims..][..TILE * dims],
                 w_cols: &w[b0 * dims..][..TILE * dims],
