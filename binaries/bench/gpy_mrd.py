@@ -18,6 +18,7 @@ import sys
 import time
 
 import numpy as np
+from numpy.core._multiarray_umath import __cpu_dispatch__, __cpu_features__
 import GPy
 
 SNR = (100.0, 50.0)
@@ -183,6 +184,9 @@ def main():
            "evaluations": sum(p["evaluations"] for p in report),
            "bound": float(m.log_likelihood()), "eval_seconds": eval_seconds(m)}
     out["shared_dims"], out["private_whill_dims"] = shared_dims(m)
+    # What numpy's loops dispatch to after NPY_DISABLE_CPU_FEATURES, which the bench sets
+    # below the AVX-512 tier: the baseline's instructions, next to ours.
+    out["numpy_simd"] = [f for f in __cpu_dispatch__ if __cpu_features__.get(f)]
     out.update(predictions(m, y0, joints))
     json.dump(out, sys.stdout)
     print()

@@ -11,6 +11,7 @@ use mrd::matrix::Matrix;
 use mrd::model::FixedViews;
 use mrd::optimize::Objective;
 use mrd::recipe::TrainConfig;
+use mrd::simd::Tier;
 use mrd::train::{initial_model, train as run_recipe, Progress, Trained};
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -51,10 +52,17 @@ pub fn bench(args: BenchMrdArgs) -> Result<()> {
         None
     } else {
         tracing::info!("running GPy on the same data (about two minutes)");
-        let stock = run_gpy(&args, &golden_path, &demo1, &[])?;
+        let GpyStock {
+            figures: stock,
+            numpy_simd,
+        } = run_gpy(&args, &golden_path, &demo1, &[])?;
         tracing::info!("GPy again, every view refreshed at every evaluation (about a minute)");
         let exact = run_gpy(&args, &golden_path, &demo1, &[REFRESH_FIXED.to_string()])?;
-        Some(GpyFigures { stock, exact })
+        Some(GpyFigures {
+            stock,
+            exact,
+            numpy_simd,
+        })
     };
     print_bench(&ours, gpy.as_ref());
     if args.spread > 0 {
@@ -243,6 +251,36 @@ struct BenchFigures {
 struct GpyFigures {
     stock: BenchFigures,
     exact: TrainingRun,
+    /// The CPU features numpy's loops dispatched to in GPy's runs.
+    numpy_simd: Vec<String>,
+}
+
+/// GPy as shipped, as its script reports it.
+#[derive(serde::Deserialize)]
+struct GpyStock {
+    #[serde(flatten)]
+    figures: BenchFigures,
+    #[serde(default)]
+    numpy_simd: Vec<String>,
+}
+
+/// numpy's AVX-512 dispatch targets (names numpy does not know are ignored).
+const NUMPY_AVX512: &str =
+    "AVX512F AVX512CD AVX512_KNL AVX512_KNM AVX512_SKX AVX512_CLX AVX512_CNL AVX512_ICL AVX512_SPR";
+
+/// The environment GPy runs in when ours runs on `tier`. Below the AVX-512 tier the
+/// baseline goes without AVX-512 too, as on the machines that tier stands for: numpy's loops
+/// by numpy's own switch, OpenBLAS by its core type (its AVX2 + FMA kernels, which an AVX2
+/// tier's CPU has; any other tier's CPU may lack them).
+fn baseline_env(tier: Tier) -> Vec<(&'static str, &'static str)> {
+    let mut env = Vec::new();
+    if tier != Tier::Avx512 {
+        env.push(("NPY_DISABLE_CPU_FEATURES", NUMPY_AVX512));
+    }
+    if tier == Tier::Avx2 {
+        env.push(("OPENBLAS_CORETYPE", "Haswell"));
+    }
+    env
 }
 
 /// One phase's evaluations and seconds (the GPy script names it `phase`).
@@ -362,6 +400,7 @@ fn run_gpy<T: serde::de::DeserializeOwned>(
         ]))?;
     }
     let out = Command::new(&python)
+        .envs(baseline_env(mrd::simd::active()))
         .arg(&args.script)
         .arg(golden)
         .arg(demo1)
@@ -413,6 +452,9 @@ fn print_bench(ours: &BenchFigures, gpy: Option<&GpyFigures>) {
             .join(", "),
         cpu_model()
     );
+    if let Some(g) = gpy {
+        println!("GPy's numpy dispatches to: {}", g.numpy_simd.join(", "));
+    }
     // Like for like: our default and GPy both optimise the exact bound (GPy with every view
     // refreshed); our frozen mode and GPy as shipped both hold a view whose kernel and noise
     // a phase fixes (paramz), so their phases 2 and 3 evaluate one view.
@@ -542,5 +584,36 @@ fn print_row(name: &str, ours: f64, gpy: Option<f64>, unit: &str, scale: f64) {
             g / ours
         ),
         None => println!("{name:<34} {:>14}", cell(ours)),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn disabled_in_numpy(env: &[(&str, &str)]) -> Vec<String> {
+        env.iter()
+            .filter(|(k, _)| *k == "NPY_DISABLE_CPU_FEATURES")
+            .flat_map(|(_, v)| v.split_whitespace().map(String::from))
+            .collect()
+    }
+
+    #[test]
+    fn gpy_goes_without_avx512_below_the_avx512_tier() {
+        let avx2 = baseline_env(Tier::Avx2);
+        assert!(avx2.contains(&("OPENBLAS_CORETYPE", "Haswell")), "{avx2:?}");
+        for tier in [Tier::Avx2, Tier::Scalar, Tier::Neon] {
+            let off = disabled_in_numpy(&baseline_env(tier));
+            for feature in ["AVX512F", "AVX512_SKX", "AVX512_ICL", "AVX512_SPR"] {
+                assert!(off.iter().any(|f| f == feature), "{tier}: {feature} on");
+            }
+        }
+        // A CPU without AVX2 may be below OpenBLAS's Haswell kernels: its own pick stays.
+        for tier in [Tier::Scalar, Tier::Neon] {
+            assert!(baseline_env(tier)
+                .iter()
+                .all(|(k, _)| *k != "OPENBLAS_CORETYPE"));
+        }
+        assert!(baseline_env(Tier::Avx512).is_empty());
     }
 }
