@@ -1,7 +1,8 @@
 //! Manifold Relevance Determination (Damianou et al. 2012) as GPy computes it.
 //!
 //! The module split mirrors GPy so each piece can be checked against its GPy counterpart,
-//! and imports run one way, lowest first: `simd` (the SIMD tiers and their dispatch), `lanes`
+//! and imports run one way, lowest first: `simd` (the SIMD tiers and their dispatch; `cpuid`
+//! hides AVX-512 from the whole process below that tier), `lanes`
 //! (eight-lane blocks on any tier), `error`, `matrix`, `exp` (vectorised `exp`),
 //! `kern` (RBF-ARD), `psi` (psi statistics of q(X) and their chain rule), `vardtc` (the
 //! collapsed bound of one view), `posterior` (prediction from a view), `params` (the plain
@@ -14,6 +15,7 @@
 
 #[macro_use]
 pub mod simd;
+pub mod cpuid;
 mod lanes;
 
 pub mod cross_view;

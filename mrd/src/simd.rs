@@ -3,7 +3,11 @@
 //! `DRESSFLOW_SIMD` or [`force`] picks another, so every tier can be tested and timed on one
 //! machine. Every tier performs the same IEEE operations lane by lane in the same order
 //! (the kernels fix the order of every sum in blocks of eight lanes, whatever the register
-//! width), so the tiers agree bit for bit.
+//! width), so the kernels agree bit for bit on every tier. faer's products, Cholesky and
+//! reductions pick their own width from the CPU, so a whole evaluation differs between a CPU
+//! with AVX-512 and one without in a few values, by about 1e-14 relative
+//! (`tests/hide_avx512.rs`); training amplifies that into another path.
+//! [`confine_process`] takes AVX-512 from faer too, so a tier below it runs as on such a CPU.
 use std::fmt;
 use std::str::FromStr;
 use std::sync::atomic::{AtomicU8, Ordering};
@@ -150,6 +154,16 @@ pub fn from_env() -> Result<Tier, SimdError> {
         }
         _ => Ok(best()),
     }
+}
+
+/// At a binary's start, before anything reads the CPU's features: where `DRESSFLOW_SIMD`
+/// asks for a tier below AVX-512 on x86-64, hides AVX-512 from the whole process, faer's
+/// kernels included ([`crate::cpuid`]), so that the tier runs as on a CPU without it.
+/// `None` where there is nothing to hide.
+pub fn confine_process() -> Option<Result<(), crate::cpuid::HideError>> {
+    let tier: Tier = std::env::var(ENV).ok()?.parse().ok()?;
+    (cfg!(target_arch = "x86_64") && matches!(tier, Tier::Scalar | Tier::Avx2))
+        .then(crate::cpuid::hide_avx512)
 }
 
 /// The tier [`force`] set (0: none).

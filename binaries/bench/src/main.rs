@@ -39,8 +39,13 @@ enum Target {
 }
 
 fn main() -> ExitCode {
+    // First: std reads the CPU's features once, at the first question.
+    let confined = mrd::simd::confine_process();
     let cli = Cli::parse();
     runtime::init_tracing();
+    if let Some(Err(e)) = confined {
+        tracing::warn!("{e}");
+    }
     let result = match cli.target {
         Target::Mrd(a) => training::bench(a),
         Target::Hop(a) => latency::hop(a),

@@ -443,13 +443,18 @@ fn print_bench(ours: &BenchFigures, gpy: Option<&GpyFigures>) {
     println!("MRD, HSI2020 demo 3, published recipe from GPy's initialisation");
     // Which instructions ran: the tier (DRESSFLOW_SIMD forces one) and the CPU.
     println!(
-        "SIMD tier {} (this CPU has: {}); CPU {}",
+        "SIMD tier {} (this CPU has: {}{}); CPU {}",
         mrd::simd::active(),
         mrd::simd::available()
             .iter()
             .map(|t| t.name())
             .collect::<Vec<_>>()
             .join(", "),
+        if mrd::cpuid::avx512_hidden() {
+            "; AVX-512 hidden from the whole process, faer included"
+        } else {
+            ""
+        },
         cpu_model()
     );
     if let Some(g) = gpy {

@@ -83,8 +83,13 @@ enum Command {
 }
 
 fn main() -> ExitCode {
+    // First: std reads the CPU's features once, at the first question.
+    let confined = mrd::simd::confine_process();
     let cli = Cli::parse();
     runtime::init_tracing();
+    if let Some(Err(e)) = confined {
+        tracing::warn!("{e}");
+    }
     // A DRESSFLOW_SIMD this CPU cannot run is refused before any work, whatever the command.
     if let Err(e) = mrd::simd::from_env() {
         eprintln!("error: {e}");
