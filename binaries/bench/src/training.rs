@@ -47,17 +47,35 @@ pub fn bench(args: BenchMrdArgs) -> Result<()> {
         &std::fs::read_to_string(&golden_path)
             .with_context(|| format!("reading {}", golden_path.display()))?,
     )?;
-    let ours = bench_ours(&golden, &demo1)?;
+    let mut ours = bench_ours(&golden, &demo1)?;
+    let mut ours_seconds = None;
     let gpy = if args.skip_gpy {
         None
     } else {
+        // The machine's speed drifts over GPy's minutes: our trainings are timed again
+        // after each GPy run, and the median of the three counts.
+        let frozen_seconds = ours.frozen.as_ref().map_or(0.0, |f| f.train_seconds);
+        let mut seconds = [vec![ours.training.train_seconds], vec![frozen_seconds]];
+        let mut retime = || -> Result<()> {
+            for (all, (_, t)) in seconds.iter_mut().zip(train_both(&golden)?) {
+                all.push(t);
+            }
+            Ok(())
+        };
         tracing::info!("running GPy on the same data (about two minutes)");
         let GpyStock {
             figures: stock,
             numpy_simd,
         } = run_gpy(&args, &golden_path, &demo1, &[])?;
+        retime()?;
         tracing::info!("GPy again, every view refreshed at every evaluation (about a minute)");
         let exact = run_gpy(&args, &golden_path, &demo1, &[REFRESH_FIXED.to_string()])?;
+        retime()?;
+        ours.training.train_seconds = percentile(&mut seconds[0].clone(), 0.5);
+        if let Some(frozen) = &mut ours.frozen {
+            frozen.train_seconds = percentile(&mut seconds[1].clone(), 0.5);
+        }
+        ours_seconds = Some(seconds);
         Some(GpyFigures {
             stock,
             exact,
@@ -65,6 +83,12 @@ pub fn bench(args: BenchMrdArgs) -> Result<()> {
         })
     };
     print_bench(&ours, gpy.as_ref());
+    if let Some([exact, frozen]) = ours_seconds {
+        println!(
+            "our trainings, timed before GPy and after each of its runs (the median counts): \
+             exact bound {exact:.3?} s, frozen views {frozen:.3?} s"
+        );
+    }
     if args.spread > 0 {
         let golden_bound = golden["trained"]["bound"]
             .as_f64()
@@ -311,7 +335,8 @@ impl PhaseFigures {
     }
 }
 
-fn bench_ours(golden: &serde_json::Value, demo1: &Path) -> Result<BenchFigures> {
+/// The recipe of the two modes from GPy's start: the default (exact bound), then frozen views.
+fn train_both(golden: &serde_json::Value) -> Result<[(Trained, f64); 2]> {
     let views = training_views(golden)?;
     let init = Initialisation::from_gpy_json(&golden.to_string())?;
     let timed = |config: &TrainConfig| -> Result<(Trained, f64)> {
@@ -320,11 +345,17 @@ fn bench_ours(golden: &serde_json::Value, demo1: &Path) -> Result<BenchFigures> 
         progress.finish();
         run
     };
-    let (mut trained, train_seconds) = timed(&TrainConfig::default())?;
-    let (held, seconds) = timed(&TrainConfig {
-        fixed_views: FixedViews::Frozen,
-        ..TrainConfig::default()
-    })?;
+    Ok([
+        timed(&TrainConfig::default())?,
+        timed(&TrainConfig {
+            fixed_views: FixedViews::Frozen,
+            ..TrainConfig::default()
+        })?,
+    ])
+}
+
+fn bench_ours(golden: &serde_json::Value, demo1: &Path) -> Result<BenchFigures> {
+    let [(mut trained, train_seconds), (held, seconds)] = train_both(golden)?;
     let frozen = TrainingRun::of(&held, seconds);
     let training = TrainingRun::of(&trained, train_seconds);
 
