@@ -339,7 +339,11 @@ fn train_can_start_from_gpys_exported_initialisation() {
 
 /// A `DRESSFLOW_SIMD` naming no tier, or a tier this CPU lacks, is refused by name before
 /// any work; on every tier the CPU has, the same training gives the same model, whose
-/// `paper` predictions agree to the last printed digit.
+/// `paper` predictions agree to the last printed digit, wherever faer runs the same kernels.
+/// Below AVX-512 the process hides AVX-512 from faer too (where CPUID can fault), as on a
+/// CPU without it; faer's wider kernels round a few values differently (`mrd`'s
+/// `hide_avx512` tests: 1e-14), which training carries onto another path, so across that
+/// line the predictions agree to 1 % of their range.
 #[test]
 fn simd_tiers_are_chosen_by_name_and_agree() {
     let dir = scratch("tiers");
@@ -369,7 +373,47 @@ fn simd_tiers_are_chosen_by_name_and_agree() {
         })
         .collect();
     let (scalar, want) = &predictions[0];
+    let faer_narrowed = hides_avx512();
     for (tier, got) in &predictions[1..] {
-        assert_eq!(got, want, "{tier} against {scalar}");
+        if *tier == mrd::simd::Tier::Avx512 && faer_narrowed {
+            let (diff, range) = prediction_gap(got, want);
+            println!("{tier} against {scalar}: largest difference {diff:e}, range {range}");
+            assert!(
+                diff <= 0.01 * range,
+                "{tier} against {scalar}: {diff} of {range}"
+            );
+        } else {
+            assert_eq!(got, want, "{tier} against {scalar}");
+        }
     }
+}
+
+/// Whether a process asking for a tier below AVX-512 hides it from faer: this CPU has
+/// AVX-512 and can make CPUID fault.
+fn hides_avx512() -> bool {
+    let flags = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+    let has = |f: &str| flags.split_whitespace().any(|w| w == f);
+    has("avx512f") && has("cpuid_fault")
+}
+
+/// The largest difference between two `infer` CSVs' predicted means, and the range of the
+/// second's.
+fn prediction_gap(got: &str, want: &str) -> (f64, f64) {
+    let means = |csv: &str| -> Vec<f64> {
+        csv.lines()
+            .skip(1)
+            .map(|l| l.split(',').nth(1).unwrap().parse().unwrap())
+            .collect()
+    };
+    let (a, b) = (means(got), means(want));
+    assert_eq!(a.len(), b.len(), "rows");
+    let diff = a
+        .iter()
+        .zip(&b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max);
+    let (lo, hi) = b
+        .iter()
+        .fold((f64::MAX, f64::MIN), |(l, h), v| (l.min(*v), h.max(*v)));
+    (diff, hi - lo)
 }
