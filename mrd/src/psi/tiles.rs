@@ -95,7 +95,9 @@ fn tile_sums_q<S: Simd, const Q: usize>(
             for d0 in (0..full).step_by(chunk) {
                 sums.add(simd, (&rows, &cols), (d0, chunk), y, along);
             }
-            if full <= q {
+            if full == q {
+                sums.add_ones(simd, (&rows, &cols), q, y, along);
+            } else if full < q {
                 sums.add(simd, (&rows, &cols), (full, q + 1 - full), y, along);
             }
         }
@@ -166,6 +168,36 @@ impl TileDims<'_> {
         for (k, s) in sums.iter().enumerate().take(used) {
             s.store(&mut along[(d0 + k) * TILE..]);
         }
+    }
+}
+
+impl TileDims<'_> {
+    /// [`TileDims::add`] for the ones column `d` alone: plain sums, the same bits as the FMAs
+    /// by 1 (`x * 1 + s` rounds once, as `x + s`), on the add units and without the weights'
+    /// loads.
+    #[inline(always)]
+    fn add_ones<S: Simd>(
+        &self,
+        simd: S,
+        (rows, cols): (&[Block; TILE], &[Block; TILE]),
+        d: usize,
+        y: &mut [f64],
+        along: &mut [f64],
+    ) {
+        let ops = Ops(simd);
+        let (mp, (a0, b0)) = (self.mp, self.at);
+        let yd = &mut y[d * mp + b0..][..TILE];
+        let mut down = if a0 > 0 { Block::load(yd) } else { Block::ZERO };
+        for row in rows {
+            down = ops.add(*row, down);
+        }
+        down.store(yd);
+        let ad = &mut along[d * TILE..][..TILE];
+        let mut sum = Block::load(ad);
+        for col in cols {
+            sum = ops.add(*col, sum);
+        }
+        sum.store(ad);
     }
 }
 
