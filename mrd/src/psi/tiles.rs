@@ -169,9 +169,7 @@ impl TileDims<'_> {
             s.store(&mut along[(d0 + k) * TILE..]);
         }
     }
-}
 
-impl TileDims<'_> {
     /// [`TileDims::add`] for the ones column `d` alone: plain sums, the same bits as the FMAs
     /// by 1 (`x * 1 + s` rounds once, as `x + s`), on the add units and without the weights'
     /// loads.
