@@ -166,6 +166,13 @@ pub fn confine_process() -> Option<Result<(), crate::cpuid::HideError>> {
         .then(crate::cpuid::hide_avx512)
 }
 
+/// Warns, once tracing is up, where [`confine_process`] was asked to hide AVX-512 and could not.
+pub fn warn_unconfined(confined: Option<Result<(), crate::cpuid::HideError>>) {
+    if let Some(Err(e)) = confined {
+        tracing::warn!("{e}");
+    }
+}
+
 /// The tier [`force`] set (0: none).
 static FORCED: AtomicU8 = AtomicU8::new(0);
 

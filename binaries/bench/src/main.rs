@@ -43,9 +43,7 @@ fn main() -> ExitCode {
     let confined = mrd::simd::confine_process();
     let cli = Cli::parse();
     runtime::init_tracing();
-    if let Some(Err(e)) = confined {
-        tracing::warn!("{e}");
-    }
+    mrd::simd::warn_unconfined(confined);
     let result = match cli.target {
         Target::Mrd(a) => training::bench(a),
         Target::Hop(a) => latency::hop(a),

@@ -87,9 +87,7 @@ fn main() -> ExitCode {
     let confined = mrd::simd::confine_process();
     let cli = Cli::parse();
     runtime::init_tracing();
-    if let Some(Err(e)) = confined {
-        tracing::warn!("{e}");
-    }
+    mrd::simd::warn_unconfined(confined);
     // A DRESSFLOW_SIMD this CPU cannot run is refused before any work, whatever the command.
     if let Err(e) = mrd::simd::from_env() {
         eprintln!("error: {e}");
