@@ -36,14 +36,17 @@ fn can_hide() -> bool {
     faulting && cpuid_avx512f()
 }
 
-/// This test binary again, running only [`child`] as `role`.
-fn run_child(role: &str, env: &[(&str, &str)]) -> Output {
-    Command::new(std::env::current_exe().unwrap())
-        .args(["child", "--exact", "--nocapture"])
-        .env(ROLE, role)
-        .envs(env.iter().copied())
-        .output()
-        .expect("the test binary runs again")
+/// This test binary again, running only [`child`] as `role`; `None` where [`can_hide`] says
+/// there is nothing to check.
+fn run_child(role: &str, env: &[(&str, &str)]) -> Option<Output> {
+    can_hide().then(|| {
+        Command::new(std::env::current_exe().unwrap())
+            .args(["child", "--exact", "--nocapture"])
+            .env(ROLE, role)
+            .envs(env.iter().copied())
+            .output()
+            .expect("the test binary runs again")
+    })
 }
 
 /// The children's entry: does nothing unless [`ROLE`] is set.
@@ -102,10 +105,9 @@ fn overflow_after_hiding() {
 
 #[test]
 fn after_hiding_no_library_sees_avx512() {
-    if !can_hide() {
+    let Some(out) = run_child("hide", &[]) else {
         return;
-    }
-    let out = run_child("hide", &[]);
+    };
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(
         out.status.success() && stdout.contains("hidden"),
@@ -116,10 +118,9 @@ fn after_hiding_no_library_sees_avx512() {
 
 #[test]
 fn a_fault_that_is_not_cpuid_still_reaches_std() {
-    if !can_hide() {
+    let Some(out) = run_child("overflow", &[]) else {
         return;
-    }
-    let out = run_child("overflow", &[]);
+    };
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success(), "the overflow must end the child");
     assert!(
@@ -164,19 +165,18 @@ fn write_evaluation(path: &Path) {
         .iter()
         .map(|v| v.to_bits().to_string())
         .collect();
+    std::fs::create_dir_all(path.parent().unwrap()).unwrap();
     std::fs::write(path, text.join("\n")).unwrap();
 }
 
 #[test]
 fn faer_without_avx512_agrees_to_1e12() {
-    if !can_hide() {
-        return;
-    }
     let dir = std::env::temp_dir().join(format!("dressflow-cpuid-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("evaluation");
     let role = format!("evaluate:{}", path.display());
-    let out = run_child(&role, &[(mrd::simd::ENV, "avx2")]);
+    let Some(out) = run_child(&role, &[(mrd::simd::ENV, "avx2")]) else {
+        return;
+    };
     assert!(
         out.status.success(),
         "{}",
