@@ -439,10 +439,10 @@ impl Launch {
 
     /// No attempt to link to itself anywhere in the log (zenoh warns "Attempt to establish
     /// transport to itself" at each retry and closes with CONNECTION_TO_SELF), and no error
-    /// among the launcher's own lines (its nodes' come prefixed `[node]`). One zenoh error is
-    /// not the launcher's: its router's "Unknown id" when the other machine's nodes, leaving,
-    /// undeclare a queryable whose declaration it did not keep (zenoh 1.10's
-    /// `hat::peer::queries::unregister_queryable`, seen once in CI at the session's end).
+    /// among the launcher's own lines (its nodes' come prefixed `[node]`). Two zenoh errors are
+    /// not the launcher's: its router's "Unknown id" and "Unknown token" when nodes, leaving,
+    /// undeclare a queryable or a liveliness token whose declaration it did not keep (zenoh
+    /// 1.10's `hat::peer::{queries,token}`, each seen in CI at the session's end).
     fn assert_never_dialled_itself(&self) {
         let text = self.text();
         let own: Vec<&str> = text
@@ -460,9 +460,10 @@ impl Launch {
     }
 }
 
-/// zenoh's router logging the undeclaration of a queryable it has no record of.
+/// zenoh's router logging the undeclaration of a queryable or token it has no record of.
 fn undeclared_unknown(l: &str) -> bool {
-    l.contains("zenoh::net::routing::hat::peer::queries") && l.contains("Unknown id")
+    (l.contains("zenoh::net::routing::hat::peer::queries") && l.contains("Unknown id"))
+        || (l.contains("zenoh::net::routing::hat::peer::token") && l.contains("Unknown token"))
 }
 
 /// The launcher's warning that nodes of another machine are not live.
