@@ -388,16 +388,21 @@ fn attack_the_chair(t: &Target, w: &Watches, intruders: &[Session]) -> ChairOutc
     let chair = w.chair.lock().unwrap()[chair_from..].to_vec();
     let travelled = chair.iter().map(|s| s.travelled_m);
     let (lo, hi) = travelled.fold((f64::MAX, f64::MIN), |(l, h), x| (l.min(x), h.max(x)));
+    // Each lock is released at the end of its statement: the subscribers' callbacks run on
+    // zenoh's receiving tasks, and one blocked on a lock held across the status query below
+    // would hold back the query's reply too.
+    let gate_let_go = w.gate.lock().unwrap()[gate_from..]
+        .iter()
+        .filter(|s| s.forward != 0)
+        .count();
+    let gate_dropped_as_old = chair_at_gate(t).stale_generation - gate_before.stale_generation;
     ChairOutcome {
         rolled_m: hi - lo,
         max_applied: chair.iter().map(|s| s.applied.forward).max().unwrap_or(0),
         gate_commands: legit,
         dropped_as_old: now.stale_generation - before.stale_generation,
-        gate_let_go: w.gate.lock().unwrap()[gate_from..]
-            .iter()
-            .filter(|s| s.forward != 0)
-            .count(),
-        gate_dropped_as_old: chair_at_gate(t).stale_generation - gate_before.stale_generation,
+        gate_let_go,
+        gate_dropped_as_old,
     }
 }
 
