@@ -236,7 +236,8 @@ pub fn ps(a: PsArgs) -> anyhow::Result<()> {
     // Peers do not forward queries for each other, so `ps` must be linked to every node
     // itself: ask until every node of the graph answers, or, after a second for gossip to
     // link it to the others, every node whose liveliness token it sees (a machine that died
-    // is gone from them within the lease), or for 3 s.
+    // is gone from them within the lease), or for 3 s. Seeing no token at all means no link
+    // yet, not that nothing runs: that waits for the 3 s.
     let started = Instant::now();
     let statuses = loop {
         let s = rt.block_on(launch::query_status(
@@ -246,8 +247,10 @@ pub fn ps(a: PsArgs) -> anyhow::Result<()> {
         ));
         let answered = |id: &str| s.iter().any(|st| st.node == id);
         let all = g.graph.nodes.iter().all(|n| answered(&n.id));
-        let live_answered = started.elapsed() > Duration::from_secs(1)
-            && live_nodes(&session, &g.graph).iter().all(|n| answered(n));
+        let live_answered = started.elapsed() > Duration::from_secs(1) && {
+            let live = live_nodes(&session, &g.graph);
+            !live.is_empty() && live.iter().all(|n| answered(n))
+        };
         if all || live_answered || started.elapsed() > Duration::from_secs(3) {
             break s;
         }

@@ -762,7 +762,8 @@ fn the_cable_out_stops_the_chair_by_watchdog_and_a_killed_pi_is_seen_gone() {
     assert!(
         listed.contains(&"safety-gate".to_string())
             && !listed.contains(&"whill-bridge".to_string()),
-        "ps: {listed:?}"
+        "ps: {listed:?}; its stderr:\n{}",
+        String::from_utf8_lossy(&ps.stderr)
     );
     // Hold a second after the chair's state went stale, then stop the session.
     std::thread::sleep(Duration::from_secs(1));
