@@ -292,7 +292,12 @@ impl Probe {
             return;
         };
         let latency = (now - sent[i].0).as_secs_f64() * 1e6;
-        lock(&self.first_reply)[i].get_or_insert((latency, reply));
+        // After its round has taken the replies (the subscriber lives on until the trial is
+        // dropped), a late one finds no slot and is not counted: a panic here would kill
+        // zenoh's receiving task, and with it the link.
+        if let Some(slot) = lock(&self.first_reply).get_mut(i) {
+            slot.get_or_insert((latency, reply));
+        }
     }
 }
 
