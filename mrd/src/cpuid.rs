@@ -32,10 +32,12 @@ pub enum HideError {
 static HIDDEN: AtomicBool = AtomicBool::new(false);
 
 /// Makes every later CPUID of this process and of the threads it starts answer without
-/// AVX-512. Call it first thing in `main` (see the module's doc).
+/// AVX-512. Call it first thing in `main` (see the module's doc). On a CPU without AVX-512
+/// there is nothing to hide: it succeeds and changes nothing, whether or not CPUID can fault.
 pub fn hide_avx512() -> Result<(), HideError> {
-    imp::hide()?;
-    HIDDEN.store(true, Ordering::Relaxed);
+    if imp::hide()? {
+        HIDDEN.store(true, Ordering::Relaxed);
+    }
     Ok(())
 }
 
@@ -132,7 +134,17 @@ mod imp {
         }
     }
 
-    pub(super) fn hide() -> Result<(), HideError> {
+    /// Whether CPUID reports AVX-512 F, read directly (std's answer would be kept).
+    fn has_avx512() -> bool {
+        // Leaf 7 only where leaf 0 says it exists.
+        __cpuid_count(0, 0).eax >= 7 && __cpuid_count(7, 0).ebx & (1 << 16) != 0
+    }
+
+    /// Hides AVX-512, or answers `false` where the CPU has none to hide.
+    pub(super) fn hide() -> Result<bool, HideError> {
+        if !has_avx512() {
+            return Ok(false);
+        }
         // SAFETY: sigaction with a zeroed, then filled struct; the handler is async-signal
         // safe (register arithmetic, two syscalls, CPUID).
         unsafe {
@@ -154,13 +166,13 @@ mod imp {
                 return Err(HideError::NoFaulting(e));
             }
         }
-        Ok(())
+        Ok(true)
     }
 }
 
 #[cfg(not(all(target_os = "linux", target_arch = "x86_64")))]
 mod imp {
-    pub(super) fn hide() -> Result<(), super::HideError> {
+    pub(super) fn hide() -> Result<bool, super::HideError> {
         Err(super::HideError::Unsupported)
     }
 }

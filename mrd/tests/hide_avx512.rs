@@ -55,6 +55,7 @@ fn child() {
     match std::env::var(ROLE).as_deref() {
         Ok("hide") => hide_and_look(),
         Ok("overflow") => overflow_after_hiding(),
+        Ok("nothing") => nothing_to_hide(),
         Ok(path) if path.starts_with("evaluate:") => {
             // As a binary does it: DRESSFLOW_SIMD=avx2 hides AVX-512 first thing.
             mrd::simd::confine_process()
@@ -101,6 +102,48 @@ fn overflow_after_hiding() {
         deeper(n + 1) + pad[3]
     }
     std::hint::black_box(deeper(0));
+}
+
+/// On a CPU without AVX-512 hiding succeeds whether or not CPUID can fault, and leaves the
+/// features as they were (a binary asking for the AVX2 tier there must not warn).
+fn nothing_to_hide() {
+    assert!(
+        !cpuid_avx512f(),
+        "the child must run on a CPU without AVX-512"
+    );
+    mrd::cpuid::hide_avx512().expect("nothing to hide is no error");
+    assert!(!mrd::cpuid::avx512_hidden(), "nothing was hidden");
+    assert!(std::arch::is_x86_feature_detected!("avx2"));
+    assert!(cpuid_avx2(), "raw CPUID still answers");
+    println!("nothing to hide");
+}
+
+/// AVX2 in CPUID leaf 7, read directly.
+fn cpuid_avx2() -> bool {
+    __cpuid_count(7, 0).ebx & (1 << 5) != 0
+}
+
+/// The emulated CPU without AVX-512 that [`nothing_to_hide`] runs on: user-mode QEMU, which
+/// also cannot make CPUID fault, so hiding there would have failed.
+const QEMU: &str = "qemu-x86_64";
+
+#[test]
+fn on_a_cpu_without_avx512_there_is_nothing_to_hide() {
+    let out = Command::new(QEMU)
+        .args(["-cpu", "Haswell"])
+        .arg(std::env::current_exe().unwrap())
+        .args(["child", "--exact", "--nocapture"])
+        .env(ROLE, "nothing")
+        .output()
+        .unwrap_or_else(|e| {
+            panic!("{QEMU} does not run ({e}): install qemu-user, as scripts/test.sh does")
+        });
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success() && stdout.contains("nothing to hide"),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }
 
 #[test]
