@@ -134,10 +134,15 @@ mod imp {
         }
     }
 
-    /// Whether CPUID reports AVX-512 F, read directly (std's answer would be kept).
+    /// Whether CPUID reports any of the bits [`masked`] clears, read directly (std's answer
+    /// would be kept).
     fn has_avx512() -> bool {
         // Leaf 7 only where leaf 0 says it exists.
-        __cpuid_count(0, 0).eax >= 7 && __cpuid_count(7, 0).ebx & (1 << 16) != 0
+        __cpuid_count(0, 0).eax >= 7
+            && [(7, 0), (7, 1)].into_iter().any(|(leaf, sub)| {
+                let r = __cpuid_count(leaf, sub);
+                masked(leaf, sub, r) != r
+            })
     }
 
     /// Hides AVX-512, or answers `false` where the CPU has none to hide.

@@ -20,9 +20,14 @@ use support::*;
 /// The child's role, set by [`run_child`].
 const ROLE: &str = "DRESSFLOW_TEST_CPUID_ROLE";
 
-/// AVX-512 F in CPUID leaf 7, read directly (std's answer is cached).
+/// Bit `bit` of CPUID leaf 7's EBX, read directly (std's answer is cached).
+fn cpuid_leaf7_ebx(bit: u32) -> bool {
+    __cpuid_count(7, 0).ebx & (1 << bit) != 0
+}
+
+/// AVX-512 F in CPUID leaf 7.
 fn cpuid_avx512f() -> bool {
-    __cpuid_count(7, 0).ebx & (1 << 16) != 0
+    cpuid_leaf7_ebx(16)
 }
 
 /// Whether this machine can show anything: AVX-512 to hide, and CPUID faulting to hide it.
@@ -36,13 +41,26 @@ fn can_hide() -> bool {
     faulting && cpuid_avx512f()
 }
 
-/// This test binary again, running only [`child`] as `role`; `None` where [`can_hide`] says
-/// there is nothing to check.
+/// This test binary again, running only [`child`] as `role`, under `runner` (a program and
+/// its arguments) where it is given.
+fn child_command(role: &str, runner: &[&str]) -> Command {
+    let exe = std::env::current_exe().unwrap();
+    let mut c = match runner.split_first() {
+        Some((program, args)) => {
+            let mut c = Command::new(program);
+            c.args(args).arg(exe);
+            c
+        }
+        None => Command::new(exe),
+    };
+    c.args(["child", "--exact", "--nocapture"]).env(ROLE, role);
+    c
+}
+
+/// [`child_command`] run as `role`; `None` where [`can_hide`] says there is nothing to check.
 fn run_child(role: &str, env: &[(&str, &str)]) -> Option<Output> {
     can_hide().then(|| {
-        Command::new(std::env::current_exe().unwrap())
-            .args(["child", "--exact", "--nocapture"])
-            .env(ROLE, role)
+        child_command(role, &[])
             .envs(env.iter().copied())
             .output()
             .expect("the test binary runs again")
@@ -114,13 +132,8 @@ fn nothing_to_hide() {
     mrd::cpuid::hide_avx512().expect("nothing to hide is no error");
     assert!(!mrd::cpuid::avx512_hidden(), "nothing was hidden");
     assert!(std::arch::is_x86_feature_detected!("avx2"));
-    assert!(cpuid_avx2(), "raw CPUID still answers");
+    assert!(cpuid_leaf7_ebx(5), "raw CPUID still answers AVX2");
     println!("nothing to hide");
-}
-
-/// AVX2 in CPUID leaf 7, read directly.
-fn cpuid_avx2() -> bool {
-    __cpuid_count(7, 0).ebx & (1 << 5) != 0
 }
 
 /// The emulated CPU without AVX-512 that [`nothing_to_hide`] runs on: user-mode QEMU, which
@@ -129,11 +142,7 @@ const QEMU: &str = "qemu-x86_64";
 
 #[test]
 fn on_a_cpu_without_avx512_there_is_nothing_to_hide() {
-    let out = Command::new(QEMU)
-        .args(["-cpu", "Haswell"])
-        .arg(std::env::current_exe().unwrap())
-        .args(["child", "--exact", "--nocapture"])
-        .env(ROLE, "nothing")
+    let out = child_command("nothing", &[QEMU, "-cpu", "Haswell"])
         .output()
         .unwrap_or_else(|e| {
             panic!("{QEMU} does not run ({e}): install qemu-user, as scripts/test.sh does")
